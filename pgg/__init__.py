@@ -1,0 +1,3 @@
+"""pgg: physico-geospatial grounding for mobile robots."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,155 @@
+"""WGS84 geodetic <-> ECEF <-> local ENU (East-North-Up) transforms.
+
+All functions are vectorized over N points and backed by PROJ pipelines
+(pyproj), so the maths is PROJ's, not ours. Angles are degrees, lengths
+metres. Heights are ellipsoidal (WGS84), as GNSS receivers report them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from pyproj import Transformer
+
+from pgg.errors import InvalidInput
+
+FloatArray = npt.NDArray[np.float64]
+
+_GEODETIC_TO_ECEF = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+
+
+def _as_float(values: npt.ArrayLike, name: str) -> FloatArray:
+    arr = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInput(name, "must be finite (got NaN or inf)")
+    return arr
+
+
+def check_geodetic(lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_m: npt.ArrayLike,
+                   prefix: str = "") -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Validate and broadcast geodetic coordinates.
+
+    Raises:
+        InvalidInput: naming ``lat_deg``, ``lon_deg`` or ``alt_m`` when a value
+            is not finite or out of range.
+    """
+    lat = _as_float(lat_deg, prefix + "lat_deg")
+    lon = _as_float(lon_deg, prefix + "lon_deg")
+    alt = _as_float(alt_m, prefix + "alt_m")
+    if np.any(np.abs(lat) > 90.0):
+        raise InvalidInput(prefix + "lat_deg", "must lie in [-90, 90] degrees")
+    if np.any(np.abs(lon) > 180.0):
+        raise InvalidInput(prefix + "lon_deg", "must lie in [-180, 180] degrees")
+    if np.any(np.abs(alt) > 1.0e5):
+        raise InvalidInput(prefix + "alt_m", "must lie within +-100 km of the ellipsoid")
+    lat, lon, alt = np.broadcast_arrays(lat, lon, alt)
+    return lat, lon, alt
+
+
+def geodetic_to_ecef(lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike,
+                     alt_m: npt.ArrayLike) -> FloatArray:
+    """WGS84 latitude, longitude (deg) and ellipsoidal height (m) -> ECEF (N, 3) metres."""
+    lat, lon, alt = check_geodetic(lat_deg, lon_deg, alt_m)
+    x, y, z = _GEODETIC_TO_ECEF.transform(lon, lat, alt)
+    return np.column_stack([x, y, z])
+
+
+def ecef_to_geodetic(ecef_m: npt.ArrayLike) -> FloatArray:
+    """ECEF (N, 3) metres -> (N, 3) columns latitude deg, longitude deg, height m."""
+    xyz = np.atleast_2d(_as_float(ecef_m, "ecef_m"))
+    if xyz.shape[-1] != 3:
+        raise InvalidInput("ecef_m", f"expected shape (N, 3), got {xyz.shape}")
+    lon, lat, alt = _GEODETIC_TO_ECEF.transform(xyz[:, 0], xyz[:, 1], xyz[:, 2],
+                                                direction="INVERSE")
+    return np.column_stack([lat, lon, alt])
+
+
+def enu_rotation(lat0_deg: float, lon0_deg: float) -> FloatArray:
+    """Rotation matrix R (3, 3) with enu = R @ (ecef - ecef_origin)."""
+    lat, lon = np.radians(lat0_deg), np.radians(lon0_deg)
+    sl, cl, sp, cp = np.sin(lon), np.cos(lon), np.sin(lat), np.cos(lat)
+    return np.array([
+        [-sl, cl, 0.0],
+        [-sp * cl, -sp * sl, cp],
+        [cp * cl, cp * sl, sp],
+    ])
+
+
+@dataclass(frozen=True)
+class EnuFrame:
+    """A local East-North-Up tangent frame anchored at a WGS84 origin.
+
+    Geodetic <-> ENU runs through one PROJ pipeline (``cart`` + ``topocentric``);
+    ECEF <-> ENU is the exact rotation about the origin.
+    """
+
+    lat0_deg: float
+    lon0_deg: float
+    alt0_m: float = 0.0
+    _pipeline: Transformer = field(init=False, repr=False, compare=False)
+    _origin_ecef: FloatArray = field(init=False, repr=False, compare=False)
+    _rotation: FloatArray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        check_geodetic(self.lat0_deg, self.lon0_deg, self.alt0_m, prefix="origin.")
+        pipeline = Transformer.from_pipeline(
+            "+proj=pipeline "
+            "+step +proj=unitconvert +xy_in=deg +xy_out=rad "
+            "+step +proj=cart +ellps=WGS84 "
+            f"+step +proj=topocentric +ellps=WGS84 +lat_0={self.lat0_deg!r} "
+            f"+lon_0={self.lon0_deg!r} +h_0={self.alt0_m!r}"
+        )
+        object.__setattr__(self, "_pipeline", pipeline)
+        object.__setattr__(self, "_origin_ecef",
+                           geodetic_to_ecef(self.lat0_deg, self.lon0_deg, self.alt0_m)[0])
+        object.__setattr__(self, "_rotation", enu_rotation(self.lat0_deg, self.lon0_deg))
+
+    @property
+    def rotation(self) -> FloatArray:
+        """R (3, 3) with enu = R @ (ecef - origin_ecef)."""
+        return self._rotation.copy()
+
+    @property
+    def origin_ecef(self) -> FloatArray:
+        """The origin in ECEF metres, shape (3,)."""
+        return self._origin_ecef.copy()
+
+    def from_geodetic(self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike,
+                      alt_m: npt.ArrayLike = 0.0) -> FloatArray:
+        """WGS84 (deg, deg, m) -> ENU (N, 3) metres in this frame."""
+        lat, lon, alt = check_geodetic(lat_deg, lon_deg, alt_m)
+        e, n, u = self._pipeline.transform(lon, lat, alt)
+        return np.column_stack([e, n, u])
+
+    def to_geodetic(self, enu_m: npt.ArrayLike) -> FloatArray:
+        """ENU (N, 3) metres -> (N, 3) columns latitude deg, longitude deg, height m."""
+        enu = np.atleast_2d(_as_float(enu_m, "enu_m"))
+        if enu.shape[-1] != 3:
+            raise InvalidInput("enu_m", f"expected shape (N, 3), got {enu.shape}")
+        lon, lat, alt = self._pipeline.transform(enu[:, 0], enu[:, 1], enu[:, 2],
+                                                 direction="INVERSE")
+        return np.column_stack([lat, lon, alt])
+
+    def from_ecef(self, ecef_m: npt.ArrayLike) -> FloatArray:
+        """ECEF (N, 3) -> ENU (N, 3) metres."""
+        xyz = np.atleast_2d(_as_float(ecef_m, "ecef_m"))
+        if xyz.shape[-1] != 3:
+            raise InvalidInput("ecef_m", f"expected shape (N, 3), got {xyz.shape}")
+        result: FloatArray = (xyz - self._origin_ecef) @ self._rotation.T
+        return result
+
+    def to_ecef(self, enu_m: npt.ArrayLike) -> FloatArray:
+        """ENU (N, 3) -> ECEF (N, 3) metres."""
+        enu = np.atleast_2d(_as_float(enu_m, "enu_m"))
+        if enu.shape[-1] != 3:
+            raise InvalidInput("enu_m", f"expected shape (N, 3), got {enu.shape}")
+        result: FloatArray = enu @ self._rotation + self._origin_ecef
+        return result
+
+    def vector_from_ecef(self, cov_or_vec: FloatArray) -> FloatArray:
+        """Rotate a covariance (..., 3, 3) from ECEF axes into ENU axes."""
+        r = self._rotation
+        result: FloatArray = r @ cov_or_vec @ r.T
+        return result
