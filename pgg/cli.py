@@ -1,0 +1,43 @@
+"""The ``pgg`` command line.
+
+Each subpackage registers its own commands; this module only builds the
+parser and dispatches. Commands return an exit code; pgg errors are printed
+as one line on stderr with exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from pgg.errors import PggError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every subcommand registered."""
+    from pgg.demo import add_demo_command
+    from pgg.osm.cli import add_map_commands
+
+    parser = argparse.ArgumentParser(
+        prog="pgg", description="Physico-geospatial grounding for mobile robots.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_map_commands(sub)
+    add_demo_command(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pgg`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except PggError as exc:
+        print(f"pgg: error: {exc}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""Wire models: what a robot sends (a window) and what pgg returns (facts).
+
+These pydantic models are the input and output of every stage. Units are in
+the field names; frames follow DESIGN.md §6 (ENU world, REP-103 body, optical
+camera). Validation failures surface as :class:`pgg.errors.InvalidInput`
+naming the dotted field path, via :func:`parse_window`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from pgg.errors import InvalidInput
+
+LABELS: tuple[str, ...] = ("building", "path", "person", "car")
+"""Detection classes the grounding understands."""
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RigidTransform(_Model):
+    """A rigid transform: a translation and a unit quaternion (x, y, z, w)."""
+
+    translation_m: tuple[FiniteFloat, FiniteFloat, FiniteFloat] = (0.0, 0.0, 0.0)
+    rotation_xyzw: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] = (
+        0.5, -0.5, 0.5, -0.5)
+
+    @field_validator("rotation_xyzw")
+    @classmethod
+    def _unit_norm(cls, value: tuple[float, float, float, float]) -> tuple[float, ...]:
+        norm = math.sqrt(sum(c * c for c in value))
+        if not 0.9 < norm < 1.1:
+            raise ValueError(f"quaternion norm is {norm:.3g}; expected a unit quaternion")
+        return tuple(c / norm for c in value)
+
+
+class CameraInfo(_Model):
+    """Pinhole intrinsics with Brown-Conrady distortion (k1, k2, p1, p2, k3)."""
+
+    width_px: int = Field(gt=0, le=20000)
+    height_px: int = Field(gt=0, le=20000)
+    fx_px: float = Field(gt=0.0, allow_inf_nan=False)
+    fy_px: float = Field(gt=0.0, allow_inf_nan=False)
+    cx_px: FiniteFloat
+    cy_px: FiniteFloat
+    distortion: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat] = (
+        0.0, 0.0, 0.0, 0.0, 0.0)
+    stereo_baseline_m: float | None = Field(default=None, gt=0.0, allow_inf_nan=False)
+    body_from_camera: RigidTransform = RigidTransform()
+
+
+class Pose(_Model):
+    """Robot body pose: WGS84 position and REP-103 attitude (yaw CCW from East)."""
+
+    lat_deg: float = Field(ge=-90.0, le=90.0, allow_inf_nan=False)
+    lon_deg: float = Field(ge=-180.0, le=180.0, allow_inf_nan=False)
+    alt_m: float = Field(default=0.0, ge=-1.0e4, le=1.0e5, allow_inf_nan=False)
+    roll_rad: FiniteFloat = 0.0
+    pitch_rad: FiniteFloat = 0.0
+    yaw_rad: FiniteFloat = 0.0
+    sigma_pos_m: float = Field(default=1.0, ge=0.0, le=1.0e4, allow_inf_nan=False)
+    sigma_yaw_rad: float = Field(default=0.02, ge=0.0, le=math.pi, allow_inf_nan=False)
+
+
+class Detection(_Model):
+    """One detected object in one frame."""
+
+    label: str
+    score: Probability = 1.0
+    bbox_xyxy_px: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
+    depth_m: float | None = Field(default=None, gt=0.0, le=1.0e4, allow_inf_nan=False)
+    track_id: str | None = Field(default=None, min_length=1, max_length=128)
+
+    @field_validator("label")
+    @classmethod
+    def _known_label(cls, value: str) -> str:
+        if value not in LABELS:
+            raise ValueError(f"unknown label {value!r}; valid: {', '.join(LABELS)}")
+        return value
+
+    @field_validator("bbox_xyxy_px")
+    @classmethod
+    def _ordered(cls, value: tuple[float, float, float, float]) -> tuple[float, ...]:
+        x0, y0, x1, y1 = value
+        if not (x1 > x0 and y1 > y0):
+            raise ValueError("bbox must satisfy x1 > x0 and y1 > y0 (got an inverted or empty box)")
+        return value
+
+
+class Frame(_Model):
+    """One camera frame with the robot's pose at its timestamp."""
+
+    t_s: FiniteFloat
+    pose: Pose
+    detections: list[Detection] = Field(default_factory=list, max_length=1000)
+
+
+class Window(_Model):
+    """What a robot sends every few seconds."""
+
+    robot_id: str = Field(min_length=1, max_length=128)
+    recording_id: str = Field(min_length=1, max_length=128)
+    window_id: str = Field(min_length=1, max_length=256)
+    seq: int = Field(ge=0)
+    t_start_s: FiniteFloat
+    t_end_s: FiniteFloat
+    camera: CameraInfo
+    frames: list[Frame] = Field(min_length=1, max_length=2000)
+    description: str | None = Field(default=None, max_length=4000)
+
+    @model_validator(mode="after")
+    def _times(self) -> Window:
+        if self.t_end_s < self.t_start_s:
+            raise ValueError("t_end_s must not precede t_start_s")
+        times = [f.t_s for f in self.frames]
+        if any(b < a for a, b in zip(times, times[1:], strict=False)):
+            raise ValueError("frames must be in non-decreasing t_s order")
+        return self
+
+
+class CandidateEvidence(_Model):
+    """One OSM candidate of a track with its posterior probability."""
+
+    osm_id: str
+    name: str | None
+    probability: Probability
+
+
+class Fact(_Model):
+    """A verified fact about one tracked object."""
+
+    kind: Literal["building", "path", "person", "car", "count"]
+    track_id: str
+    osm_id: str | None = None
+    name: str | None = None
+    probability: Probability | None = None
+    usage: str | None = None
+    surface: str | None = None
+    speed_kmh: float | None = None
+    speed_sigma_kmh: float | None = None
+    n_observations: int = 0
+    evidence: list[CandidateEvidence] = Field(default_factory=list)
+
+
+def _field_path(loc: tuple[int | str, ...]) -> str:
+    path = ""
+    for part in loc:
+        if isinstance(part, int):
+            path += f"[{part}]"
+        else:
+            path += ("." if path else "") + part
+    return path or "body"
+
+
+def parse_window(data: Any) -> Window:
+    """Validate a JSON-like mapping as a :class:`Window`.
+
+    Raises:
+        InvalidInput: naming the first offending field (e.g.
+            ``frames[2].pose.lat_deg``) and the reason.
+    """
+    try:
+        return Window.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise InvalidInput(_field_path(tuple(first["loc"])), first["msg"]) from exc

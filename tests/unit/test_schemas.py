@@ -1,0 +1,111 @@
+"""Wire-model validation: every bad field is named in the error."""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import pytest
+
+from pgg.errors import ERROR_TABLE, Conflict, InvalidInput, NotFound, PggError, mapping_for
+from pgg.schemas import Window, parse_window
+
+
+def _window() -> dict[str, Any]:
+    return {
+        "robot_id": "wheelchair-01",
+        "recording_id": "campus-run-7",
+        "window_id": "campus-run-7/0042",
+        "seq": 42,
+        "t_start_s": 126.0,
+        "t_end_s": 129.0,
+        "camera": {"width_px": 2448, "height_px": 2048, "fx_px": 2200.0, "fy_px": 2200.0,
+                   "cx_px": 1224.0, "cy_px": 1024.0, "stereo_baseline_m": 0.46},
+        "frames": [{
+            "t_s": 126.05,
+            "pose": {"lat_deg": 47.1410, "lon_deg": 9.5209, "alt_m": 455.0, "yaw_rad": 1.57},
+            "detections": [{"label": "building", "score": 0.91,
+                            "bbox_xyxy_px": [100, 200, 900, 1100], "depth_m": 42.0,
+                            "track_id": "b3"}],
+        }],
+        "description": "A person is walking along a paved path near a building.",
+    }
+
+
+def test_design_example_parses() -> None:
+    window = parse_window(_window())
+    assert isinstance(window, Window)
+    assert window.frames[0].detections[0].depth_m == 42.0
+    # The default mounting quaternion of DESIGN.md §5 is kept (already unit norm).
+    assert window.camera.body_from_camera.rotation_xyzw == (0.5, -0.5, 0.5, -0.5)
+
+
+def _set(doc: dict[str, Any], path: tuple[Any, ...], value: Any) -> None:
+    node: Any = doc
+    for key in path[:-1]:
+        node = node[key]
+    node[path[-1]] = value
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "reason"),
+    [
+        (("frames", 0, "pose", "lat_deg"), 91.0, "frames[0].pose.lat_deg", "less than or equal"),
+        (("frames", 0, "pose", "lat_deg"), math.nan, "frames[0].pose.lat_deg", "finite"),
+        (("frames", 0, "pose", "lon_deg"), -181.0, "frames[0].pose.lon_deg", "greater than"),
+        (("frames", 0, "pose", "yaw_rad"), math.inf, "frames[0].pose.yaw_rad", "finite"),
+        (("frames", 0, "detections", 0, "depth_m"), 0.0, "frames[0].detections[0].depth_m",
+         "greater than 0"),
+        (("frames", 0, "detections", 0, "depth_m"), -3.0, "frames[0].detections[0].depth_m",
+         "greater than 0"),
+        (("frames", 0, "detections", 0, "depth_m"), math.nan, "frames[0].detections[0].depth_m",
+         "finite"),
+        (("frames", 0, "detections", 0, "bbox_xyxy_px"), [900, 200, 100, 1100],
+         "frames[0].detections[0].bbox_xyxy_px", "inverted"),
+        (("frames", 0, "detections", 0, "label"), "tree", "frames[0].detections[0].label",
+         "unknown label 'tree'"),
+        (("frames", 0, "detections", 0, "score"), 1.5, "frames[0].detections[0].score",
+         "less than or equal to 1"),
+        (("camera", "fx_px"), -1.0, "camera.fx_px", "greater than 0"),
+        (("camera", "body_from_camera"), {"rotation_xyzw": [0, 0, 0, 0]},
+         "camera.body_from_camera.rotation_xyzw", "unit quaternion"),
+        (("frames",), [], "frames", "at least 1"),
+        (("t_end_s",), 100.0, "body", "t_end_s must not precede"),
+    ],
+)
+def test_bad_field_is_named(path: tuple[Any, ...], value: Any, field: str, reason: str) -> None:
+    doc = copy.deepcopy(_window())
+    _set(doc, path, value)
+    with pytest.raises(InvalidInput) as info:
+        parse_window(doc)
+    assert info.value.field == field
+    assert reason in info.value.reason
+
+
+def test_unknown_field_rejected() -> None:
+    doc = _window()
+    doc["frames"][0]["pose"]["heading"] = 3.0
+    with pytest.raises(InvalidInput) as info:
+        parse_window(doc)
+    assert info.value.field == "frames[0].pose.heading"
+
+
+@pytest.mark.parametrize(
+    ("error", "status", "code"),
+    [
+        (InvalidInput("x", "bad"), 422, "INVALID_ARGUMENT"),
+        (NotFound("no such recording"), 404, "NOT_FOUND"),
+        (Conflict("stale"), 409, "ABORTED"),
+        (PggError("boom"), 500, "INTERNAL"),
+    ],
+)
+def test_error_table(error: PggError, status: int, code: str) -> None:
+    mapping = mapping_for(error)
+    assert (mapping.http_status, mapping.grpc_code) == (status, code)
+    assert set(ERROR_TABLE) >= {InvalidInput, NotFound, Conflict}
+
+
+def test_invalid_input_message_names_field() -> None:
+    err = InvalidInput("frames[1].pose.lat_deg", "must lie in [-90, 90] degrees")
+    assert str(err) == "frames[1].pose.lat_deg: must lie in [-90, 90] degrees"
