@@ -1,0 +1,317 @@
+"""Read OSM XML / PBF (pyosmium) and GeoJSON files into an :class:`OsmMap`.
+
+OSM files are read in two passes: relations first (to learn which ways are
+members of building multipolygons), then nodes and ways with node locations
+cached by osmium. Ways and multipolygons are assembled here rather than by
+osmium's area handler, so that every repair or skip is counted in
+:attr:`OsmMap.stats` instead of being dropped silently. All node coordinates
+are projected to the map's ENU frame once, in one vectorized call.
+"""
+
+from __future__ import annotations
+
+import json
+from array import array
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import osmium
+import shapely
+
+from pgg.errors import InvalidInput
+from pgg.geo.frames import EnuFrame
+from pgg.osm.bbox import BBox, bbox_centre, bbox_polygon_enu, validate_bbox
+from pgg.osm.features import FeatureKind, FeatureSet, id_to_key, osm_key
+from pgg.osm.map import STAT_KEYS, OsmMap
+
+OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.gz", ".osm.bz2")
+GEOJSON_SUFFIXES = (".geojson", ".json")
+#: highway values that are not (yet / any more) usable ways.
+SKIP_HIGHWAYS = frozenset({"proposed", "abandoned", "razed", "dismantled", "disused", "no"})
+#: polygons below this area (m^2) count as degenerate.
+MIN_AREA_M2 = 1e-3
+
+Origin = EnuFrame | tuple[float, float] | None
+
+#: the package's bundled default map: Vaduz centre (© OpenStreetMap contributors, ODbL 1.0).
+BUNDLED_MAP = Path(__file__).resolve().parents[1] / "data" / "vaduz_centre.osm.gz"
+
+
+@dataclass
+class _Pending:
+    """Features collected in lon/lat before projection."""
+
+    stats: dict[str, int] = field(default_factory=lambda: {k: 0 for k in STAT_KEYS})
+    lon: array[float] = field(default_factory=lambda: array("d"))
+    lat: array[float] = field(default_factory=lambda: array("d"))
+    # (kind, key, tags, start, end, as_area) for ways; coords lon[start:end]
+    ways: list[tuple[FeatureKind, int, dict[str, str], int, int, bool]] = field(
+        default_factory=list)
+    spans: dict[int, tuple[int, int] | None] = field(default_factory=dict)
+    # (key, tags, [(way_id, role)])
+    relations: list[tuple[int, dict[str, str], list[tuple[int, str]]]] = field(
+        default_factory=list)
+
+    def bump(self, name: str) -> None:
+        self.stats[name] = self.stats.get(name, 0) + 1
+
+
+_Tags = Mapping[str, str] | osmium.osm.TagList
+
+
+def _is_building(tags: _Tags) -> bool:
+    return tags.get("building", "no") != "no"
+
+
+def _is_path(tags: _Tags) -> bool:
+    return "highway" in tags and tags["highway"] not in SKIP_HIGHWAYS
+
+
+def _read_osm(path: Path) -> _Pending:
+    pending = _Pending()
+    members: set[int] = set()
+    for rel in osmium.FileProcessor(str(path), osmium.osm.RELATION):
+        if not isinstance(rel, osmium.osm.Relation):
+            continue
+        tags = dict(rel.tags)
+        if tags.get("type") != "multipolygon" or not _is_building(tags):
+            continue
+        ways = [(m.ref, m.role) for m in rel.members if m.type == "w"]
+        if not ways:
+            pending.bump("skipped_empty_relation")
+            continue
+        members.update(w for w, _ in ways)
+        pending.relations.append((osm_key("relation", rel.id), tags, ways))
+    processor = (osmium.FileProcessor(str(path), osmium.osm.NODE | osmium.osm.WAY)
+                 .with_locations()
+                 .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY)))
+    lon, lat = pending.lon, pending.lat
+    for way in processor:
+        if not isinstance(way, osmium.osm.Way):
+            continue
+        wtags = way.tags
+        building = "building" in wtags and _is_building(wtags)
+        path_way = not building and "highway" in wtags and _is_path(wtags)
+        if not (building or path_way or way.id in members):
+            continue
+        start = len(lon)
+        complete = True
+        for nd in way.nodes:
+            loc = nd.location
+            if not loc.valid():
+                complete = False
+                break
+            lon.append(loc.lon)
+            lat.append(loc.lat)
+        if not complete:
+            del lon[start:], lat[start:]
+        if way.id in members:
+            pending.spans[way.id] = (start, len(lon)) if complete else None
+        if not (building or path_way):
+            continue
+        if not complete:
+            pending.bump("skipped_missing_nodes")
+            continue
+        tags = dict(wtags)
+        closed = len(way.nodes) >= 2 and way.nodes[0].ref == way.nodes[-1].ref
+        if building and not closed:
+            pending.bump("skipped_unclosed")
+            continue
+        as_area = building or (closed and tags.get("area") == "yes")
+        pending.ways.append(("building" if building else "path", osm_key("way", way.id), tags,
+                             start, len(lon), as_area))
+    return pending
+
+
+def _polygonal(geom: Any) -> Any:
+    """The polygonal part of a (repaired) geometry, or None."""
+    parts = [p for p in shapely.get_parts(geom) if shapely.get_type_id(p) in (3, 6)]
+    if not parts:
+        return None
+    return shapely.union_all(parts) if len(parts) > 1 else parts[0]
+
+
+def _repair(geom: Any, stats: dict[str, int]) -> Any:
+    """Valid polygonal geometry or None (counted as degenerate)."""
+    if not shapely.is_valid(geom):
+        geom = _polygonal(shapely.make_valid(geom))
+        if geom is None or shapely.area(geom) < MIN_AREA_M2:
+            stats["skipped_degenerate"] += 1
+            return None
+        stats["repaired_self_intersection"] += 1
+    elif shapely.area(geom) < MIN_AREA_M2:
+        stats["skipped_degenerate"] += 1
+        return None
+    return geom
+
+
+def _assemble(pending: _Pending, xy: np.ndarray, stats: dict[str, int],
+              ) -> dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]]:
+    out: dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]] = {
+        "building": ([], [], []), "path": ([], [], [])}
+    for kind, key, tags, start, end, as_area in pending.ways:
+        coords = xy[start:end]
+        if as_area:
+            if end - start < 4:
+                stats["skipped_degenerate"] += 1
+                continue
+            geom = _repair(shapely.Polygon(coords), stats)
+        elif end - start < 2 or not np.any(coords != coords[0]):
+            stats["skipped_degenerate"] += 1
+            continue
+        else:
+            geom = shapely.LineString(coords)
+        if geom is not None:
+            out[kind][0].append(key)
+            out[kind][1].append(geom)
+            out[kind][2].append(tags)
+    for key, tags, members in pending.relations:
+        spans = [(pending.spans.get(w), role) for w, role in members]
+        if any(span is None for span, _ in spans):
+            stats["skipped_missing_members"] += 1
+            continue
+        lines: dict[str, list[Any]] = {"outer": [], "inner": []}
+        for span, role in spans:
+            assert span is not None
+            if span[1] - span[0] >= 2:
+                lines["inner" if role == "inner" else "outer"].append(
+                    shapely.LineString(xy[span[0]:span[1]]))
+        if not lines["outer"]:
+            stats["skipped_empty_relation"] += 1
+            continue
+        outer = _polygonal(shapely.polygonize(lines["outer"]))
+        if outer is None:
+            stats["skipped_unclosed"] += 1
+            continue
+        inner = _polygonal(shapely.polygonize(lines["inner"])) if lines["inner"] else None
+        geom = _repair(outer if inner is None else shapely.difference(outer, inner), stats)
+        if geom is not None:
+            out["building"][0].append(key)
+            out["building"][1].append(geom)
+            out["building"][2].append(tags)
+    return out
+
+
+def _frame_for(origin: Origin, bbox: BBox | None, lon: np.ndarray, lat: np.ndarray,
+               ) -> EnuFrame:
+    if isinstance(origin, EnuFrame):
+        return origin
+    if origin is not None:
+        return EnuFrame(float(origin[0]), float(origin[1]))
+    if bbox is not None:
+        return EnuFrame(*bbox_centre(bbox))
+    if len(lon) == 0:
+        raise InvalidInput("map", "contains no buildings or paths")
+    return EnuFrame((float(lat.min()) + float(lat.max())) / 2.0,
+                    (float(lon.min()) + float(lon.max())) / 2.0)
+
+
+def _finish(frame: EnuFrame, found: Mapping[FeatureKind, tuple[list[int], list[Any],
+                                                                 list[dict[str, str]]]],
+            stats: dict[str, int], bbox: BBox | None, source: Path) -> OsmMap:
+    sets = {kind: FeatureSet.from_tags(kind, *found[kind]) for kind in ("building", "path")}
+    if bbox is not None:
+        box = bbox_polygon_enu(frame, bbox)
+        sets = {k: s.subset(shapely.intersects(s.geoms, box)) for k, s in sets.items()}
+    if len(sets["building"]) == 0 and len(sets["path"]) == 0:
+        raise InvalidInput("map", "contains no buildings or paths")
+    return OsmMap(frame=frame, buildings=sets["building"], paths=sets["path"], stats=stats,
+                  source=source)
+
+
+def _load_osm(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
+    try:
+        pending = _read_osm(path)
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
+    lon = np.frombuffer(pending.lon, dtype=np.float64)
+    lat = np.frombuffer(pending.lat, dtype=np.float64)
+    frame = _frame_for(origin, bbox, lon, lat)
+    xy = frame.from_geodetic(lat, lon, 0.0)[:, :2] if len(lon) else np.zeros((0, 2))
+    stats = pending.stats
+    return _finish(frame, _assemble(pending, xy, stats), stats, bbox, path)
+
+
+def _geojson_key(feature: Mapping[str, Any], props: Mapping[str, Any], i: int) -> int:
+    raw = feature.get("id", props.get("@id", props.get("id")))
+    if isinstance(raw, str) and "/" in raw:
+        return id_to_key(raw)
+    if isinstance(raw, int):
+        return osm_key("way", raw)
+    return osm_key("way", -(i + 1))  # no OSM id: a negative, file-local one
+
+
+def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        items: Sequence[Any] = doc["features"] if doc.get("type") == "FeatureCollection" \
+            else [doc]
+        geoms = [shapely.geometry.shape(f["geometry"]) if f.get("geometry") else None
+                 for f in items]
+    except (OSError, ValueError, KeyError, TypeError, AttributeError,
+            shapely.errors.GEOSException) as exc:
+        raise InvalidInput("map", f"cannot read GeoJSON file {path.name}: {exc}") from exc
+    stats = {k: 0 for k in STAT_KEYS}
+    geo_arr = np.array([g if g is not None else shapely.Point() for g in geoms], dtype=object)
+    lonlat = shapely.get_coordinates(geo_arr)
+    frame = _frame_for(origin, bbox, lonlat[:, 0], lonlat[:, 1])
+    if len(lonlat):
+        enu = frame.from_geodetic(lonlat[:, 1], lonlat[:, 0], 0.0)[:, :2]
+        geo_arr = shapely.set_coordinates(geo_arr.copy(), enu)
+    found: dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]] = {
+        "building": ([], [], []), "path": ([], [], [])}
+    for i, (feature, geom) in enumerate(zip(items, geo_arr, strict=True)):
+        props = feature.get("properties") or {}
+        tags = {str(k): str(v) for k, v in props.items()
+                if isinstance(v, str | int | float) and not isinstance(v, bool)}
+        type_id = int(shapely.get_type_id(geom))
+        if _is_building(tags) and type_id in (3, 6):
+            geom = _repair(geom, stats)
+            kind: FeatureKind = "building"
+        elif _is_path(tags) and type_id in (1, 3, 5, 6):
+            if type_id in (3, 6):
+                geom = _repair(geom, stats)
+            elif shapely.length(geom) <= 0.0:
+                stats["skipped_degenerate"] += 1
+                geom = None
+            kind = "path"
+        else:
+            continue
+        if geom is not None:
+            found[kind][0].append(_geojson_key(feature, props, i))
+            found[kind][1].append(geom)
+            found[kind][2].append(tags)
+    return _finish(frame, found, stats, bbox, path)
+
+
+def load_map(path: str | Path, *, origin: Origin = None,
+             bbox: Sequence[float] | None = None) -> OsmMap:
+    """Load buildings and paths from an OSM or GeoJSON file.
+
+    Args:
+        path: ``.osm.pbf``/``.pbf``, ``.osm``/``.osm.gz``/``.osm.bz2`` (OSM XML)
+            or ``.geojson``/``.json`` (Feature properties are the tags; ``id``
+            like ``"way/123"``).
+        origin: the ENU frame, or its ``(lat, lon)`` degrees; default the centre
+            of ``bbox`` if given, else of the data's bounding box.
+        bbox: keep only features intersecting ``(min_lon, min_lat, max_lon,
+            max_lat)`` degrees.
+
+    Raises:
+        InvalidInput: field ``map`` for an unreadable, malformed or unsupported
+            file, or one with no buildings and no paths; ``bbox`` for a bad box.
+    """
+    p = Path(path)
+    box = validate_bbox(bbox) if bbox is not None else None
+    name = p.name.lower()
+    if not p.is_file():
+        raise InvalidInput("map", f"no such file: {p}")
+    if name.endswith(GEOJSON_SUFFIXES):
+        return _load_geojson(p, origin, box)
+    if name.endswith(OSM_SUFFIXES):
+        return _load_osm(p, origin, box)
+    raise InvalidInput("map", f"unsupported file type {p.name!r}; expected one of "
+                       f"{', '.join(OSM_SUFFIXES + GEOJSON_SUFFIXES)}")

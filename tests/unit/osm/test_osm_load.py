@@ -1,0 +1,222 @@
+"""Loading OSM XML / PBF / GeoJSON: counts against an independent parse, repairs, errors."""
+
+from __future__ import annotations
+
+import gzip
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from pgg.errors import InvalidInput
+from pgg.osm import STAT_KEYS, OsmMap, load_map
+
+DATA = Path(__file__).resolve().parents[2] / "data" / "osm"
+SKIP_HIGHWAYS = {"proposed", "abandoned", "razed", "dismantled", "disused", "no"}
+
+
+def _etree_counts(path: Path) -> dict[str, int]:
+    """Count buildings/paths in an OSM XML file with xml.etree (independent of osmium)."""
+    root = ET.fromstring(gzip.decompress(path.read_bytes()))
+    nodes = {n.get("id") for n in root.iter("node")}
+    buildings = named = paths = 0
+    for way in root.iter("way"):
+        tags = {t.get("k"): t.get("v") for t in way.iter("tag")}
+        refs = [nd.get("ref") for nd in way.iter("nd")]
+        if not all(r in nodes for r in refs):
+            continue
+        if tags.get("building", "no") != "no":
+            if len(refs) >= 4 and refs[0] == refs[-1]:
+                buildings += 1
+                named += "name" in tags
+        elif "highway" in tags and tags["highway"] not in SKIP_HIGHWAYS:
+            paths += 1
+    for rel in root.iter("relation"):
+        tags = {t.get("k"): t.get("v") for t in rel.iter("tag")}
+        if tags.get("type") == "multipolygon" and tags.get("building", "no") != "no":
+            buildings += 1
+            named += "name" in tags
+    return {"buildings": buildings, "named": named, "paths": paths}
+
+
+@pytest.mark.parametrize("name", ["vaduz_centre.osm.gz", "krems_centre.osm.gz"])
+def test_xml_counts_match_independent_parse(name: str) -> None:
+    m = load_map(DATA / name)
+    expected = _etree_counts(DATA / name)
+    assert len(m.buildings) == expected["buildings"]
+    assert sum(1 for t in m.buildings.tags if "name" in t) == expected["named"]
+    assert len(m.paths) == expected["paths"]
+    assert all(v == 0 for v in m.stats.values())
+
+
+def test_vaduz_extract_content() -> None:
+    m = load_map(DATA / "vaduz_centre.osm.gz")
+    names = set(m.buildings.names)
+    assert {"Rathaus Vaduz", "Kunstmuseum Liechtenstein"} <= names
+    surfaced_footways = [s for u, s in zip(m.paths.usage, m.paths.surface, strict=True)
+                         if u == "footway" and s is not None]
+    assert len(surfaced_footways) > 0
+    # the frame origin defaults to the centre of the data's bounding box
+    lonlat = m.frame.to_geodetic(np.zeros((1, 3)))[0]
+    assert 47.13 < lonlat[0] < 47.15 and 9.51 < lonlat[1] < 9.54
+    # ENU metres: the extract spans a few hundred metres around the origin
+    bounds = shapely.total_bounds(m.buildings.geoms)
+    assert np.all(np.abs(bounds) < 2000.0)
+    assert m.buildings.geoms[0].geom_type in ("Polygon", "MultiPolygon")
+
+
+def test_bundled_map_is_the_vaduz_extract() -> None:
+    bundled = Path(__file__).resolve().parents[3] / "pgg" / "data" / "vaduz_centre.osm.gz"
+    assert bundled.read_bytes() == (DATA / "vaduz_centre.osm.gz").read_bytes()
+
+
+def test_pbf_loads() -> None:
+    m = load_map(DATA / "andorra_la_vella.osm.pbf")
+    assert len(m.buildings) > 50 and len(m.paths) > 20
+    assert any(n is not None for n in m.buildings.names)
+
+
+def _node(i: int, x: float, y: float) -> str:
+    return f'<node id="{i}" lat="{47.14 + y * 1e-4:.7f}" lon="{9.52 + x * 1e-4:.7f}"/>'
+
+
+def _way(i: int, refs: list[int], tags: dict[str, str]) -> str:
+    nds = "".join(f'<nd ref="{r}"/>' for r in refs)
+    tg = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.items())
+    return f'<way id="{i}">{nds}{tg}</way>'
+
+
+def _relation(i: int, members: list[tuple[int, str]]) -> str:
+    mem = "".join(f'<member type="way" ref="{r}" role="{role}"/>' for r, role in members)
+    return (f'<relation id="{i}">{mem}<tag k="type" v="multipolygon"/>'
+            f'<tag k="building" v="yes"/></relation>')
+
+
+BROKEN_XML = "".join([
+    "<?xml version='1.0' encoding='UTF-8'?><osm version=\"0.6\">",
+    _node(1, 0, 0), _node(2, 1, 0), _node(3, 1, 1), _node(4, 0, 1),
+    _node(5, 2, 0), _node(6, 3, 0), _node(7, 3, 1), _node(8, 2, 1),
+    _node(9, 4, 0), _node(10, 5, 0), _node(11, 6, 0),
+    _node(12, 0, 2), _node(13, 1, 2), _node(14, 1, 3),
+    _way(100, [1, 2, 3, 4, 1], {"building": "yes", "name": "Good"}),      # kept
+    _way(101, [12, 13, 14], {"building": "yes"}),                          # unclosed
+    _way(102, [1, 2, 999, 1], {"building": "yes"}),                        # missing node
+    _way(103, [5, 7, 6, 8, 5], {"building": "yes", "name": "Bowtie"}),     # self-intersects
+    _way(104, [9, 10, 11, 9], {"building": "yes"}),                        # zero area
+    _way(105, [12, 13, 14], {}),                                           # open outer
+    _way(106, [1, 5, 9], {"highway": "footway", "surface": "sand"}),       # kept
+    _way(107, [5, 6, 7, 8, 5], {"highway": "pedestrian", "area": "yes"}),  # kept, area
+    _relation(200, []),                                                    # empty
+    _relation(201, [(998, "outer")]),                                      # member missing
+    _relation(202, [(105, "outer")]),                                      # unclosed
+    "</osm>",
+])
+
+
+@pytest.fixture(scope="module")
+def broken_map(tmp_path_factory: pytest.TempPathFactory) -> OsmMap:
+    path = tmp_path_factory.mktemp("osm") / "broken.osm"
+    path.write_text(BROKEN_XML, encoding="utf-8")
+    return load_map(path)
+
+
+@pytest.mark.parametrize(("counter", "expected"), [
+    ("repaired_self_intersection", 1),
+    ("skipped_missing_nodes", 1),
+    ("skipped_unclosed", 2),
+    ("skipped_empty_relation", 1),
+    ("skipped_missing_members", 1),
+    ("skipped_degenerate", 1),
+])
+def test_broken_geometry_is_counted(broken_map: OsmMap, counter: str, expected: int) -> None:
+    assert broken_map.stats[counter] == expected
+
+
+def test_broken_map_keeps_the_good_features(broken_map: OsmMap) -> None:
+    m = broken_map
+    assert set(STAT_KEYS) <= set(m.stats)
+    assert m.buildings.ids == ["way/100", "way/103"]
+    bowtie = m.buildings.geoms[1]
+    assert bowtie.is_valid and bowtie.area > 0.0
+    assert m.paths.ids == ["way/106", "way/107"]
+    assert list(m.paths.is_area) == [False, True]
+    assert m.paths.surface[0] == "sand"
+
+
+@pytest.mark.parametrize(("name", "content"), [
+    ("truncated.osm", b"<?xml version='1.0'?><osm version=\"0.6\"><node id=\"1\" lat="),
+    ("garbage.osm.pbf", b"\x00\x01this is not a pbf file at all" * 10),
+    ("garbage.osm.gz", b"not gzip"),
+    ("bad.geojson", b"{\"type\": \"FeatureCollection\", \"features\": [ {"),
+    ("wrong.geojson", b"{\"type\": \"FeatureCollection\", \"features\": [{\"geometry\": 5}]}"),
+])
+def test_malformed_file_is_invalid_input(tmp_path: Path, name: str, content: bytes) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(InvalidInput) as info:
+        load_map(path)
+    assert info.value.field == "map"
+
+
+@pytest.mark.parametrize(("name", "content"), [
+    ("nodes_only.osm", "<?xml version='1.0'?><osm version=\"0.6\">" + _node(1, 0, 0) + "</osm>"),
+    ("empty.geojson", '{"type": "FeatureCollection", "features": []}'),
+])
+def test_map_without_features_is_invalid_input(tmp_path: Path, name: str, content: str) -> None:
+    path = tmp_path / name
+    path.write_text(content, encoding="utf-8")
+    with pytest.raises(InvalidInput, match="contains no buildings or paths"):
+        load_map(path)
+
+
+@pytest.mark.parametrize("name", ["missing.osm", "map.shp"])
+def test_missing_or_unsupported_file(tmp_path: Path, name: str) -> None:
+    if name.endswith(".shp"):
+        (tmp_path / name).write_bytes(b"x")
+    with pytest.raises(InvalidInput) as info:
+        load_map(tmp_path / name)
+    assert info.value.field == "map"
+
+
+def test_geojson_loading() -> None:
+    m = load_map(DATA / "tiny.geojson")
+    assert m.buildings.ids == ["way/101", "relation/7", "way/102"]
+    assert m.buildings.names == ["Building K", "O", "Bowtie"]
+    assert m.buildings.height_m[0] == pytest.approx(12.0)
+    assert m.buildings.height_m[1] == pytest.approx(9.0)
+    assert math.isnan(m.buildings.height_m[2])
+    assert m.stats["repaired_self_intersection"] == 1
+    assert m.paths.ids == ["way/201", "way/202"]
+    assert m.paths.width_m[0] == pytest.approx(2.5)
+    assert list(m.paths.is_area) == [False, True]
+    # the 0.0004 deg x 0.0003 deg footprint of Building K, in metres (independent:
+    # degrees of longitude shrink by cos(latitude))
+    lat = math.radians(47.14015)
+    expected_area = (0.0004 * 111_320 * math.cos(lat)) * (0.0003 * 111_132)
+    assert m.buildings.geoms[0].area == pytest.approx(expected_area, rel=5e-3)
+
+
+def test_bbox_filters_and_sets_origin() -> None:
+    bbox = (9.5199, 47.1399, 9.5206, 47.1404)
+    m = load_map(DATA / "tiny.geojson", bbox=bbox)
+    assert m.buildings.ids == ["way/101"]
+    assert m.frame.lat0_deg == pytest.approx(47.14015)
+    with pytest.raises(InvalidInput) as info:
+        load_map(DATA / "tiny.geojson", bbox=(9.53, 47.14, 9.52, 47.15))
+    assert info.value.field == "bbox"
+
+
+def test_explicit_origin() -> None:
+    m = load_map(DATA / "tiny.geojson", origin=(47.14, 9.52))
+    assert (m.frame.lat0_deg, m.frame.lon0_deg) == (47.14, 9.52)
+    # the south-west corner of Building K is the origin
+    assert shapely.bounds(m.buildings.geoms[0])[:2] == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+def test_bundled_map_constant_loads() -> None:
+    from pgg.osm import BUNDLED_MAP
+
+    assert "Rathaus Vaduz" in load_map(BUNDLED_MAP).buildings.names
