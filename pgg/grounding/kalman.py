@@ -1,0 +1,268 @@
+"""Walking speed: a constant-velocity Kalman filter in local ENU, RTS smoothing (filterpy).
+
+State ``x = [east_m, v_east_mps, north_m, v_north_mps]`` (filterpy's
+``Q_discrete_white_noise(block_size=2)`` order). Paper values: position sigma
+10 m, white-noise acceleration sigma 1 m/s^2; speed = |v| * 3.6 km/h.
+Filters take state and return state (:func:`kalman_step`), so the state can live
+in the state store between windows; :func:`smooth_track` runs a whole track
+(filter + RTS) when a recording is finalized.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import predict, rts_smoother, update
+
+from pgg.errors import InvalidInput
+
+FloatArray = npt.NDArray[np.float64]
+
+KMH_PER_MPS = 3.6
+#: Measurement matrix: the sensor observes east and north position, not velocity.
+H = np.array([[1.0, 0.0, 0.0, 0.0],
+              [0.0, 0.0, 1.0, 0.0]])
+_VEL = np.array([1, 3])
+_STATE = struct.Struct("<BxxxId4d10d")
+_TRIU = np.triu_indices(4)
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Parameters of the constant-velocity filter.
+
+    Attributes:
+        sigma_pos_m: position sigma (m) of an observation without its own covariance
+            (R = sigma^2 I); the paper's 10 m.
+        accel_sigma_mps2: white-noise acceleration sigma (m/s^2); the paper's 1.
+            Larger: follows speed changes faster, noisier speeds.
+        init_speed_sigma_mps: prior sigma of each velocity component (m/s) at the
+            first observation (prior mean 0).
+    """
+
+    sigma_pos_m: float = 10.0
+    accel_sigma_mps2: float = 1.0
+    init_speed_sigma_mps: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("sigma_pos_m", "accel_sigma_mps2", "init_speed_sigma_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class KalmanState:
+    """Filter state of one track after its latest observation.
+
+    Attributes:
+        x: float64 (4,) ``[e_m, ve_mps, n_m, vn_mps]`` in local ENU.
+        P: float64 (4, 4) covariance of ``x`` (m^2, m^2/s, m^2/s^2).
+        t_s: time (s) of the latest observation.
+        n: observations folded in.
+    """
+
+    x: FloatArray
+    P: FloatArray
+    t_s: float
+    n: int
+
+    def to_bytes(self) -> bytes:
+        """128 bytes: version, n, t_s, x (4 f8), upper triangle of P (10 f8)."""
+        return _STATE.pack(1, self.n, self.t_s, *self.x, *self.P[_TRIU])
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> KalmanState:
+        """Inverse of :meth:`to_bytes`.
+
+        Raises:
+            InvalidInput: wrong length or format version.
+        """
+        if len(data) != _STATE.size or data[0] != 1:
+            raise InvalidInput("kalman_state", f"expected {_STATE.size} bytes of version 1")
+        values = _STATE.unpack(data)
+        P = np.zeros((4, 4))
+        P[_TRIU] = values[7:]
+        P = P + np.triu(P, 1).T
+        return cls(np.array(values[3:7]), P, values[2], values[1])
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-safe dict."""
+        return {"x": self.x.tolist(), "P": self.P.tolist(), "t_s": self.t_s, "n": self.n}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> KalmanState:
+        """Inverse of :meth:`to_dict`."""
+        try:
+            x = np.asarray(data["x"], dtype=np.float64).reshape(4)
+            P = np.asarray(data["P"], dtype=np.float64).reshape(4, 4)
+            return cls(x, P, float(data["t_s"]), int(data["n"]))  # type: ignore[arg-type,call-overload]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InvalidInput("kalman_state", f"not a Kalman state dict: {exc}") from exc
+
+
+def transition(dt_s: float) -> FloatArray:
+    """F: constant velocity, position += velocity * dt, per axis."""
+    return np.array([[1.0, dt_s, 0.0, 0.0],
+                     [0.0, 1.0, 0.0, 0.0],
+                     [0.0, 0.0, 1.0, dt_s],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
+    """Q: discrete white-noise acceleration of variance accel_sigma^2 over dt, per axis."""
+    q: FloatArray = Q_discrete_white_noise(dim=2, dt=dt_s, var=config.accel_sigma_mps2 ** 2,
+                                           block_size=2)
+    return q
+
+
+def _measurement_noise(R: FloatArray | None, n: int, config: KalmanConfig) -> FloatArray:
+    """R (n, 2, 2): the observations' own covariances, else sigma_pos^2 I."""
+    if R is None:
+        return np.broadcast_to(np.eye(2) * config.sigma_pos_m ** 2, (n, 2, 2))
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (n, 2, 2):
+        raise InvalidInput("R", f"expected shape ({n}, 2, 2), got {R.shape}")
+    if not np.isfinite(R).all():
+        raise InvalidInput("R", "must be finite")
+    if (np.linalg.eigvalsh(0.5 * (R + R.transpose(0, 2, 1))) <= 0.0).any():
+        raise InvalidInput("R", "must be positive definite")
+    return R
+
+
+def _check_track(t_s: npt.ArrayLike, z: npt.ArrayLike) -> tuple[FloatArray, FloatArray]:
+    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+    zz = np.asarray(z, dtype=np.float64)
+    if zz.shape != (len(t), 2):
+        raise InvalidInput("z", f"expected shape ({len(t)}, 2), got {zz.shape}")
+    if not (np.isfinite(t).all() and np.isfinite(zz).all()):
+        raise InvalidInput("t_s" if not np.isfinite(t).all() else "z", "must be finite")
+    if len(t) and (np.diff(t) <= 0.0).any():
+        bad = int(np.flatnonzero(np.diff(t) <= 0.0)[0]) + 1
+        raise InvalidInput(f"t_s[{bad}]", "times must be strictly increasing")
+    return t, zz
+
+
+def kalman_init(t_s: float, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
+                config: KalmanConfig | None = None) -> KalmanState:
+    """State from a first position ``z`` (2,) (m) with covariance ``R`` (2, 2) or sigma_pos^2 I."""
+    cfg = config or KalmanConfig()
+    t, zz = _check_track([t_s], np.asarray(z, dtype=np.float64).reshape(1, 2))
+    r = _measurement_noise(None if R is None else np.asarray(R).reshape(1, 2, 2), 1, cfg)[0]
+    x = np.array([zz[0, 0], 0.0, zz[0, 1], 0.0])
+    P = np.diag([0.0, cfg.init_speed_sigma_mps ** 2, 0.0, cfg.init_speed_sigma_mps ** 2])
+    P[np.ix_([0, 2], [0, 2])] = r  # position covariance = the first observation's
+    return KalmanState(x, P, float(t[0]), 1)
+
+
+def kalman_step(state: KalmanState, t_s: float, z: npt.ArrayLike,
+                R: npt.ArrayLike | None = None,
+                config: KalmanConfig | None = None) -> KalmanState:
+    """Predict ``state`` to ``t_s`` and update it with position ``z`` (2,) (m).
+
+    Raises:
+        InvalidInput: ``t_s`` is not after ``state.t_s``, or non-finite input.
+    """
+    cfg = config or KalmanConfig()
+    _check_track([state.t_s, t_s], np.vstack([np.zeros(2), np.asarray(z, np.float64).reshape(2)]))
+    r = _measurement_noise(None if R is None else np.asarray(R).reshape(1, 2, 2), 1, cfg)[0]
+    dt = float(t_s) - state.t_s
+    x, P = predict(state.x, state.P, transition(dt), process_noise(dt, cfg))
+    x, P = update(x, P, np.asarray(z, np.float64).reshape(2), r, H)
+    return KalmanState(np.asarray(x, np.float64), np.asarray(P, np.float64), float(t_s),
+                       state.n + 1)
+
+
+def filter_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
+                 config: KalmanConfig | None = None
+                 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Forward filter over a whole track.
+
+    Args:
+        t_s: (T,) strictly increasing times (s).
+        z: (T, 2) positions, east/north (m).
+        R: (T, 2, 2) position covariances (m^2), or None for sigma_pos^2 I.
+        config: filter parameters.
+
+    Returns:
+        ``(xs (T, 4), Ps (T, 4, 4), Fs (T, 4, 4), Qs (T, 4, 4))``; ``Fs[k]``/``Qs[k]``
+        propagate step k to k+1 (the last ones are identity / zero), as
+        :func:`filterpy.kalman.rts_smoother` expects.
+    """
+    cfg = config or KalmanConfig()
+    t, zz = _check_track(t_s, z)
+    if len(t) == 0:
+        raise InvalidInput("t_s", "a track needs at least one observation")
+    rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
+    xs, Ps = np.zeros((len(t), 4)), np.zeros((len(t), 4, 4))
+    Fs = np.tile(np.eye(4), (len(t), 1, 1))
+    Qs = np.zeros((len(t), 4, 4))
+    state = kalman_init(t[0], zz[0], rr[0], cfg)
+    xs[0], Ps[0] = state.x, state.P
+    for k in range(1, len(t)):  # a Kalman filter is sequential in time, per track
+        Fs[k - 1], Qs[k - 1] = transition(t[k] - t[k - 1]), process_noise(t[k] - t[k - 1], cfg)
+        state = kalman_step(state, t[k], zz[k], rr[k], cfg)
+        xs[k], Ps[k] = state.x, state.P
+    return xs, Ps, Fs, Qs
+
+
+def speed_kmh(x: FloatArray, P: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Speed and its 1-sigma (km/h) from states ``x`` (T, 4) and covariances ``P`` (T, 4, 4).
+
+    Delta method: ``sigma = sqrt(g^T P_v g)`` with ``g = v / |v|``; where
+    ``|v| ~ 0`` the gradient is undefined and ``sqrt(trace(P_v) / 2)`` is used.
+    """
+    v = x[:, _VEL]
+    P_v = P[:, _VEL[:, None], _VEL[None, :]]
+    speed = np.hypot(v[:, 0], v[:, 1])
+    small = speed < 1e-9
+    g = v / np.where(small, 1.0, speed)[:, None]
+    var = np.einsum("ti,tij,tj->t", g, P_v, g)
+    var = np.where(small, 0.5 * np.trace(P_v, axis1=1, axis2=2), var)
+    return speed * KMH_PER_MPS, np.sqrt(np.maximum(var, 0.0)) * KMH_PER_MPS
+
+
+@dataclass(frozen=True)
+class SpeedTrack:
+    """Smoothed kinematics of one track.
+
+    Attributes:
+        t_s: (T,) times (s).
+        x: (T, 4) smoothed states; P: (T, 4, 4) their covariances.
+        speed_kmh: (T,) smoothed speed; speed_sigma_kmh: (T,) its 1-sigma.
+    """
+
+    t_s: FloatArray
+    x: FloatArray
+    P: FloatArray
+    speed_kmh: FloatArray
+    speed_sigma_kmh: FloatArray
+
+    @property
+    def mean_speed_kmh(self) -> float:
+        """Mean smoothed speed over the track (km/h)."""
+        return float(self.speed_kmh.mean())
+
+
+def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
+                 config: KalmanConfig | None = None) -> SpeedTrack:
+    """Filter then RTS-smooth a whole track and return its speeds.
+
+    Args:
+        t_s: (T,) strictly increasing times (s).
+        z: (T, 2) positions, east/north (m).
+        R: (T, 2, 2) position covariances (m^2), or None for sigma_pos^2 I.
+        config: filter parameters.
+
+    Raises:
+        InvalidInput: empty track, non-increasing times, NaN or bad shapes.
+    """
+    xs, Ps, Fs, Qs = filter_track(t_s, z, R, config)
+    xs_s, Ps_s, _, _ = rts_smoother(xs, Ps, Fs, Qs)
+    speed, sigma = speed_kmh(xs_s, Ps_s)
+    return SpeedTrack(np.asarray(t_s, np.float64).reshape(-1), xs_s, Ps_s, speed, sigma)

@@ -1,0 +1,172 @@
+"""Inputs of the association filter as parallel arrays that check their own shapes.
+
+:class:`Observations` are N projected detections (from :mod:`pgg.geo`), each tied
+to a track; :class:`CandidateRows` are M (observation, OSM element) pairs (from
+:meth:`pgg.osm.OsmMap.candidates`, keyed by OSM key). Both are plain numpy so the
+filter can be tested and benchmarked without a map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from pgg.errors import InvalidInput
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+def _check(arr: object, field: str, shape: tuple[int, ...], dtype: type,
+           finite: bool = True) -> None:
+    if not isinstance(arr, np.ndarray):
+        raise InvalidInput(field, f"expected a numpy array, got {type(arr).__name__}")
+    if arr.shape != shape:
+        raise InvalidInput(field, f"expected shape {shape}, got {arr.shape}")
+    if arr.dtype != dtype:
+        raise InvalidInput(field, f"expected dtype {np.dtype(dtype)}, got {arr.dtype}")
+    if finite and dtype is np.float64 and not np.isfinite(arr).all():
+        bad_rows = ~np.isfinite(arr).reshape(shape[0], -1).all(axis=1)
+        raise InvalidInput(f"{field}[{int(np.flatnonzero(bad_rows)[0])}]",
+                           "must be finite (no NaN or inf)")
+
+
+@dataclass(frozen=True)
+class Observations:
+    """N observations of tracked objects in the local ENU frame.
+
+    Attributes:
+        track_index: int64 (N,) index of each observation's track in the belief
+            batch being updated (0..T-1).
+        t_s: float64 (N,) observation times (s).
+        point_enu: float64 (N, 2) projected world point, east/north metres.
+        cov_enu: float64 (N, 2, 2) horizontal covariance of the point (m^2), or None
+            (then ``sigma_m^2 I`` is used).
+        camera_enu: float64 (N, 2) camera position (m), or None (no visibility test).
+        az_min_rad, az_max_rad: float64 (N,) bearing interval of the detection
+            from the camera, CCW from East (the interval runs CCW from min to max), or
+            None.
+    """
+
+    track_index: IntArray
+    t_s: FloatArray
+    point_enu: FloatArray
+    cov_enu: FloatArray | None = None
+    camera_enu: FloatArray | None = None
+    az_min_rad: FloatArray | None = None
+    az_max_rad: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.track_index) if isinstance(self.track_index, np.ndarray) else -1
+        _check(self.track_index, "observations.track_index", (max(n, 0),), np.int64)
+        if n and int(self.track_index.min()) < 0:
+            raise InvalidInput("observations.track_index", "must be >= 0")
+        _check(self.t_s, "observations.t_s", (n,), np.float64)
+        _check(self.point_enu, "observations.point_enu", (n, 2), np.float64)
+        if self.cov_enu is not None:
+            _check(self.cov_enu, "observations.cov_enu", (n, 2, 2), np.float64)
+            c = self.cov_enu
+            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+            bad = (c[:, 0, 0] <= 0) | (det <= 0) | (c[:, 0, 1] != c[:, 1, 0])
+            if bad.any():
+                raise InvalidInput(f"observations.cov_enu[{int(np.flatnonzero(bad)[0])}]",
+                                   "must be symmetric positive definite")
+        if self.camera_enu is not None:
+            _check(self.camera_enu, "observations.camera_enu", (n, 2), np.float64)
+        if (self.az_min_rad is None) != (self.az_max_rad is None):
+            raise InvalidInput("observations.az_min_rad", "give both bearing bounds or neither")
+        if self.az_min_rad is not None and self.az_max_rad is not None:
+            _check(self.az_min_rad, "observations.az_min_rad", (n,), np.float64)
+            _check(self.az_max_rad, "observations.az_max_rad", (n,), np.float64)
+
+    def __len__(self) -> int:
+        return len(self.track_index)
+
+    @classmethod
+    def build(cls, track_index: npt.ArrayLike, t_s: npt.ArrayLike, point_enu: npt.ArrayLike,
+              cov_enu: npt.ArrayLike | None = None, camera_enu: npt.ArrayLike | None = None,
+              az_min_rad: npt.ArrayLike | None = None,
+              az_max_rad: npt.ArrayLike | None = None) -> Observations:
+        """Convert array-likes to the right dtypes and build (shapes are still checked)."""
+        def f(a: npt.ArrayLike | None) -> FloatArray | None:
+            return None if a is None else np.asarray(a, dtype=np.float64)
+
+        return cls(np.asarray(track_index, dtype=np.int64).reshape(-1),
+                   np.asarray(t_s, dtype=np.float64).reshape(-1),
+                   np.asarray(point_enu, dtype=np.float64).reshape(-1, 2),
+                   f(cov_enu), f(camera_enu), f(az_min_rad), f(az_max_rad))
+
+
+@dataclass(frozen=True)
+class CandidateRows:
+    """M (observation, candidate OSM element) pairs.
+
+    Attributes:
+        obs_index: int64 (M,) row of :class:`Observations` each pair belongs to.
+        key: int64 (M,) OSM key of the candidate.
+        distance_m: float64 (M,) distance from the point to the geometry (m): 0
+            inside a polygon, else to its boundary; to the centre line for a way.
+        offset_enu: float64 (M, 2) nearest point on the geometry minus the point (m),
+            or None (``mahalanobis`` then uses ``distance_m^2`` over the mean variance of S).
+        half_width_m: float64 (M,) half the way's width (m) for ``path_areas``, or None.
+        occluded: bool (M,) another footprint hides the candidate from the camera,
+            or None.
+        bearing_miss: bool (M,) the candidate's angular extent misses the
+            detection's bearing interval, or None.
+    """
+
+    obs_index: IntArray
+    key: IntArray
+    distance_m: FloatArray
+    offset_enu: FloatArray | None = None
+    half_width_m: FloatArray | None = None
+    occluded: BoolArray | None = None
+    bearing_miss: BoolArray | None = None
+
+    def __post_init__(self) -> None:
+        m = len(self.obs_index) if isinstance(self.obs_index, np.ndarray) else -1
+        _check(self.obs_index, "candidates.obs_index", (max(m, 0),), np.int64)
+        _check(self.key, "candidates.key", (m,), np.int64)
+        _check(self.distance_m, "candidates.distance_m", (m,), np.float64)
+        if m and float(self.distance_m.min()) < 0.0:
+            raise InvalidInput("candidates.distance_m", "must be >= 0")
+        if self.offset_enu is not None:
+            _check(self.offset_enu, "candidates.offset_enu", (m, 2), np.float64)
+        if self.half_width_m is not None:
+            _check(self.half_width_m, "candidates.half_width_m", (m,), np.float64)
+            if m and float(self.half_width_m.min()) < 0.0:
+                raise InvalidInput("candidates.half_width_m", "must be >= 0")
+        for name in ("occluded", "bearing_miss"):
+            value = getattr(self, name)
+            if value is not None:
+                _check(value, f"candidates.{name}", (m,), np.bool_)
+
+    def __len__(self) -> int:
+        return len(self.obs_index)
+
+    @classmethod
+    def empty(cls) -> CandidateRows:
+        """No candidate at all."""
+        return cls(np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0))
+
+    @classmethod
+    def build(cls, obs_index: npt.ArrayLike, key: npt.ArrayLike, distance_m: npt.ArrayLike,
+              offset_enu: npt.ArrayLike | None = None,
+              half_width_m: npt.ArrayLike | None = None,
+              occluded: npt.ArrayLike | None = None,
+              bearing_miss: npt.ArrayLike | None = None) -> CandidateRows:
+        """Convert array-likes to the right dtypes and build (shapes are still checked)."""
+        def b(a: npt.ArrayLike | None) -> BoolArray | None:
+            return None if a is None else np.asarray(a, dtype=np.bool_).reshape(-1)
+
+        return cls(np.asarray(obs_index, dtype=np.int64).reshape(-1),
+                   np.asarray(key, dtype=np.int64).reshape(-1),
+                   np.asarray(distance_m, dtype=np.float64).reshape(-1),
+                   None if offset_enu is None
+                   else np.asarray(offset_enu, dtype=np.float64).reshape(-1, 2),
+                   None if half_width_m is None
+                   else np.asarray(half_width_m, dtype=np.float64).reshape(-1),
+                   b(occluded), b(bearing_miss))
