@@ -8,6 +8,7 @@ naming the dotted field path, via :func:`parse_window`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Any, Literal
 
@@ -15,8 +16,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from pgg.errors import InvalidInput
 
-LABELS: tuple[str, ...] = ("building", "path", "person", "car")
-"""Detection classes the grounding understands."""
+LABELS: tuple[str, ...] = (
+    "building", "path", "person", "car", "bicycle", "bus", "truck", "motorcycle", "scooter",
+    "wheelchair", "dog", "bench", "tree", "traffic light", "stop sign")
+"""Detection classes: buildings and paths are matched to OSM, persons get speeds,
+every class except buildings and paths is counted."""
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
@@ -121,7 +125,7 @@ class Window(_Model):
         if self.t_end_s < self.t_start_s:
             raise ValueError("t_end_s must not precede t_start_s")
         times = [f.t_s for f in self.frames]
-        if any(b < a for a, b in zip(times, times[1:], strict=False)):
+        if any(b < a for a, b in itertools.pairwise(times)):
             raise ValueError("frames must be in non-decreasing t_s order")
         return self
 

@@ -1,0 +1,60 @@
+"""Deterministic template rewrite of a scene description from grounded facts.
+
+This is the fallback the LLM rewrite is checked against and replaced by when
+its output fails validation; it states only what the facts say.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from pgg.schemas import Fact
+
+MIN_PROBABILITY = 0.5
+"""Facts less certain than this are left out of the text."""
+
+
+def _path_phrase(fact: Fact) -> str:
+    usage = (fact.usage or "path").replace("_", " ")
+    surface = f"{fact.surface.replace('_', ' ')} " if fact.surface else ""
+    name = f" ({fact.name})" if fact.name else ""
+    return f"{surface}{usage}{name}"
+
+
+def template_description(facts: Sequence[Fact], counts: dict[str, int] | None = None) -> str:
+    """One or two sentences stating the confident facts.
+
+    Args:
+        facts: grounded facts of a window.
+        counts: unique tracks per counted class in the window.
+
+    Returns:
+        E.g. "A person, Person_01, walks at 5 km/h along a sett pedestrian
+        (Städtle) near Rathaus Vaduz."
+    """
+    sure = [f for f in facts if f.probability is None or f.probability >= MIN_PROBABILITY]
+    robot_path = next((f for f in sure if f.kind == "path" and f.track_id == "robot"
+                       and f.osm_id), None)
+    paths = [f for f in sure if f.kind == "path" and f.osm_id]
+    path = robot_path or (paths[0] if paths else None)
+    named = sorted({f.name for f in sure if f.kind == "building" and f.osm_id and f.name})
+    persons = [f for f in sure if f.kind == "person"]
+    parts: list[str] = []
+    for person in persons:
+        speed = f" walks at {person.speed_kmh:.0f} km/h" if person.speed_kmh is not None else \
+            " is"
+        parts.append(f"A person, {person.track_id},{speed}")
+    if not parts:
+        parts.append("The robot moves")
+    sentence = " and ".join(parts)
+    if path is not None:
+        sentence += f" along a {_path_phrase(path)}"
+    if named:
+        sentence += " near " + ", ".join(f"Building {n}" if n.isupper() and len(n) <= 3 else n
+                                         for n in named)
+    sentence += "."
+    counted = {k: v for k, v in (counts or {}).items() if k != "person" and v > 0}
+    if counted:
+        sentence += " In view: " + ", ".join(
+            f"{v} {k}{'s' if v != 1 else ''}" for k, v in sorted(counted.items())) + "."
+    return sentence

@@ -1,0 +1,300 @@
+"""Ground one robot window: detections in, facts about OSM elements and persons out.
+
+This composes the core: poses and detections of a :class:`pgg.schemas.Window`
+are projected into the map's ENU frame (:mod:`pgg.geo`), building and path
+tracks update their association beliefs against the map (:mod:`pgg.osm`,
+:mod:`pgg.grounding.osm_link`), the robot's own positions update the "path
+under the robot" track, and person tracks run the constant-velocity Kalman
+filter. State in, state out: :class:`RecordingState` holds every track's
+record between windows and is what a state store keeps.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from pgg.errors import InvalidInput
+from pgg.geo import CameraModel, Rigid, bearing_interval, check_bboxes, project_pixels
+from pgg.geo.rotations import rpy_to_matrix
+from pgg.grounding.association import summarize
+from pgg.grounding.belief import TrackBelief
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.counts import count_tracks
+from pgg.grounding.kalman import (
+    KalmanConfig,
+    KalmanState,
+    kalman_init,
+    kalman_step,
+    smooth_track,
+    speed_kmh,
+)
+from pgg.grounding.observations import Observations
+from pgg.grounding.osm_link import associate, own_path_update
+from pgg.osm.features import key_to_id
+from pgg.osm.map import OsmMap
+from pgg.schemas import LABELS, CandidateEvidence, Fact, Window
+
+FloatArray = npt.NDArray[np.float64]
+ROBOT_PATH_TRACK = "robot"
+"""Track id of the path under the robot (updated from poses, no detection needed)."""
+EVIDENCE_TOP = 3
+
+
+@dataclass(frozen=True)
+class GroundingConfig:
+    """Parameters of window grounding.
+
+    Attributes:
+        association: the OSM association filter (paper or default).
+        kalman: the speed filter.
+        sigma_disp_px: stereo disparity 1-sigma (px) for the depth model.
+        sigma_px: detection-centre pixel 1-sigma.
+    """
+
+    association: AssociationConfig = field(default_factory=AssociationConfig.default)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    sigma_disp_px: float = 0.5
+    sigma_px: float = 2.0
+
+
+@dataclass
+class PersonTrack:
+    """A person's filter state plus the positions the RTS smoother needs at the end."""
+
+    state: KalmanState
+    t_s: list[float] = field(default_factory=list)
+    z_enu: list[tuple[float, float]] = field(default_factory=list)
+    r_enu: list[FloatArray] = field(default_factory=list)
+    pseudonym: str = ""
+
+
+@dataclass
+class RecordingState:
+    """Everything pgg remembers about one recording between windows."""
+
+    beliefs: dict[str, TrackBelief] = field(default_factory=dict)
+    persons: dict[str, PersonTrack] = field(default_factory=dict)
+    windows_applied: int = 0
+
+
+@dataclass(frozen=True)
+class WindowResult:
+    """Facts grounded from one window."""
+
+    window_id: str
+    facts: list[Fact]
+    counts: dict[str, int]
+    skipped: dict[str, int]
+
+
+@dataclass(frozen=True)
+class _Flat:
+    """All detections of a window as parallel arrays (D rows)."""
+
+    label: list[str]
+    track: list[str]
+    frame: npt.NDArray[np.int64]
+    bbox: FloatArray
+    depth: FloatArray  # NaN where the detection has no depth
+
+
+def _flatten(window: Window) -> _Flat:
+    label, track, frame, bbox, depth = [], [], [], [], []
+    for f, fr in enumerate(window.frames):
+        for d, det in enumerate(fr.detections):
+            label.append(det.label)
+            track.append(det.track_id or f"{window.window_id}#{f}.{d}")
+            frame.append(f)
+            bbox.append(det.bbox_xyxy_px)
+            depth.append(np.nan if det.depth_m is None else det.depth_m)
+    return _Flat(label, track, np.asarray(frame, np.int64),
+                 np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64))
+
+
+def _camera(window: Window) -> tuple[CameraModel, Rigid]:
+    cam = window.camera
+    model = CameraModel(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px,
+                        cam.cy_px, cam.distortion, cam.stereo_baseline_m)
+    mount = Rigid.from_quaternion(cam.body_from_camera.translation_m,
+                                  cam.body_from_camera.rotation_xyzw)
+    return model, mount
+
+
+def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
+                  config: GroundingConfig | None = None) -> tuple[WindowResult, RecordingState]:
+    """Fold one window into the recording's state and return its facts.
+
+    Detections without depth are skipped and counted (``skipped['no_depth']``);
+    a detection without ``track_id`` is its own one-window track.
+
+    Raises:
+        InvalidInput: a bbox entirely outside the image (naming
+            ``frames[i].detections[j].bbox_xyxy_px``) or other bad geometry.
+    """
+    cfg = config or GroundingConfig()
+    camera, mount = _camera(window)
+    frames = window.frames
+    t_f = np.array([f.t_s for f in frames])
+    rot_f = rpy_to_matrix([f.pose.roll_rad for f in frames], [f.pose.pitch_rad for f in frames],
+                          [f.pose.yaw_rad for f in frames])
+    pos_f = osm_map.frame.from_geodetic([f.pose.lat_deg for f in frames],
+                                        [f.pose.lon_deg for f in frames],
+                                        [f.pose.alt_m for f in frames])
+    sig_pos_f = np.array([f.pose.sigma_pos_m for f in frames])
+    sig_yaw_f = np.array([f.pose.sigma_yaw_rad for f in frames])
+    flat = _flatten(window)
+    skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
+    beliefs = dict(state.beliefs)
+    persons = dict(state.persons)
+    touched: dict[str, str] = {}
+
+    if len(flat.label):
+        _check_boxes(flat, camera, window)
+        keep = np.flatnonzero(~np.isnan(flat.depth))
+        fi = flat.frame[keep]
+        bbox = flat.bbox[keep]
+        pixels = np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, (bbox[:, 1] + bbox[:, 3]) / 2])
+        source: Literal["stereo", "given"] = (
+            "stereo" if camera.stereo_baseline_m is not None else "given")
+        proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+                              flat.depth[keep], depth_source=source,
+                              sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
+                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px)
+        az = bearing_interval(camera, mount, rot_f[fi], bbox)
+        labels = [flat.label[i] for i in keep]
+        tracks = [flat.track[i] for i in keep]
+        for kind in ("building", "path"):
+            rows = np.array([i for i, lab in enumerate(labels) if lab == kind], np.int64)
+            if len(rows):
+                _associate(osm_map, kind, rows, tracks, t_f[fi], proj.point_enu,
+                           proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched)
+        person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
+        _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu, persons, cfg,
+                 touched)
+
+    robot_key = f"path:{ROBOT_PATH_TRACK}"
+    if cfg.association.own_path:
+        prior = beliefs.get(robot_key, TrackBelief.new(cfg.association))
+        # Pose covariance; the floor keeps it positive definite for a perfect fix.
+        cov = (np.maximum(sig_pos_f, 0.05) ** 2)[:, None, None] * np.eye(2)[None]
+        beliefs[robot_key] = own_path_update(osm_map, prior, t_f, pos_f[:, :2], cfg.association,
+                                             cov)
+        touched[robot_key] = "path"
+
+    counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
+    counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
+                          valid_labels=LABELS).as_dict() if counted else {}
+    facts = _facts(osm_map, touched, beliefs, persons)
+    new_state = replace(state, beliefs=beliefs, persons=persons,
+                        windows_applied=state.windows_applied + 1)
+    return WindowResult(window.window_id, facts, counts, skipped), new_state
+
+
+def _check_boxes(flat: _Flat, camera: CameraModel, window: Window) -> None:
+    try:
+        check_bboxes(flat.bbox, camera)
+    except InvalidInput as exc:
+        # Name the wire field of the first box that lies outside the image.
+        inside = ((flat.bbox[:, 2] > 0) & (flat.bbox[:, 0] < camera.width_px)
+                  & (flat.bbox[:, 3] > 0) & (flat.bbox[:, 1] < camera.height_px))
+        bad = int(np.flatnonzero(~inside)[0]) if (~inside).any() else 0
+        f = int(flat.frame[bad])
+        j = int(np.sum(flat.frame[:bad] == f))
+        raise InvalidInput(f"frames[{f}].detections[{j}].bbox_xyxy_px", exc.reason) from exc
+    del window
+
+
+def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDArray[np.int64],
+               tracks: Sequence[str], t_s: FloatArray, point: FloatArray, cov: FloatArray,
+               cam: FloatArray, az: FloatArray, beliefs: dict[str, TrackBelief],
+               cfg: GroundingConfig, touched: dict[str, str]) -> None:
+    names = [f"{kind}:{tracks[i]}" for i in rows]
+    unique, track_index = np.unique(names, return_inverse=True)
+    obs = Observations.build(track_index.astype(np.int64), t_s[rows], point[rows, :2],
+                             cov[rows, :2, :2], cam[rows, :2], az[rows, 0], az[rows, 1])
+    prior = [beliefs.get(str(u), TrackBelief.new(cfg.association)) for u in unique]
+    for name, belief in zip(unique, associate(osm_map, kind, prior, obs, cfg.association),
+                            strict=True):
+        beliefs[str(name)] = belief
+        touched[str(name)] = kind
+
+
+def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
+             cov: FloatArray, persons: dict[str, PersonTrack], cfg: GroundingConfig,
+             touched: dict[str, str]) -> None:
+    for i in sorted(rows, key=lambda r: t_s[r]):
+        name = f"person:{tracks[i]}"
+        z, r = point[i, :2], cov[i, :2, :2]
+        track = persons.get(name)
+        if track is None:
+            track = PersonTrack(kalman_init(float(t_s[i]), z, r, cfg.kalman),
+                                pseudonym=f"Person_{len(persons) + 1:02d}")
+        elif t_s[i] <= track.state.t_s:
+            continue  # a second box of the same track in one frame
+        else:
+            track = replace(track, state=kalman_step(track.state, float(t_s[i]), z, r,
+                                                     cfg.kalman))
+        track.t_s.append(float(t_s[i]))
+        track.z_enu.append((float(z[0]), float(z[1])))
+        track.r_enu.append(r)
+        persons[name] = track
+        touched[name] = "person"
+
+
+def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,
+                      belief: TrackBelief) -> Fact:
+    result = summarize(belief)
+    feats = osm_map.features(kind)
+    index = {int(k): i for i, k in enumerate(feats.keys)}
+
+    def label(key: int) -> str | None:
+        i = index.get(key)
+        return None if i is None else feats.names[i]
+
+    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p))
+                for k, p in result.evidence[:EVIDENCE_TOP]]
+    fact = Fact(kind=kind, track_id=name.split(":", 1)[1],
+                probability=min(1.0, max(0.0, result.probability)),
+                n_observations=result.n_updates, evidence=evidence)
+    if result.best_key is None:
+        return fact
+    i = index.get(result.best_key)
+    return fact.model_copy(update={
+        "osm_id": key_to_id(result.best_key), "name": label(result.best_key),
+        "usage": None if i is None else feats.usage[i],
+        "surface": None if i is None else feats.surface[i]})
+
+
+def _facts(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
+           persons: dict[str, PersonTrack]) -> list[Fact]:
+    facts: list[Fact] = []
+    for name, kind in sorted(touched.items()):
+        if kind in ("building", "path"):
+            facts.append(_association_fact(osm_map, kind, name, beliefs[name]))  # type: ignore[arg-type]
+        else:
+            track = persons[name]
+            speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
+            facts.append(Fact(kind="person", track_id=track.pseudonym,
+                              speed_kmh=float(speed[0]), speed_sigma_kmh=float(sigma[0]),
+                              n_observations=track.state.n))
+    return facts
+
+
+def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
+    """RTS-smoothed speeds of every person track with at least two observations."""
+    cfg = config or GroundingConfig()
+    facts = []
+    for track in state.persons.values():
+        if len(track.t_s) < 2:
+            continue
+        smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman)
+        facts.append(Fact(kind="person", track_id=track.pseudonym,
+                          speed_kmh=smooth.mean_speed_kmh,
+                          speed_sigma_kmh=float(np.mean(smooth.speed_sigma_kmh)),
+                          n_observations=len(track.t_s)))
+    return facts

@@ -1,0 +1,131 @@
+"""Window grounding end to end on hand-built maps and on the bundled Vaduz walk."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import pytest
+import shapely
+
+from pgg.errors import InvalidInput
+from pgg.geo import EnuFrame
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window import GroundingConfig, RecordingState, finalize, ground_window
+from pgg.osm.features import FeatureSet, key_to_id, osm_key
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.osm.map import OsmMap
+from pgg.schemas import parse_window
+from pgg.sim.walk import WalkConfig, walk_windows
+
+LAT0, LON0 = 47.14, 9.52
+FX = 1000.0
+
+
+def _map() -> OsmMap:
+    """Two 10 m square buildings: 'East' centred 25 m east, 'North' 25 m north of the origin."""
+    frame = EnuFrame(LAT0, LON0, 0.0)
+    east = shapely.box(20.0, -5.0, 30.0, 5.0)
+    north = shapely.box(-5.0, 20.0, 5.0, 30.0)
+    buildings = FeatureSet.from_tags(
+        "building", [osm_key("way", 1), osm_key("way", 2)], [east, north],
+        [{"building": "yes", "name": "East"}, {"building": "yes", "name": "North"}])
+    path = shapely.LineString([(-50.0, -1.0), (50.0, -1.0)])
+    paths = FeatureSet.from_tags("path", [osm_key("way", 3)], [path],
+                                 [{"highway": "footway", "surface": "gravel"}])
+    return OsmMap.from_features(frame, buildings, paths)
+
+
+def _window(yaw_rad: float, detections: list[dict[str, Any]], n_frames: int = 3,
+            seq: int = 0) -> dict[str, Any]:
+    frames = [{"t_s": seq * 3.0 + i * 0.5,
+               "pose": {"lat_deg": LAT0, "lon_deg": LON0, "alt_m": 0.0, "yaw_rad": yaw_rad,
+                        "sigma_pos_m": 0.5, "sigma_yaw_rad": 0.01},
+               "detections": detections} for i in range(n_frames)]
+    return {"robot_id": "r", "recording_id": "rec", "window_id": f"rec/{seq}", "seq": seq,
+            "t_start_s": seq * 3.0, "t_end_s": seq * 3.0 + 3.0,
+            "camera": {"width_px": 1000, "height_px": 800, "fx_px": FX, "fy_px": FX,
+                       "cx_px": 500.0, "cy_px": 400.0, "stereo_baseline_m": 0.5,
+                       "body_from_camera": {"translation_m": [0.0, 0.0, 1.2]}},
+            "frames": frames}
+
+
+def _facade_box(depth_m: float) -> list[float]:
+    # The facade at 20 m straight ahead spans +-5 m: u = 500 -+ FX * 5 / 20.
+    half = FX * 5.0 / depth_m
+    return [500.0 - half, 300.0, 500.0 + half, 500.0]
+
+
+@pytest.mark.parametrize(("yaw", "expected"), [(0.0, "East"), (math.pi / 2, "North")])
+@pytest.mark.parametrize("model", ["paper", "default"])
+def test_building_straight_ahead_is_matched(yaw: float, expected: str, model: str) -> None:
+    """Hand-worked: facing East (yaw 0) the box centre at 20 m depth lies on East's facade."""
+    osm_map = _map()
+    det = {"label": "building", "bbox_xyxy_px": _facade_box(20.0), "depth_m": 20.0,
+           "track_id": "b1"}
+    config = GroundingConfig(association=AssociationConfig.paper() if model == "paper"
+                             else AssociationConfig.default())
+    result, state = ground_window(osm_map, parse_window(_window(yaw, [det])), RecordingState(),
+                                  config)
+    (fact,) = [f for f in result.facts if f.kind == "building"]
+    assert fact.name == expected
+    assert fact.osm_id == ("way/1" if expected == "East" else "way/2")
+    assert fact.n_observations == 3
+    assert fact.probability is not None and fact.probability > 0.9
+    assert state.windows_applied == 1
+
+
+def test_robot_path_from_poses_alone() -> None:
+    osm_map = _map()
+    result, _ = ground_window(osm_map, parse_window(_window(0.0, [])), RecordingState())
+    (fact,) = [f for f in result.facts if f.kind == "path"]
+    assert (fact.track_id, fact.osm_id, fact.usage, fact.surface) == (
+        "robot", "way/3", "footway", "gravel")
+
+
+def test_missing_depth_is_skipped_and_counted() -> None:
+    det = {"label": "building", "bbox_xyxy_px": _facade_box(20.0), "track_id": "b1"}
+    result, state = ground_window(_map(), parse_window(_window(0.0, [det])), RecordingState())
+    assert result.skipped == {"no_depth": 3}
+    assert not [f for f in result.facts if f.kind == "building"]
+    assert "building:b1" not in state.beliefs
+
+
+def test_bbox_outside_image_names_the_field_and_keeps_state() -> None:
+    osm_map = _map()
+    good = {"label": "building", "bbox_xyxy_px": _facade_box(20.0), "depth_m": 20.0,
+            "track_id": "b1"}
+    _, state = ground_window(osm_map, parse_window(_window(0.0, [good])), RecordingState())
+    before = state.beliefs["building:b1"].to_bytes()
+    bad = {"label": "car", "bbox_xyxy_px": [2000.0, 10.0, 2100.0, 50.0], "depth_m": 5.0}
+    window = _window(0.0, [good, bad], seq=1)
+    with pytest.raises(InvalidInput) as info:
+        ground_window(osm_map, parse_window(window), state)
+    assert info.value.field == "frames[0].detections[1].bbox_xyxy_px"
+    assert state.beliefs["building:b1"].to_bytes() == before  # nothing half-applied
+
+
+def test_counts_are_unique_tracks() -> None:
+    cars = [{"label": "car", "bbox_xyxy_px": [100, 400, 200, 480], "depth_m": 10.0,
+             "track_id": f"c{i}"} for i in range(4)]
+    result, _ = ground_window(_map(), parse_window(_window(0.0, cars, n_frames=5)),
+                              RecordingState())
+    assert result.counts == {"car": 4}
+
+
+def test_bundled_walk_is_grounded() -> None:
+    """The demo walk: every building in view matched, the person's speed recovered."""
+    osm_map = load_map(BUNDLED_MAP)
+    windows, truth = walk_windows(osm_map, WalkConfig(seed=3, n_windows=6))
+    state = RecordingState()
+    hits = total = 0
+    for window, in_view in zip(windows, truth.building_keys, strict=True):
+        result, state = ground_window(osm_map, window, state)
+        matched = {f.osm_id for f in result.facts if f.kind == "building"}
+        hits += len(matched & {key_to_id(k) for k in in_view})
+        total += len(in_view)
+    assert total > 10
+    assert hits / total >= 0.9
+    (person,) = finalize(state)
+    assert person.speed_kmh is not None
+    assert abs(person.speed_kmh - truth.person_speed_kmh) < 1.0

@@ -1,0 +1,68 @@
+"""The console script: demo, map info, map clip, template text."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pgg.augment.template import template_description
+from pgg.cli import main
+from pgg.osm.load import load_map
+from pgg.schemas import Fact
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "osm"
+
+
+def test_demo_prints_grounded_descriptions(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--windows", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "grounded: A person, Person_01, walks at" in out
+    assert "buildings in view matched to their OSM element" in out
+
+
+def test_demo_json_lines(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--windows", "2", "--json", "--model", "paper"]) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [line["window_id"] for line in lines] == ["demo-walk-7/0000", "demo-walk-7/0001"]
+    assert all(any(f["kind"] == "building" for f in line["facts"]) for line in lines)
+
+
+def test_unknown_model_is_a_clean_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--model", "best"]) == 2
+    err = capsys.readouterr().err
+    assert "best" in err and "paper" in err
+
+
+def test_map_info_and_clip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = DATA / "vaduz_centre.osm.gz"
+    assert main(["map", "info", str(src), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["buildings"] == len(load_map(src).buildings)
+    out = tmp_path / "small.osm"
+    assert main(["map", "clip", str(src), "--bbox", "9.520,47.137,9.524,47.140",
+                 "-o", str(out)]) == 0
+    small = load_map(out)
+    assert 0 < len(small.buildings) < info["buildings"]
+
+
+def test_malformed_map_is_a_clean_error(tmp_path: Path,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.osm"
+    bad.write_text("<osm><node id='1' lat='x'")
+    assert main(["map", "info", str(bad)]) == 2
+    assert "map" in capsys.readouterr().err
+
+
+def test_template_states_only_confident_facts() -> None:
+    facts = [
+        Fact(kind="person", track_id="Person_01", speed_kmh=5.04),
+        Fact(kind="path", track_id="robot", osm_id="way/3", usage="footway", surface="sand",
+             probability=0.9),
+        Fact(kind="building", track_id="b1", osm_id="way/1", name="O", probability=0.95),
+        Fact(kind="building", track_id="b2", osm_id="way/2", name="Museum", probability=0.3),
+    ]
+    text = template_description(facts, {"car": 16, "person": 1})
+    assert text == ("A person, Person_01, walks at 5 km/h along a sand footway near "
+                    "Building O. In view: 16 cars.")
