@@ -58,8 +58,15 @@ class AssociationConfig:
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
             under ``mahalanobis``. Larger: trusts precise observations less.
-        radius_m: candidate search radius (m). A candidate absent from an update
-            (out of range) gets the likelihood of a candidate at ``radius_m``.
+        radius_m: candidate search radius (m); under ``mahalanobis`` the largest
+            per-observation radius. A candidate absent from an update (out of
+            range) gets the likelihood of a candidate at the search radius.
+            :meth:`paper` uses 30 m (3 sigma: beyond it L < 0.012).
+        radius_sigmas: under ``mahalanobis`` each observation searches
+            ``radius_sigmas`` of its own largest standard deviation, clipped to
+            ``[min_radius_m, radius_m]``: near, precise points query a small disc
+            (fast, few rows), far stereo points a large one.
+        min_radius_m: smallest per-observation search radius (m).
         top_k: candidates kept per track. Larger: more exact, larger state.
         student_nu: Student-t degrees of freedom (small: heavier tail).
         null_sigmas: the null hypothesis has the likelihood of a candidate at
@@ -79,7 +86,9 @@ class AssociationConfig:
     own_path: bool = True
     sigma_m: float = 10.0
     sigma_map_m: float = 2.0
-    radius_m: float = 50.0
+    radius_m: float = 100.0
+    radius_sigmas: float = 4.0
+    min_radius_m: float = 15.0
     top_k: int = 8
     student_nu: float = 4.0
     null_sigmas: float = 3.0
@@ -96,7 +105,8 @@ class AssociationConfig:
                 raise InvalidInput("model", f"'paper' is the paper's filter exactly; switches "
                                             f"{on} need model='default'")
         positive = {"sigma_m": self.sigma_m, "sigma_map_m": self.sigma_map_m,
-                    "radius_m": self.radius_m, "student_nu": self.student_nu,
+                    "radius_m": self.radius_m, "radius_sigmas": self.radius_sigmas,
+                    "min_radius_m": self.min_radius_m, "student_nu": self.student_nu,
                     "null_sigmas": self.null_sigmas, "null_prior": self.null_prior}
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
@@ -111,8 +121,8 @@ class AssociationConfig:
     @classmethod
     def paper(cls, **overrides: float | int) -> AssociationConfig:
         """The paper's filter: Gaussian, sigma 10 m, no improvement."""
-        off = dict.fromkeys(IMPROVEMENTS, False)
-        return cls(model="paper", **off, **overrides)  # type: ignore[arg-type]
+        off: dict[str, object] = dict.fromkeys(IMPROVEMENTS, False)
+        return cls(model="paper", **{"radius_m": 30.0, **off, **overrides})  # type: ignore[arg-type]
 
     @classmethod
     def default(cls, **overrides: float | int) -> AssociationConfig:

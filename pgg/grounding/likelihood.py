@@ -6,10 +6,11 @@ unnormalized kernel of the squared normalized distance ``q``:
 - candidate rows: ``q = d^2 / sigma_m^2`` (paper), or under ``mahalanobis``
   ``q = off^T S^-1 off`` with ``S = Sigma_obs + sigma_map_m^2 I``;
 - a candidate absent from the update (out of range) gets ``q_R``, the ``q`` of a
-  point at ``radius_m``: ``radius_m^2 / sigma_m^2``, or ``radius_m^2 / lambda_max(S)``
-  (the most lenient direction). In-range rows are clipped at ``q_R`` too, so the
-  out-of-range likelihood is a lower bound of every candidate's likelihood and a
-  distance of 1e12 m is the same as "not in range";
+  point at the search radius ``r`` (:func:`search_radius_m`): ``r^2 / sigma_m^2``,
+  or ``r^2 / lambda_max(S)`` (the most lenient direction). In-range rows are
+  clipped at ``q_R`` too, so the out-of-range likelihood is a lower bound of
+  every candidate's likelihood and a distance of 1e12 m is the same as "not in
+  range";
 - the null hypothesis gets ``q = null_sigmas^2`` (but never less than the
   out-of-range likelihood, so a very uncertain observation stays neutral).
 
@@ -41,6 +42,31 @@ def log_kernel(q: FloatArray, config: AssociationConfig) -> FloatArray:
     return -0.5 * q
 
 
+def _s_matrix(cov: FloatArray, config: AssociationConfig
+              ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``S = Sigma_obs + sigma_map^2 I`` as (s_ee, s_en, s_nn) and its largest eigenvalue."""
+    # Observation and map geometry errors add.
+    s_ee = cov[:, 0, 0] + config.sigma_map_m ** 2
+    s_en = cov[:, 0, 1]
+    s_nn = cov[:, 1, 1] + config.sigma_map_m ** 2
+    lam_max = 0.5 * (s_ee + s_nn) + np.hypot(0.5 * (s_ee - s_nn), s_en)
+    return s_ee, s_en, s_nn, lam_max
+
+
+def search_radius_m(obs: Observations, config: AssociationConfig) -> FloatArray:
+    """Candidate search radius (N,) metres of each observation.
+
+    ``radius_m`` for the fixed-sigma model; under ``mahalanobis``
+    ``radius_sigmas * sqrt(lambda_max(S))`` clipped to ``[min_radius_m, radius_m]``.
+    """
+    if config.mahalanobis and obs.cov_enu is not None:
+        lam_max = _s_matrix(obs.cov_enu, config)[3]
+        lo = min(config.min_radius_m, config.radius_m)
+        out: FloatArray = np.clip(config.radius_sigmas * np.sqrt(lam_max), lo, config.radius_m)
+        return out
+    return np.full(len(obs), config.radius_m)
+
+
 def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationConfig
                     ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Score every candidate row, the out-of-range floor and the null hypothesis.
@@ -64,13 +90,9 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
         q = (dist / config.sigma_m) ** 2
         q_r = np.full(n, (config.radius_m / config.sigma_m) ** 2)
     else:
-        # S = Sigma_obs + sigma_map^2 I: observation and map geometry errors add.
-        s_ee = cov[:, 0, 0] + config.sigma_map_m ** 2
-        s_en = cov[:, 0, 1]
-        s_nn = cov[:, 1, 1] + config.sigma_map_m ** 2
+        s_ee, s_en, s_nn, lam_max = _s_matrix(cov, config)
         det = s_ee * s_nn - s_en ** 2
-        lam_max = 0.5 * (s_ee + s_nn) + np.hypot(0.5 * (s_ee - s_nn), s_en)
-        q_r = config.radius_m ** 2 / lam_max
+        q_r = search_radius_m(obs, config) ** 2 / lam_max
         if rows.offset_enu is None:
             q = dist ** 2 / (0.5 * (s_ee + s_nn))[oi]
         else:

@@ -23,6 +23,7 @@ from pgg.grounding.config import (
     LANE_WIDTH_M,
     AssociationConfig,
 )
+from pgg.grounding.likelihood import search_radius_m
 from pgg.grounding.observations import CandidateRows, Observations
 from pgg.osm import FeatureSet, OsmMap
 
@@ -81,32 +82,36 @@ def occluded(candidate: IntArray, hit: IntArray, hit_range_m: FloatArray,
 
 def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Observations,
                    config: AssociationConfig) -> CandidateRows:
-    """Candidates of ``kind`` within ``config.radius_m`` of each observation.
+    """Candidates of ``kind`` within each observation's search radius.
 
-    Paths get half-widths (``path_areas``); buildings get occlusion flags (a ray from
-    the camera to the candidate's nearest point) when ``obs.camera_enu`` is set and
-    bearing flags when ``obs`` has a bearing interval (``visibility``).
+    Paths get half-widths (``path_areas``). Under ``visibility``, buildings get
+    occlusion flags from one ray per observation — the camera ray through the
+    detection: a candidate is occluded when another footprint is the first one
+    that ray reaches and lies nearer than the candidate — and bearing flags when
+    ``obs`` has a bearing interval (the candidate's angular extent seen from the
+    camera must overlap the detection's).
     """
-    cands = osm_map.candidates(kind, obs.point_enu, config.radius_m)
+    radius = search_radius_m(obs, config)
+    cands = osm_map.candidates(kind, obs.point_enu, radius)
     feats = osm_map.features(kind)
     fidx = cands.feature_index
+    oi = cands.obs_index
     half = (path_half_widths_m(feats)[fidx] if kind == "path" and config.path_areas
             else None)
     occ: BoolArray | None = None
     miss: BoolArray | None = None
     if config.visibility and kind == "building" and obs.camera_enu is not None and len(fidx):
-        cam = obs.camera_enu[cands.obs_index]
-        vec = obs.point_enu[cands.obs_index] + cands.offset_enu - cam
-        target = np.hypot(vec[:, 0], vec[:, 1])
-        azimuth = np.arctan2(vec[:, 1], vec[:, 0])
-        hit, hit_range = osm_map.first_hit(kind, cam, azimuth,
-                                           target + OCCLUSION_TOLERANCE_M)
-        occ = occluded(fidx, hit, hit_range, target)
+        ray = obs.point_enu - obs.camera_enu
+        ray_len = np.hypot(ray[:, 0], ray[:, 1])
+        hit, hit_range = osm_map.first_hit(kind, obs.camera_enu,
+                                           np.arctan2(ray[:, 1], ray[:, 0]), ray_len + radius)
+        cam = obs.camera_enu[oi]
+        vec = obs.point_enu[oi] + cands.offset_enu - cam
+        occ = occluded(fidx, hit[oi], hit_range[oi], np.hypot(vec[:, 0], vec[:, 1]))
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
             f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
-            miss = ~bearing_overlap(obs.az_min_rad[cands.obs_index],
-                                    obs.az_max_rad[cands.obs_index], f_min, f_max)
-    return CandidateRows(cands.obs_index.astype(np.int64), feats.keys[fidx],
+            miss = ~bearing_overlap(obs.az_min_rad[oi], obs.az_max_rad[oi], f_min, f_max)
+    return CandidateRows(oi.astype(np.int64), feats.keys[fidx],
                          cands.distance_m.astype(np.float64),
                          cands.offset_enu.astype(np.float64), half, occ, miss)
 

@@ -63,11 +63,11 @@ def test_paper_two_candidates_three_updates_by_hand() -> None:
 
 
 def test_paper_late_candidate_enters_with_out_of_range_floor() -> None:
-    # Update 1: only A (5 m); B is out of range -> L(50 m) = exp(-2500 / 200) = exp(-12.5).
-    # log L_A = -(25 + 9 + 144) / 200 = -0.89 ; log L_B = -12.5 - (1 + 4) / 200 = -12.525
+    # Update 1: only A (5 m); B is out of range -> L(30 m) = exp(-900 / 200) = exp(-4.5).
+    # log L_A = -(25 + 9 + 144) / 200 = -0.89 ; log L_B = -4.5 - (1 + 4) / 200 = -4.525
     b = one_track([{A: 5}, {A: 3, B: 1}, {A: 12, B: 2}], PAPER)
     p = probs(b)
-    assert p[B] == pytest.approx(1 / (1 + math.exp(12.525 - 0.89)), rel=1e-9)
+    assert p[B] == pytest.approx(1 / (1 + math.exp(4.525 - 0.89)), rel=1e-9)
     assert summarize(b).best_key == A
 
 
@@ -106,7 +106,10 @@ def naive(config: AssociationConfig, n_tracks: int, track: np.ndarray, rows_obs:
         for j in np.flatnonzero(track == g):
             if config.mahalanobis and cov is not None:
                 S = cov[j] + config.sigma_map_m ** 2 * np.eye(2)
-                q_r = config.radius_m ** 2 / max(np.linalg.eigvalsh(S))
+                lam = max(np.linalg.eigvalsh(S))
+                radius = min(max(config.radius_sigmas * math.sqrt(lam),
+                                 min(config.min_radius_m, config.radius_m)), config.radius_m)
+                q_r = radius ** 2 / lam
                 Sinv = np.linalg.inv(S)
                 qs = {int(k): min(float(o @ Sinv @ o), q_r) for k, o in
                       zip(rows_key[rows_obs == j], rows_off[rows_obs == j], strict=True)}
@@ -199,8 +202,11 @@ def outlier_sequence() -> list[dict[int, float]]:
 
 
 def test_one_outlier_flips_the_paper_model() -> None:
+    # A 50 m search radius keeps the 45 m outlier in range (at 30 m it would be clipped
+    # to the out-of-range floor, which bounds what one outlier can cost).
     # by hand: A = 9 * -0.02 - 2025 / 200 = -10.305 ; B = 9 * -1.125 + 0 = -10.125 -> B
-    assert summarize(one_track(outlier_sequence(), PAPER)).best_key == B
+    wide = AssociationConfig.paper(radius_m=50.0)
+    assert summarize(one_track(outlier_sequence(), wide)).best_key == B
 
 
 @pytest.mark.parametrize("config", [AssociationConfig.default(),
