@@ -232,6 +232,24 @@ def run_naive(osm_map: OsmMap, wl: Workload, n_obs: int, config: AssociationConf
     return n_obs / elapsed, float(np.mean(hits)) if hits else 0.0
 
 
+def run_per_call(osm_map: OsmMap, wl: Workload, n_obs: int, config: AssociationConfig,
+                 ) -> float:
+    """The same pgg pipeline called once per observation (no batching); obs/s."""
+    beliefs: dict[int, TrackBelief] = {}
+    t0 = time.perf_counter()
+    for i in range(n_obs):
+        proj = project_pixels(osm_map.frame, CAMERA, BODY_FROM_CAMERA, wl.r_wb[i:i + 1],
+                              wl.body_enu[i:i + 1], wl.pixels[i:i + 1], wl.depth_m[i:i + 1],
+                              depth_source="stereo", sigma_pos_m=SIGMA_POS_M,
+                              sigma_yaw_rad=SIGMA_YAW_RAD, sigma_disp_px=SIGMA_DISP_PX)
+        obs = Observations(np.zeros(1, np.int64), wl.t_s[i:i + 1], proj.point_enu[:, :2])
+        rows = candidate_rows(osm_map, "building", obs, config)
+        track = int(wl.track[i])
+        prior = BeliefBatch.pack([beliefs.get(track, TrackBelief.new(config))], config)
+        beliefs[track] = update_batch(prior, obs, rows, config).unpack()[0]
+    return n_obs / (time.perf_counter() - t0)
+
+
 _RSS_SCRIPT = """
 import json, resource, sys, psutil
 import numpy as np
@@ -308,6 +326,9 @@ def table(res: dict[str, Any]) -> str:
                      f"{r['argmax_accuracy']:.3f} |")
     lines.append(f"| naive loop (paper) | | | | | | {res['naive_obs_per_s']:,.0f} | 1 | "
                  f"{res['naive_argmax_accuracy']:.3f} |")
+    lines.append(f"| pgg called per observation (paper) | | | | | | "
+                 f"{res['per_call_obs_per_s']:,.0f} | "
+                 f"{res['per_call_obs_per_s'] / res['naive_obs_per_s']:.2f} | |")
     s = res["state_bytes"]
     lines += ["", f"map: {res['map']} ({res['n_buildings']} buildings), "
               f"{res['observations']} obs, {res['tracks']} tracks, cpu {res['cpu']}",
@@ -352,6 +373,7 @@ def main(argv: list[str] | None = None) -> int:
         del rows[-1]["rows"]
     n_naive = min(n, max(k, args.naive_observations // k * k))
     naive_rate, naive_acc = run_naive(osm_map, wl, n_naive, AssociationConfig.paper())
+    per_call_rate = run_per_call(osm_map, wl, max(1, n_naive // 4), AssociationConfig.paper())
     proj = project_pixels(osm_map.frame, CAMERA, BODY_FROM_CAMERA, wl.r_wb, wl.body_enu,
                           wl.pixels, wl.depth_m, depth_source="stereo",
                           sigma_pos_m=SIGMA_POS_M, sigma_yaw_rad=SIGMA_YAW_RAD)
@@ -363,6 +385,9 @@ def main(argv: list[str] | None = None) -> int:
         "repeats": args.repeats, "rows": rows, "naive_observations": n_naive,
         "naive_obs_per_s": naive_rate, "naive_argmax_accuracy": naive_acc,
         "speedup_vs_naive": {m: r["obs_per_s"] / naive_rate for m, r in by_model.items()},
+        "per_call_obs_per_s": per_call_rate,
+        "speedup_vs_per_call": {m: r["obs_per_s"] / per_call_rate
+                                for m, r in by_model.items()},
         **rss, "state_bytes": sizes,
     }
     res["targets"] = {
