@@ -154,7 +154,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     touched: dict[str, str] = {}
 
     if len(flat.label):
-        _check_boxes(flat, camera, window)
+        _check_boxes(flat, camera)
         keep = np.flatnonzero(~np.isnan(flat.depth))
         fi = flat.frame[keep]
         bbox = flat.bbox[keep]
@@ -195,7 +195,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     return WindowResult(window.window_id, facts, counts, skipped), new_state
 
 
-def _check_boxes(flat: _Flat, camera: CameraModel, window: Window) -> None:
+def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
     try:
         check_bboxes(flat.bbox, camera)
     except InvalidInput as exc:
@@ -206,7 +206,6 @@ def _check_boxes(flat: _Flat, camera: CameraModel, window: Window) -> None:
         f = int(flat.frame[bad])
         j = int(np.sum(flat.frame[:bad] == f))
         raise InvalidInput(f"frames[{f}].detections[{j}].bbox_xyxy_px", exc.reason) from exc
-    del window
 
 
 def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDArray[np.int64],
