@@ -101,13 +101,17 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     occ: BoolArray | None = None
     miss: BoolArray | None = None
     if config.visibility and kind == "building" and obs.camera_enu is not None and len(fidx):
-        ray = obs.point_enu - obs.camera_enu
-        ray_len = np.hypot(ray[:, 0], ray[:, 1])
-        hit, hit_range = osm_map.first_hit(kind, obs.camera_enu,
-                                           np.arctan2(ray[:, 1], ray[:, 0]), ray_len + radius)
         cam = obs.camera_enu[oi]
         vec = obs.point_enu[oi] + cands.offset_enu - cam
-        occ = occluded(fidx, hit[oi], hit_range[oi], np.hypot(vec[:, 0], vec[:, 1]))
+        target = np.hypot(vec[:, 0], vec[:, 1])
+        # Only a footprint nearer than the farthest candidate can occlude one.
+        reach = np.zeros(len(obs))
+        np.maximum.at(reach, oi, target)
+        ray = obs.point_enu - obs.camera_enu
+        hit, hit_range = osm_map.first_hit(kind, obs.camera_enu,
+                                           np.arctan2(ray[:, 1], ray[:, 0]),
+                                           reach + OCCLUSION_TOLERANCE_M)
+        occ = occluded(fidx, hit[oi], hit_range[oi], target)
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
             f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
             miss = ~bearing_overlap(obs.az_min_rad[oi], obs.az_max_rad[oi], f_min, f_max)
