@@ -154,6 +154,17 @@ class Fact(_Model):
     evidence: list[CandidateEvidence] = Field(default_factory=list)
 
 
+class GroundedResult(_Model):
+    """What pgg returns for one window."""
+
+    window_id: str
+    description: str
+    facts: list[Fact]
+    counts: dict[str, int] = Field(default_factory=dict)
+    skipped: dict[str, int] = Field(default_factory=dict)
+    timings_ms: dict[str, float] = Field(default_factory=dict)
+
+
 def _field_path(loc: tuple[int | str, ...]) -> str:
     path = ""
     for part in loc:

@@ -75,10 +75,22 @@ class PersonTrack:
 
 @dataclass
 class RecordingState:
-    """Everything pgg remembers about one recording between windows."""
+    """What pgg remembers about one recording between windows.
+
+    It may be partial: a state store loads only the tracks a window touches
+    (:func:`touched_tracks`) plus the recording's counters, so nothing here may
+    depend on tracks that are absent.
+
+    Attributes:
+        beliefs: association state per track, keyed ``"<label>:<track_id>"``.
+        persons: Kalman state and history per person track, ``"person:<track_id>"``.
+        n_persons: persons seen so far in the recording (pseudonyms Person_01...).
+        windows_applied: windows folded in so far.
+    """
 
     beliefs: dict[str, TrackBelief] = field(default_factory=dict)
     persons: dict[str, PersonTrack] = field(default_factory=dict)
+    n_persons: int = 0
     windows_applied: int = 0
 
 
@@ -174,8 +186,10 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                 _associate(osm_map, kind, rows, tracks, t_f[fi], proj.point_enu,
                            proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched)
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
-        _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu, persons, cfg,
-                 touched)
+        n_persons = _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu,
+                             persons, state.n_persons, cfg, touched)
+    else:
+        n_persons = state.n_persons
 
     robot_key = f"path:{ROBOT_PATH_TRACK}"
     if cfg.association.own_path:
@@ -190,9 +204,22 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
     facts = _facts(osm_map, touched, beliefs, persons)
-    new_state = replace(state, beliefs=beliefs, persons=persons,
+    new_state = replace(state, beliefs=beliefs, persons=persons, n_persons=n_persons,
                         windows_applied=state.windows_applied + 1)
     return WindowResult(window.window_id, facts, counts, skipped), new_state
+
+
+def touched_tracks(window: Window, config: GroundingConfig | None = None) -> list[str]:
+    """State keys (``"<label>:<track_id>"``) that grounding ``window`` reads and writes.
+
+    Detections without ``track_id`` are one-window tracks and need no stored state.
+    """
+    cfg = config or GroundingConfig()
+    names = {f"{d.label}:{d.track_id}" for f in window.frames for d in f.detections
+             if d.track_id is not None and d.label in ("building", "path", "person")}
+    if cfg.association.own_path:
+        names.add(f"path:{ROBOT_PATH_TRACK}")
+    return sorted(names)
 
 
 def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
@@ -224,15 +251,17 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDA
 
 
 def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
-             cov: FloatArray, persons: dict[str, PersonTrack], cfg: GroundingConfig,
-             touched: dict[str, str]) -> None:
+             cov: FloatArray, persons: dict[str, PersonTrack], n_persons: int,
+             cfg: GroundingConfig, touched: dict[str, str]) -> int:
+    """Kalman-update person tracks in time order; returns the new person count."""
     for i in sorted(rows, key=lambda r: t_s[r]):
         name = f"person:{tracks[i]}"
         z, r = point[i, :2], cov[i, :2, :2]
         track = persons.get(name)
         if track is None:
+            n_persons += 1
             track = PersonTrack(kalman_init(float(t_s[i]), z, r, cfg.kalman),
-                                pseudonym=f"Person_{len(persons) + 1:02d}")
+                                pseudonym=f"Person_{n_persons:02d}")
         elif t_s[i] <= track.state.t_s:
             continue  # a second box of the same track in one frame
         else:
@@ -243,6 +272,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         track.r_enu.append(r)
         persons[name] = track
         touched[name] = "person"
+    return n_persons
 
 
 def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,

@@ -129,3 +129,26 @@ def test_bundled_walk_is_grounded() -> None:
     (person,) = finalize(state)
     assert person.speed_kmh is not None
     assert abs(person.speed_kmh - truth.person_speed_kmh) < 1.0
+
+
+def test_partial_state_equals_full_state() -> None:
+    """A store that loads only touched_tracks() per window gives the same facts."""
+    from dataclasses import replace
+
+    from pgg.grounding.window import touched_tracks
+
+    osm_map = load_map(BUNDLED_MAP)
+    windows, _ = walk_windows(osm_map, WalkConfig(seed=5, n_windows=5))
+    full = RecordingState()
+    stored = RecordingState()
+    for window in windows:
+        expected, full = ground_window(osm_map, window, full)
+        names = touched_tracks(window)
+        partial = replace(stored,
+                          beliefs={k: v for k, v in stored.beliefs.items() if k in names},
+                          persons={k: v for k, v in stored.persons.items() if k in names})
+        got, partial = ground_window(osm_map, window, partial)
+        assert got.facts == expected.facts
+        stored = replace(partial, beliefs={**stored.beliefs, **partial.beliefs},
+                         persons={**stored.persons, **partial.persons})
+    assert stored.n_persons == full.n_persons == 1

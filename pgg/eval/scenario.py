@@ -1,0 +1,172 @@
+"""Score grounding on a simulated recording against its ground truth (the paper's Table I).
+
+A recording is the windows a robot sent plus one truth record per window
+(:mod:`pgg.sim`). Every window is grounded in order with one configuration;
+per window the predicted OSM ids are compared with three references, as in
+the paper:
+
+- ``osm_vs_gt`` (end to end): matched ids of the window's tracks vs the ids
+  truly visible;
+- ``osm_vs_detection`` (association alone): matched ids of the detected
+  tracks vs the true ids of the objects the detector found (false positives
+  count against the prediction unless the filter says "not in the map");
+- ``gt_vs_detection`` (the detector): the true ids of the detected objects
+  (a false positive is its own wrong id) vs the ids truly visible.
+
+Speeds: the RTS-smoothed speed of every person track observed for at least
+``min_track_s`` against the true speed at the same times. Cars: per window
+unique car tracks vs real cars in view.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from pgg.errors import InvalidInput
+from pgg.eval.metrics import Estimate, count_mae, f1_with_ci, rmse, subset_accuracy_with_ci
+from pgg.grounding.kalman import smooth_track
+from pgg.grounding.window import (
+    ROBOT_PATH_TRACK,
+    GroundingConfig,
+    RecordingState,
+    ground_window,
+)
+from pgg.osm.map import OsmMap
+from pgg.schemas import Window
+
+KINDS = ("building", "path")
+COMPARISONS = ("osm_vs_gt", "osm_vs_detection", "gt_vs_detection")
+
+
+@dataclass
+class WindowSets:
+    """Per-window id sets of one category for the three comparisons."""
+
+    predicted: list[set[str]] = field(default_factory=list)  # all tracks of the window
+    predicted_detected: list[set[str]] = field(default_factory=list)  # detection tracks only
+    detected: list[set[str]] = field(default_factory=list)  # true ids of detections (+ FPs)
+    detected_true: list[set[str]] = field(default_factory=list)  # true ids, FPs left out
+    visible: list[set[str]] = field(default_factory=list)  # ground truth
+
+
+@dataclass
+class RecordingScore:
+    """Everything needed to pool a recording's results with others'."""
+
+    sets: dict[str, WindowSets]
+    speed_errors_kmh: list[float]
+    speed_sample_errors_kmh: list[float]
+    car_counts: list[tuple[int, int]]  # (predicted, true) per window
+
+
+def _check_truth(windows: Sequence[Window], truth: Sequence[Mapping[str, Any]]) -> None:
+    if len(windows) != len(truth):
+        raise InvalidInput("truth", f"has {len(truth)} records for {len(windows)} windows")
+    for i, (w, t) in enumerate(zip(windows, truth, strict=True)):
+        if t.get("window_id") != w.window_id:
+            raise InvalidInput(f"truth[{i}].window_id",
+                               f"is {t.get('window_id')!r}, window is {w.window_id!r}")
+
+
+def score_recording(osm_map: OsmMap, windows: Sequence[Window],
+                    truth: Sequence[Mapping[str, Any]], config: GroundingConfig,
+                    *, min_track_s: float = 3.0) -> RecordingScore:
+    """Ground every window in order and collect the per-window sets and errors.
+
+    Raises:
+        InvalidInput: truth records that do not line up with the windows.
+    """
+    _check_truth(windows, truth)
+    sets = {kind: WindowSets() for kind in KINDS}
+    state = RecordingState()
+    cars: list[tuple[int, int]] = []
+    person_truth: dict[str, tuple[list[float], list[float]]] = {}
+    for window, t in zip(windows, truth, strict=True):
+        result, state = ground_window(osm_map, window, state, config)
+        dets: Mapping[str, Mapping[str, Any]] = t["detections"]
+        for kind in KINDS:
+            s = sets[kind]
+            facts = [f for f in result.facts if f.kind == kind]
+            s.predicted.append({f.osm_id for f in facts if f.osm_id})
+            s.predicted_detected.append({f.osm_id for f in facts
+                                         if f.osm_id and f.track_id != ROBOT_PATH_TRACK})
+            ids = {tid: d.get("osm_id") for tid, d in dets.items() if d["label"] == kind}
+            s.detected_true.append({v for v in ids.values() if v})
+            s.detected.append({v if v else f"false-positive:{tid}" for tid, v in ids.items()})
+            s.visible.append(set(t[f"{kind}s_visible"]))
+        cars.append((int(result.counts.get("car", 0)), int(t["car_count"])))
+        for tid, p in t.get("persons", {}).items():
+            times, speeds = person_truth.setdefault(tid, ([], []))
+            times.extend(p["t_s"])
+            speeds.extend(p["speed_kmh"])
+    errors, sample_errors = _speed_errors(state, person_truth, config, min_track_s)
+    return RecordingScore(sets, errors, sample_errors, cars)
+
+
+def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[float],
+                  list[float]]], config: GroundingConfig, min_track_s: float,
+                  ) -> tuple[list[float], list[float]]:
+    """Mean-speed error per person track (and per sample) for tracks >= ``min_track_s``."""
+    errors: list[float] = []
+    samples: list[float] = []
+    for name, track in state.persons.items():
+        tid = name.split(":", 1)[1]
+        if tid not in person_truth or len(track.t_s) < 3:
+            continue
+        if track.t_s[-1] - track.t_s[0] < min_track_s:
+            continue
+        smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), config.kalman)
+        t_true, v_true = (np.asarray(a, dtype=np.float64) for a in person_truth[tid])
+        order = np.argsort(t_true)
+        truth_at = np.interp(smooth.t_s, t_true[order], v_true[order])
+        errors.append(float(smooth.speed_kmh.mean() - truth_at.mean()))
+        samples.extend((smooth.speed_kmh - truth_at).tolist())
+    return errors, samples
+
+
+def _pool(scores: Sequence[RecordingScore], kind: str, attr: str) -> list[set[str]]:
+    out: list[set[str]] = []
+    for s in scores:
+        out.extend(getattr(s.sets[kind], attr))
+    return out
+
+
+def _estimates(preds: list[set[str]], refs: list[set[str]], seed: int,
+               n_resamples: int) -> dict[str, Estimate]:
+    return {"f1": f1_with_ci(preds, refs, n_resamples=n_resamples, seed=seed),
+            "subset_accuracy": subset_accuracy_with_ci(preds, refs, n_resamples=n_resamples,
+                                                       seed=seed)}
+
+
+def summarize_scores(scores: Sequence[RecordingScore], *, seed: int = 0,
+                     n_resamples: int = 2000) -> dict[str, Any]:
+    """Pool recordings into Table I cells (F1 and subset accuracy with 95 % CIs),
+    the speed RMSE (km/h, per track and per sample) and the car count MAE."""
+    if not scores:
+        raise InvalidInput("scores", "need at least one recording")
+    table: dict[str, Any] = {}
+    for kind in KINDS:
+        table[f"{kind}s"] = {
+            "osm_vs_gt": _estimates(_pool(scores, kind, "predicted"),
+                                    _pool(scores, kind, "visible"), seed, n_resamples),
+            "osm_vs_detection": _estimates(_pool(scores, kind, "predicted_detected"),
+                                           _pool(scores, kind, "detected_true"), seed,
+                                           n_resamples),
+            "gt_vs_detection": _estimates(_pool(scores, kind, "detected"),
+                                          _pool(scores, kind, "visible"), seed, n_resamples),
+        }
+    errors = [e for s in scores for e in s.speed_errors_kmh]
+    samples = [e for s in scores for e in s.speed_sample_errors_kmh]
+    cars = [c for s in scores for c in s.car_counts]
+    zeros = [0.0] * len(errors)
+    table["speed_rmse_kmh"] = rmse(errors, zeros) if errors else float("nan")
+    table["speed_sample_rmse_kmh"] = (rmse(samples, [0.0] * len(samples)) if samples
+                                      else float("nan"))
+    table["n_person_tracks"] = len(errors)
+    table["car_count_mae"] = count_mae([p for p, _ in cars], [t for _, t in cars])
+    table["n_windows"] = len(cars)
+    return table
