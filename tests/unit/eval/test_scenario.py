@@ -1,0 +1,99 @@
+"""Scenario scoring: the three comparisons on a hand-built map with hand-made truth."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+import shapely
+
+from pgg.errors import InvalidInput
+from pgg.eval.scenario import score_recording, summarize_scores
+from pgg.geo import EnuFrame
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window import GroundingConfig
+from pgg.osm.features import FeatureSet, osm_key
+from pgg.osm.map import OsmMap
+from pgg.schemas import Window, parse_window
+
+LAT0, LON0, FX = 47.14, 9.52, 1000.0
+
+
+def _map() -> OsmMap:
+    frame = EnuFrame(LAT0, LON0, 0.0)
+    buildings = FeatureSet.from_tags(
+        "building", [osm_key("way", 1), osm_key("way", 2)],
+        [shapely.box(20.0, -5.0, 30.0, 5.0), shapely.box(-5.0, 20.0, 5.0, 30.0)],
+        [{"building": "yes", "name": "East"}, {"building": "yes", "name": "North"}])
+    paths = FeatureSet.from_tags("path", [osm_key("way", 3)],
+                                 [shapely.LineString([(-50.0, -1.0), (50.0, -1.0)])],
+                                 [{"highway": "footway"}])
+    return OsmMap.from_features(frame, buildings, paths)
+
+
+def _window(seq: int, detections: list[dict[str, Any]]) -> Window:
+    frames = [{"t_s": seq * 3.0 + i, "pose": {"lat_deg": LAT0, "lon_deg": LON0, "yaw_rad": 0.0,
+                                               "sigma_pos_m": 0.5, "sigma_yaw_rad": 0.01},
+               "detections": detections} for i in range(3)]
+    return parse_window({
+        "robot_id": "r", "recording_id": "rec", "window_id": f"rec/{seq}", "seq": seq,
+        "t_start_s": seq * 3.0, "t_end_s": seq * 3.0 + 3.0,
+        "camera": {"width_px": 1000, "height_px": 800, "fx_px": FX, "fy_px": FX, "cx_px": 500.0,
+                   "cy_px": 400.0, "stereo_baseline_m": 0.5,
+                   "body_from_camera": {"translation_m": [0.0, 0.0, 1.2]}},
+        "frames": frames})
+
+
+EAST = {"label": "building", "bbox_xyxy_px": [250.0, 300.0, 750.0, 500.0], "depth_m": 20.0,
+        "track_id": "b1"}
+# A false positive: a box straight ahead whose depth puts it in the open, 60 m east.
+GHOST = {"label": "building", "bbox_xyxy_px": [480.0, 380.0, 520.0, 420.0], "depth_m": 60.0,
+         "track_id": "fp1"}
+CAR = {"label": "car", "bbox_xyxy_px": [100.0, 400.0, 200.0, 480.0], "depth_m": 10.0,
+       "track_id": "c1"}
+
+
+def _truth(seq: int, detections: dict[str, Any], visible: list[str], cars: int) -> dict[str, Any]:
+    return {"window_id": f"rec/{seq}", "buildings_visible": visible,
+            "paths_visible": ["way/3"], "path_under_robot": "way/3",
+            "detections": detections, "persons": {}, "car_count": cars}
+
+
+def test_three_comparisons_by_hand() -> None:
+    windows = [_window(0, [EAST, CAR]), _window(1, [EAST, GHOST])]
+    truth = [
+        _truth(0, {"b1": {"label": "building", "osm_id": "way/1", "object": "way/1"},
+                   "c1": {"label": "car", "osm_id": None, "object": "car-1"}},
+               ["way/1", "way/2"], 2),
+        _truth(1, {"b1": {"label": "building", "osm_id": "way/1", "object": "way/1"},
+                   "fp1": {"label": "building", "osm_id": None, "object": None}},
+               ["way/1"], 0),
+    ]
+    config = GroundingConfig(association=AssociationConfig.default())
+    score = score_recording(_map(), windows, truth, config)
+    b = score.sets["building"]
+    assert b.predicted == [{"way/1"}, {"way/1"}]  # the ghost is "not in the map"
+    assert b.detected_true == [{"way/1"}, {"way/1"}]
+    assert b.detected == [{"way/1"}, {"way/1", "false-positive:fp1"}]
+    assert b.visible == [{"way/1", "way/2"}, {"way/1"}]
+    assert score.car_counts == [(1, 2), (0, 0)]
+    table = summarize_scores([score], n_resamples=200)
+    # osm_vs_gt: TP 2, FP 0, FN 1 -> F1 = 4 / 5; one of two windows exact.
+    assert table["buildings"]["osm_vs_gt"]["f1"].value == pytest.approx(0.8)
+    assert table["buildings"]["osm_vs_gt"]["subset_accuracy"].value == pytest.approx(0.5)
+    assert table["buildings"]["osm_vs_detection"]["f1"].value == pytest.approx(1.0)
+    # gt_vs_detection: TP 2, FP 1 (the ghost), FN 1 -> F1 = 4 / 6.
+    assert table["buildings"]["gt_vs_detection"]["f1"].value == pytest.approx(4 / 6)
+    assert table["car_count_mae"] == pytest.approx(0.5)
+    assert table["paths"]["osm_vs_gt"]["f1"].value == pytest.approx(1.0)  # from the poses
+
+
+def test_truth_must_line_up() -> None:
+    windows = [_window(0, [EAST])]
+    with pytest.raises(InvalidInput) as info:
+        score_recording(_map(), windows, [], GroundingConfig())
+    assert info.value.field == "truth"
+    bad = [_truth(5, {}, [], 0)]
+    with pytest.raises(InvalidInput) as info:
+        score_recording(_map(), windows, bad, GroundingConfig())
+    assert info.value.field == "truth[0].window_id"
