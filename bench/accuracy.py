@@ -166,7 +166,8 @@ def report(pooled: dict[str, Any], per_map: dict[str, dict[str, Any]],
     parts = []
     for n in ("paper", "default"):
         t = pooled[n]
-        parts.append(f"\n### model={n} (all maps)\n\n{grounding_table(t)}\n\n"
+        cells = grounding_table({k: t[k] for k in ("buildings", "paths")})
+        parts.append(f"\n### model={n} (all maps)\n\n{cells}\n\n"
                      f"speed RMSE {t['speed_rmse_kmh']:.2f} km/h over "
                      f"{t['n_person_tracks']} person tracks >= 3 s "
                      f"(per sample {t['speed_sample_rmse_kmh']:.2f}); car count MAE "

@@ -19,12 +19,14 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
     from pgg.demo import add_demo_command
     from pgg.osm.cli import add_map_commands
+    from pgg.sim.cli import add_simulate_command
 
     parser = argparse.ArgumentParser(
         prog="pgg", description="Physico-geospatial grounding for mobile robots.")
     sub = parser.add_subparsers(dest="command", required=True)
     add_map_commands(sub)
     add_demo_command(sub)
+    add_simulate_command(sub)
     return parser
 
 

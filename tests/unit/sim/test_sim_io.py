@@ -1,0 +1,70 @@
+"""Recording files, the ``pgg simulate`` command and configuration overrides."""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+from pathlib import Path
+
+import pytest
+
+from pgg.errors import InvalidInput, NotFound
+from pgg.osm import BUNDLED_MAP, OsmMap
+from pgg.schemas import parse_window
+from pgg.sim import ScenarioConfig, config_from_json, read_recording, simulate, write_recording
+from pgg.sim.cli import add_simulate_command
+
+
+def test_write_read_round_trip(vaduz: OsmMap, tmp_path: Path) -> None:
+    rec = simulate(vaduz, ScenarioConfig(), seed=2, minutes=0.2, recording_id="rt")
+    write_recording(rec, tmp_path)
+    back = read_recording(tmp_path)
+    assert back.windows == rec.windows and back.truth == rec.truth
+    for line in (tmp_path / "windows.jsonl").read_text().splitlines():
+        parse_window(json.loads(line))
+    raw = (tmp_path / "windows.jsonl").read_bytes()
+    (tmp_path / "windows.jsonl").unlink()
+    (tmp_path / "windows.jsonl.gz").write_bytes(gzip.compress(raw))
+    assert read_recording(tmp_path).windows == rec.windows
+
+
+def test_read_errors(tmp_path: Path) -> None:
+    with pytest.raises(NotFound):
+        read_recording(tmp_path)
+    (tmp_path / "windows.jsonl").write_text('{"robot_id": "r"}\n')
+    (tmp_path / "truth.jsonl").write_text("{}\n")
+    with pytest.raises(InvalidInput) as exc:
+        read_recording(tmp_path)
+    assert exc.value.field.startswith("windows.jsonl:1.")
+
+
+def test_simulate_command(tmp_path: Path) -> None:
+    parser = argparse.ArgumentParser()
+    add_simulate_command(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["simulate", "--map", str(BUNDLED_MAP), "--seed", "4",
+                              "--minutes", "0.1", "-o", str(tmp_path),
+                              "--config-json", '{"fp_per_frame": 0.0, "robot_id": "r2"}'])
+    assert args.func(args) == 0
+    rec = read_recording(tmp_path)
+    assert len(rec.windows) == 2 and rec.windows[0].robot_id == "r2"
+
+
+@pytest.mark.parametrize(("text", "field"), [
+    ("{", "config"), ("[1]", "config"), ('{"nope": 1}', "config"),
+    ('{"gnss_bias_sigma_m": -1}', "config.gnss_bias_sigma_m"),
+    ('{"miss_base": 2}', "config.miss_base"),
+    ('{"person_speed_kmh": 5}', "config.person_speed_kmh"),
+    ('{"robot_id": 3}', "config.robot_id"),
+])
+def test_bad_config(text: str, field: str) -> None:
+    with pytest.raises(InvalidInput) as exc:
+        config_from_json(text)
+    assert exc.value.field == field
+
+
+def test_config_overrides() -> None:
+    cfg = config_from_json('{"gnss_bias_sigma_m": 2, "person_speed_kmh": [4, 5]}')
+    assert cfg.gnss_bias_sigma_m == 2.0 and cfg.person_speed_kmh == (4, 5)
+    assert ScenarioConfig.noiseless().fp_per_frame == 0.0
+    assert ScenarioConfig().focal_px == pytest.approx(2448 / 2 / 0.7002075, rel=1e-6)
