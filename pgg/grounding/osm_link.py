@@ -34,7 +34,12 @@ BoolArray = npt.NDArray[np.bool_]
 TWO_PI = 2.0 * math.pi
 #: Slack (m) of the occlusion test: a wall closer than the target by less than
 #: this does not count (the target itself lies on a wall).
-OCCLUSION_TOLERANCE_M = 0.5
+OCCLUSION_TOLERANCE_M = 3.0
+#: Rays fanned across a building detection's bearing interval for the occlusion test.
+VISIBILITY_RAYS = 7
+#: The fan is widened by this much on each side (rad): about 2 sigma of a robot's
+#: heading error, so a heading off by a degree does not hide a narrow facade.
+VISIBILITY_MARGIN_RAD = math.radians(2.0)
 
 
 def half_widths_m(usage: Sequence[str], width_m: FloatArray, lanes: IntArray,
@@ -80,16 +85,42 @@ def occluded(candidate: IntArray, hit: IntArray, hit_range_m: FloatArray,
     return out
 
 
+def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntArray,
+                   radius: FloatArray) -> BoolArray:
+    """Whether some camera ray through the detection reaches candidate ``fidx`` first.
+
+    The rays fan across the detection's bearing interval (VISIBILITY_RAYS of them),
+    or one ray through the observed point when there is no interval; each runs
+    to the observed range plus the search radius.
+    """
+    assert obs.camera_enu is not None
+    n = len(obs)
+    cam = obs.camera_enu
+    ray = obs.point_enu - cam
+    reach = np.hypot(ray[:, 0], ray[:, 1]) + radius + OCCLUSION_TOLERANCE_M
+    if obs.az_min_rad is not None and obs.az_max_rad is not None:
+        frac = np.linspace(0.0, 1.0, VISIBILITY_RAYS)
+        lo = obs.az_min_rad - VISIBILITY_MARGIN_RAD
+        az = lo[:, None] + (obs.az_max_rad + VISIBILITY_MARGIN_RAD - lo)[:, None] * frac
+    else:
+        az = np.arctan2(ray[:, 1], ray[:, 0])[:, None]
+    k = az.shape[1]
+    hit, _ = osm_map.first_hit("building", np.repeat(cam, k, axis=0), az.reshape(-1),
+                               np.repeat(reach, k))
+    hits = hit.reshape(n, k)
+    out: BoolArray = np.any(hits[oi] == fidx[:, None], axis=1)
+    return out
+
+
 def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Observations,
                    config: AssociationConfig) -> CandidateRows:
     """Candidates of ``kind`` within each observation's search radius.
 
     Paths get half-widths (``path_areas``). Under ``visibility``, buildings get
-    occlusion flags from one ray per observation — the camera ray through the
-    detection: a candidate is occluded when another footprint is the first one
-    that ray reaches and lies nearer than the candidate — and bearing flags when
-    ``obs`` has a bearing interval (the candidate's angular extent seen from the
-    camera must overlap the detection's).
+    bearing flags when ``obs`` has a bearing interval (the candidate's angular
+    extent seen from the camera must overlap the detection's) and occlusion flags
+    (no camera ray across the detection reaches the candidate before every other
+    footprint).
     """
     radius = search_radius_m(obs, config)
     cands = osm_map.candidates(kind, obs.point_enu, radius)
@@ -102,19 +133,13 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     miss: BoolArray | None = None
     if config.visibility and kind == "building" and obs.camera_enu is not None and len(fidx):
         cam = obs.camera_enu[oi]
-        vec = obs.point_enu[oi] + cands.offset_enu - cam
-        target = np.hypot(vec[:, 0], vec[:, 1])
-        # Only a footprint nearer than the farthest candidate can occlude one.
-        reach = np.zeros(len(obs))
-        np.maximum.at(reach, oi, target)
-        ray = obs.point_enu - obs.camera_enu
-        hit, hit_range = osm_map.first_hit(kind, obs.camera_enu,
-                                           np.arctan2(ray[:, 1], ray[:, 0]),
-                                           reach + OCCLUSION_TOLERANCE_M)
-        occ = occluded(fidx, hit[oi], hit_range[oi], target)
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
             f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
             miss = ~bearing_overlap(obs.az_min_rad[oi], obs.az_max_rad[oi], f_min, f_max)
+        seen = _reached_first(osm_map, obs, oi, fidx, radius)
+        # A candidate inside the bearing interval that no ray reaches first is hidden
+        # behind another footprint (one outside it is already penalised as a miss).
+        occ = ~seen if miss is None else (~seen & ~miss)
     return CandidateRows(oi.astype(np.int64), feats.keys[fidx],
                          cands.distance_m.astype(np.float64),
                          cands.offset_enu.astype(np.float64), half, occ, miss)
