@@ -1,0 +1,98 @@
+"""Apply one window to a stored recording exactly once: read -> compute -> atomic commit.
+
+Policy (the service documents it): a window whose ``window_id`` was applied
+already returns the stored result (retries, duplicates and races are applied
+once); a window whose ``seq`` is not after the last applied one is late and
+rejected with :class:`Conflict` (409); gaps in ``seq`` are allowed (dropped
+windows). Concurrent windows of one recording are serialized by optimistic
+concurrency: every window writes ``"_meta"``, so of two racing commits one sees a
+:class:`VersionConflict` and re-reads, then usually finds the window applied.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+from collections.abc import Awaitable, Callable, Sequence
+
+from pgg.errors import Conflict, InvalidInput
+from pgg.grounding.window import RecordingState
+from pgg.schemas import Window
+from pgg.state.records import META, decode_state, encode_state
+from pgg.state.store import Committed, Duplicate, Late, RecordingKey, StateStore
+
+GroundFn = Callable[[RecordingState], Awaitable[tuple[bytes, RecordingState]]]
+"""The compute step: partial state in, ``(result bytes, new partial state)`` out.
+
+It may run more than once per window (once per commit attempt), so it must not
+have side effects beyond its return value.
+"""
+_BACKOFF_CAP_S = 0.05
+
+
+def key_for(window: Window) -> RecordingKey:
+    """The recording a window belongs to.
+
+    Raises:
+        InvalidInput: naming ``robot_id`` or ``recording_id`` when they cannot be a key.
+    """
+    return RecordingKey(window.robot_id, window.recording_id)
+
+
+def _late(seq: int, hwm: int) -> Conflict:
+    return Conflict(f"window seq {seq} is not after the last applied seq {hwm}; "
+                    "late windows are rejected")
+
+
+async def apply_window(store: StateStore, key: RecordingKey, window: Window, ground: GroundFn,
+                       names: Sequence[str], max_retries: int = 8) -> tuple[bytes, bool]:
+    """Fold ``window`` into the stored recording ``key`` once and return its result.
+
+    Args:
+        store: where the recording lives.
+        key: the window's recording (must match its ids).
+        window: the window; ``window_id`` makes it idempotent, ``seq`` orders it.
+        ground: the compute step (see :data:`GroundFn`).
+        names: records the window reads and writes (:func:`touched_tracks`);
+            ``"_meta"`` is added. Records that ``ground`` creates beyond these are
+            written too (as new, version 0 expected).
+        max_retries: re-reads after a version conflict before giving up.
+
+    Returns:
+        ``(result bytes, duplicate)``: ``duplicate`` is True when the window had been
+        applied already and the stored result is returned.
+
+    Raises:
+        InvalidInput: the window's ids do not form or match ``key``.
+        Conflict: the window is late, or the state kept changing for every retry.
+        UpstreamUnavailable: the store is unreachable (nothing was written, or all of
+            it was: a commit is atomic).
+    """
+    if key_for(window) != key:
+        raise InvalidInput("recording_id", f"window belongs to {window.robot_id!r}/"
+                                           f"{window.recording_id!r}, not {key.robot_id!r}/"
+                                           f"{key.recording_id!r}")
+    wanted = sorted({*names, META})
+    for attempt in range(max_retries + 1):
+        snap = await store.read(key, window.window_id, wanted)
+        if snap.cached_result is not None:
+            return snap.cached_result, True
+        if window.seq <= snap.hwm_seq:
+            raise _late(window.seq, snap.hwm_seq)
+        result, new_state = await ground(decode_state(snap.tracks))
+        records = encode_state(new_state)
+        versions = {n: snap.versions.get(n, 0) for n in {*wanted, *records}}
+        changed = {n: b for n, b in records.items() if snap.tracks.get(n) != b}
+        outcome = await store.commit(key, window.window_id, window.seq, versions, changed,
+                                     result)
+        if isinstance(outcome, Committed):
+            return result, False
+        if isinstance(outcome, Duplicate):
+            return outcome.result, True
+        if isinstance(outcome, Late):
+            raise _late(window.seq, outcome.hwm_seq)
+        # A record we did not ask for may exist already: read it next time.
+        wanted = sorted({*wanted, *outcome.names})
+        await asyncio.sleep(random.uniform(0.0, min(_BACKOFF_CAP_S, 0.001 * 2 ** attempt)))
+    raise Conflict(f"window {window.window_id!r}: the recording's state changed during each "
+                   f"of {max_retries + 1} attempts; retry the request")

@@ -1,0 +1,136 @@
+"""RecordingState <-> named byte records, the unit a state store keeps and versions.
+
+One record per track plus the recording's counters; encoding is deterministic, so
+two states are equal exactly when their records are byte-equal.
+
+======================  ===================================================================
+record name             bytes
+======================  ===================================================================
+``"<label>:<track>"``   :meth:`TrackBelief.to_bytes` (building and path tracks)
+``"person:<track>"``    person header ``<BBHI`` (format, flags, pseudonym bytes P, T
+                        observations), :meth:`KalmanState.to_bytes` (128 B; it keeps the
+                        upper triangle of the covariance, so when the filter's covariance is
+                        not bit-exactly symmetric, flag bit 1, its strict lower triangle
+                        follows as 6 float64), the pseudonym (UTF-8), then little-endian
+                        float64 arrays: ``t_s`` (T,), ``z_enu``
+                        (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored as its upper triangle
+                        (T, 3) when every matrix is bit-exactly symmetric (flag bit 0), else
+                        whole (T, 4): 8 + 128 (+ 48) + P + 48 T bytes
+``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
+======================  ===================================================================
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Mapping
+
+import numpy as np
+
+from pgg.errors import InvalidInput, PggError
+from pgg.grounding.belief import TrackBelief
+from pgg.grounding.kalman import KalmanState
+from pgg.grounding.window import PersonTrack, RecordingState
+
+META = "_meta"
+"""Record name of the recording's counters (no track name starts with ``_``)."""
+PERSON_PREFIX = "person:"
+_FORMAT = 1
+_META = struct.Struct("<B3xqq")
+_PERSON = struct.Struct("<BBHI")
+_KALMAN_BYTES = 128
+_SYMMETRIC = 1  # r_enu stored as upper triangles
+_P_LOWER = 2  # the Kalman covariance's lower triangle follows the Kalman state
+_TRIL = np.tril_indices(4, -1)
+
+
+def encode_person(track: PersonTrack) -> bytes:
+    """One person record (see the module doc).
+
+    Raises:
+        ValueError: history lists of different lengths, or a pseudonym over 65535 bytes.
+    """
+    n = len(track.t_s)
+    if len(track.z_enu) != n or len(track.r_enu) != n:
+        raise ValueError(f"person history lengths differ: t_s {n}, z_enu {len(track.z_enu)}, "
+                         f"r_enu {len(track.r_enu)}")
+    name = track.pseudonym.encode()
+    t = np.asarray(track.t_s, "<f8").reshape(n)
+    z = np.asarray(track.z_enu, "<f8").reshape(n, 2)
+    r = np.asarray(track.r_enu, "<f8").reshape(n, 2, 2)
+    symmetric = r[:, 0, 1].tobytes() == r[:, 1, 0].tobytes()  # bit-exact, -0.0 included
+    r_body = (np.stack([r[:, 0, 0], r[:, 0, 1], r[:, 1, 1]], axis=1) if symmetric
+              else r.reshape(n, 4))
+    P = np.asarray(track.state.P, "<f8")
+    # A Kalman update leaves P symmetric only to rounding; keep it exactly.
+    p_lower = b"" if P[_TRIL].tobytes() == P.T[_TRIL].tobytes() else P[_TRIL].tobytes()
+    flags = (_SYMMETRIC if symmetric else 0) | (_P_LOWER if p_lower else 0)
+    return b"".join([_PERSON.pack(_FORMAT, flags, len(name), n), track.state.to_bytes(),
+                     p_lower, name, t.tobytes(), z.tobytes(),
+                     np.ascontiguousarray(r_body, "<f8").tobytes()])
+
+
+def decode_person(data: bytes) -> PersonTrack:
+    """Inverse of :func:`encode_person`.
+
+    Raises:
+        InvalidInput: truncated data or an unknown format.
+    """
+    if len(data) < _PERSON.size + _KALMAN_BYTES:
+        raise InvalidInput("person", f"{len(data)} bytes is shorter than the header")
+    fmt, flags, n_name, n = _PERSON.unpack_from(data)
+    width = 3 if flags & _SYMMETRIC else 4
+    n_lower = 6 if flags & _P_LOWER else 0
+    head = _PERSON.size + _KALMAN_BYTES + 8 * n_lower
+    if fmt != _FORMAT or len(data) != head + n_name + 8 * n * (3 + width):
+        raise InvalidInput("person", f"format {fmt} with {len(data)} bytes is not a "
+                                     f"version-{_FORMAT} person of {n} observations")
+    state = KalmanState.from_bytes(data[_PERSON.size:_PERSON.size + _KALMAN_BYTES])
+    if n_lower:
+        state.P[_TRIL] = np.frombuffer(data, "<f8", n_lower, _PERSON.size + _KALMAN_BYTES)
+    pseudonym = data[head:head + n_name].decode()
+    off = head + n_name
+    t = np.frombuffer(data, "<f8", n, off)
+    z = np.frombuffer(data, "<f8", 2 * n, off + 8 * n).reshape(n, 2)
+    rb = np.frombuffer(data, "<f8", width * n, off + 24 * n).reshape(n, width)
+    if width == 3:
+        r = np.stack([rb[:, 0], rb[:, 1], rb[:, 1], rb[:, 2]], axis=1).reshape(n, 2, 2)
+    else:
+        r = rb.reshape(n, 2, 2)
+    r = r.astype(np.float64)
+    return PersonTrack(state=state, t_s=t.tolist(),
+                       z_enu=list(zip(z[:, 0].tolist(), z[:, 1].tolist(), strict=True)),
+                       r_enu=list(r), pseudonym=pseudonym)
+
+
+def encode_state(state: RecordingState) -> dict[str, bytes]:
+    """Every record of ``state`` (which may be partial), ``"_meta"`` included."""
+    out = {name: belief.to_bytes() for name, belief in state.beliefs.items()}
+    for name, track in state.persons.items():
+        if not name.startswith(PERSON_PREFIX):
+            raise ValueError(f"person track names start with {PERSON_PREFIX!r}, got {name!r}")
+        out[name] = encode_person(track)
+    out[META] = _META.pack(_FORMAT, state.n_persons, state.windows_applied)
+    return out
+
+
+def decode_state(records: Mapping[str, bytes]) -> RecordingState:
+    """Inverse of :func:`encode_state`; a missing ``"_meta"`` means a fresh recording.
+
+    Raises:
+        PggError: a record that does not decode (corrupt store data, not caller input).
+    """
+    state = RecordingState()
+    for name, data in records.items():
+        try:
+            if name == META:
+                if len(data) != _META.size or data[0] != _FORMAT:
+                    raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
+                _, state.n_persons, state.windows_applied = _META.unpack(data)
+            elif name.startswith(PERSON_PREFIX):
+                state.persons[name] = decode_person(data)
+            else:
+                state.beliefs[name] = TrackBelief.from_bytes(data)
+        except (InvalidInput, UnicodeDecodeError) as exc:
+            raise PggError(f"state record {name!r} does not decode: {exc}") from exc
+    return state

@@ -1,0 +1,207 @@
+"""RecordingKey, MemoryStore TTLs, store_from_url and apply_window's edge cases.
+
+The behaviour both stores share is tested once for both in
+tests/integration/test_state_redis.py.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import pytest
+
+from pgg.errors import Conflict, InvalidInput
+from pgg.grounding.belief import TrackBelief
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window import RecordingState
+from pgg.schemas import Window
+from pgg.state import MemoryStore, RecordingKey, apply_window, store_from_url
+from pgg.state.redis_store import RedisStore
+from pgg.state.store import (
+    CommitOutcome,
+    Committed,
+    Duplicate,
+    Late,
+    Snapshot,
+    StateStore,
+    VersionConflict,
+)
+
+KEY = RecordingKey("r", "rec")
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _window(robot: str = "r", recording: str = "rec", seq: int = 0) -> Window:
+    frame = {"t_s": 0.0, "pose": {"lat_deg": 47.0, "lon_deg": 9.5, "alt_m": 0.0,
+                                  "yaw_rad": 0.0}, "detections": []}
+    return Window.model_validate({
+        "robot_id": robot, "recording_id": recording, "window_id": f"w{seq}", "seq": seq,
+        "t_start_s": 0.0, "t_end_s": 1.0, "frames": [frame],
+        "camera": {"width_px": 10, "height_px": 10, "fx_px": 5.0, "fy_px": 5.0,
+                   "cx_px": 5.0, "cy_px": 5.0}})
+
+
+async def _count(state: RecordingState) -> tuple[bytes, RecordingState]:
+    state.windows_applied += 1
+    return b"ok", state
+
+
+@pytest.mark.parametrize(("robot", "recording", "field"), [
+    ("", "rec", "robot_id"),
+    ("r", "", "recording_id"),
+    ("r" * 129, "rec", "robot_id"),
+    ("r{x}", "rec", "robot_id"),
+    ("r", "a}", "recording_id"),
+])
+def test_recording_key_rejects_bad_ids(robot: str, recording: str, field: str) -> None:
+    with pytest.raises(InvalidInput) as info:
+        RecordingKey(robot, recording)
+    assert info.value.field == field
+
+
+def test_prefix_is_a_hash_tag_and_ids_with_colons_stay_apart() -> None:
+    assert RecordingKey("robot-1", "rec-7").prefix() == "pgg:{robot-1:rec-7}:"
+    assert RecordingKey("a:b", "c").prefix() != RecordingKey("a", "b:c").prefix()
+    assert RecordingKey("a%3Ab", "c").prefix() != RecordingKey("a:b", "c").prefix()
+    assert RecordingKey("r" * 128, "x").prefix().startswith("pgg:{")
+
+
+def test_memory_store_is_a_state_store() -> None:
+    assert isinstance(MemoryStore(), StateStore)
+
+
+def test_results_and_recordings_expire() -> None:
+    clock = FakeClock()
+    store = MemoryStore(result_ttl_s=10.0, recording_ttl_s=100.0, clock=clock)
+
+    async def scenario() -> None:
+        assert isinstance(await store.commit(KEY, "w0", 0, {"a": 0}, {"a": b"1"}, b"R0"),
+                          Committed)
+        clock.t += 9.0
+        assert (await store.read(KEY, "w0", [])).cached_result == b"R0"
+        clock.t += 2.0  # result gone: a replay is now merely late
+        assert (await store.read(KEY, "w0", [])).cached_result is None
+        assert await store.commit(KEY, "w0", 0, {"a": 1}, {}, b"R0") == Late(0)
+        clock.t += 90.0  # 101 s after the commit: the recording is gone
+        assert await store.tracks(KEY) == {}
+        assert (await store.read(KEY, "w1", ["a"])).hwm_seq == -1
+
+    asyncio.run(scenario())
+
+
+def test_finish_shortens_but_never_extends() -> None:
+    clock = FakeClock()
+    store = MemoryStore(result_ttl_s=50.0, recording_ttl_s=100.0, clock=clock)
+
+    async def scenario() -> None:
+        await store.commit(KEY, "w0", 0, {"a": 0}, {"a": b"1"}, b"R0")
+        await store.finish(KEY, 200.0)  # longer than what is left: no change
+        await store.finish(KEY, 5.0)
+        clock.t += 4.0
+        assert await store.tracks(KEY) == {"a": b"1"}
+        clock.t += 2.0
+        assert await store.tracks(KEY) == {}
+        await store.finish(RecordingKey("x", "y"), 1.0)  # unknown: no error
+
+    asyncio.run(scenario())
+
+
+def test_commit_argument_checks() -> None:
+    store = MemoryStore()
+    with pytest.raises(ValueError, match="without an expected version"):
+        asyncio.run(store.commit(KEY, "w", 0, {}, {"a": b""}, b""))
+    with pytest.raises(ValueError, match="seq"):
+        asyncio.run(store.commit(KEY, "w", -1, {}, {}, b""))
+
+
+def test_store_from_url() -> None:
+    assert isinstance(store_from_url(None), MemoryStore)
+    assert isinstance(store_from_url(""), MemoryStore)
+    assert isinstance(store_from_url("memory://"), MemoryStore)
+    redis_store = store_from_url("redis://127.0.0.1:1/0")  # constructing does not connect
+    assert isinstance(redis_store, RedisStore)
+    asyncio.run(redis_store.close())
+    with pytest.raises(InvalidInput) as info:
+        store_from_url("http://user:secret@host")
+    assert info.value.field == "redis_url" and "secret" not in str(info.value)
+
+
+def test_apply_window_rejects_a_window_of_another_recording() -> None:
+    with pytest.raises(InvalidInput) as info:
+        asyncio.run(apply_window(MemoryStore(), KEY, _window(recording="other"), _count, []))
+    assert info.value.field == "recording_id"
+
+
+def test_apply_window_names_a_bad_robot_id() -> None:
+    with pytest.raises(InvalidInput) as info:
+        asyncio.run(apply_window(MemoryStore(), KEY, _window(robot="r{1}"), _count, []))
+    assert info.value.field == "robot_id"
+
+
+class AlwaysConflicting(MemoryStore):
+    """Every commit loses the race."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.attempts = 0
+
+    async def commit(self, key: RecordingKey, window_id: str, seq: int,
+                     versions: Mapping[str, int], records: Mapping[str, bytes],
+                     result: bytes) -> CommitOutcome:
+        self.attempts += 1
+        return VersionConflict(("_meta",))
+
+
+def test_apply_window_gives_up_with_conflict_after_max_retries() -> None:
+    store = AlwaysConflicting()
+    with pytest.raises(Conflict, match="3 attempts"):
+        asyncio.run(apply_window(store, KEY, _window(), _count, [], max_retries=2))
+    assert store.attempts == 3
+
+
+def test_apply_window_reads_records_it_did_not_ask_for_after_a_conflict() -> None:
+    """A track created by ``ground`` but missing from ``names`` is read on the retry."""
+    store = MemoryStore()
+    reads: list[Sequence[str]] = []
+    original = store.read
+
+    async def spy(key: RecordingKey, window_id: str, names: Sequence[str]) -> Snapshot:
+        reads.append(list(names))
+        return await original(key, window_id, names)
+
+    store.read = spy  # type: ignore[method-assign]
+
+    prior = TrackBelief.new(AssociationConfig.default())
+    seen: list[bool] = []
+
+    async def adds_track(state: RecordingState) -> tuple[bytes, RecordingState]:
+        seen.append("building:b" in state.beliefs)
+        state.beliefs.setdefault("building:b", prior)
+        state.windows_applied += 1
+        return b"ok", state
+
+    async def scenario() -> Any:
+        await store.commit(KEY, "w-pre", 0, {"building:b": 0},
+                           {"building:b": prior.to_bytes()}, b"")
+        return await apply_window(store, KEY, _window(seq=1), adds_track, [])
+
+    assert asyncio.run(scenario()) == (b"ok", False)
+    assert reads == [["_meta"], ["_meta", "building:b"]]
+    assert seen == [False, True]
+
+
+def test_duplicate_outcome_from_commit_is_returned_as_duplicate() -> None:
+    class Raced(MemoryStore):
+        async def commit(self, *args: Any, **kwargs: Any) -> CommitOutcome:
+            return Duplicate(b"theirs")
+
+    assert asyncio.run(apply_window(Raced(), KEY, _window(), _count, [])) == (b"theirs", True)

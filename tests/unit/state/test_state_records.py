@@ -1,0 +1,123 @@
+"""encode_state / decode_state: exact round trips, the documented sizes, corrupt data."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pgg.errors import PggError
+from pgg.grounding.belief import TrackBelief
+from pgg.grounding.kalman import KalmanState
+from pgg.grounding.window import PersonTrack, RecordingState, ground_window
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.sim.walk import WalkConfig, walk_windows
+from pgg.state.records import META, decode_person, decode_state, encode_person, encode_state
+
+
+def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> PersonTrack:
+    rng = np.random.default_rng(n)
+    P = np.eye(4) * 2.0
+    P[0, 1] = P[1, 0] = 0.25
+    state = KalmanState(rng.normal(size=4), P, 12.5, n)
+    r = []
+    for _ in range(n):
+        a = rng.normal(size=(2, 2))
+        m = a @ a.T + np.eye(2)
+        if not symmetric:
+            m[1, 0] = np.nextafter(m[0, 1], np.inf)
+        r.append(m)
+    return PersonTrack(state, t_s=list(np.cumsum(rng.uniform(0.1, 0.3, n)).tolist()),
+                       z_enu=[(float(x), float(y)) for x, y in rng.normal(size=(n, 2))],
+                       r_enu=r, pseudonym=pseudonym)
+
+
+def _assert_person_equal(a: PersonTrack, b: PersonTrack) -> None:
+    assert a.pseudonym == b.pseudonym
+    assert a.state.t_s == b.state.t_s and a.state.n == b.state.n
+    assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.P, b.state.P)
+    assert a.t_s == b.t_s and a.z_enu == b.z_enu
+    assert all(type(v) is float for v in b.t_s)
+    assert len(a.r_enu) == len(b.r_enu)
+    for ra, rb in zip(a.r_enu, b.r_enu, strict=True):
+        assert rb.shape == (2, 2) and rb.dtype == np.float64
+        assert np.asarray(ra).tobytes() == rb.tobytes()
+
+
+def _assert_state_equal(a: RecordingState, b: RecordingState) -> None:
+    assert (a.n_persons, a.windows_applied) == (b.n_persons, b.windows_applied)
+    assert a.beliefs.keys() == b.beliefs.keys()
+    assert all(a.beliefs[k] == b.beliefs[k] for k in a.beliefs)
+    assert a.persons.keys() == b.persons.keys()
+    for k in a.persons:
+        _assert_person_equal(a.persons[k], b.persons[k])
+
+
+def test_round_trip_of_a_grounded_walk_is_exact() -> None:
+    osm_map = load_map(BUNDLED_MAP)
+    windows, _ = walk_windows(osm_map, WalkConfig(seed=5, n_windows=4))
+    state = RecordingState()
+    for window in windows:
+        _, state = ground_window(osm_map, window, state)
+    assert state.persons and state.beliefs
+    records = encode_state(state)
+    back = decode_state(records)
+    _assert_state_equal(state, back)
+    assert encode_state(back) == records  # deterministic: equal states <=> equal bytes
+
+
+@pytest.mark.parametrize("symmetric", [True, False])
+@pytest.mark.parametrize("n", [0, 1, 60])
+def test_person_round_trip_and_size(n: int, symmetric: bool) -> None:
+    track = _person(n, symmetric, pseudonym="Person_ü7")
+    data = encode_person(track)
+    width = 3 if symmetric or n == 0 else 4
+    assert len(data) == 8 + 128 + len("Person_ü7".encode()) + 8 * n * (3 + width)
+    _assert_person_equal(track, decode_person(data))
+
+
+def test_negative_zero_off_diagonal_survives() -> None:
+    track = _person(3)
+    track.r_enu[1] = np.array([[1.0, 0.0], [-0.0, 1.0]])
+    back = decode_person(encode_person(track))
+    assert math.copysign(1.0, back.r_enu[1][1, 0]) == -1.0
+    assert math.copysign(1.0, back.r_enu[1][0, 1]) == 1.0
+
+
+def test_sizes_of_a_realistic_track() -> None:
+    """A top-8 building belief and a 60-observation person stay far below 4 KB of bytes."""
+    belief = TrackBelief(np.arange(8, dtype=np.int64), np.full(8, math.log(1 / 9)),
+                         math.log(1 / 9), -3.0, 40, 12.0, 40)
+    state = RecordingState(beliefs={"building:b1": belief},
+                           persons={"person:p1": _person(60)}, n_persons=1, windows_applied=9)
+    records = encode_state(state)
+    assert len(records["building:b1"]) == 40 + 16 * 8
+    assert len(records["person:p1"]) == 8 + 128 + 9 + 48 * 60 == 3025
+    assert len(records[META]) == 20
+    _assert_state_equal(state, decode_state(records))
+
+
+def test_empty_state_is_only_meta_and_missing_meta_is_fresh() -> None:
+    assert set(encode_state(RecordingState())) == {META}
+    fresh = decode_state({})
+    assert (fresh.n_persons, fresh.windows_applied, fresh.beliefs, fresh.persons) == (0, 0, {}, {})
+
+
+@pytest.mark.parametrize(("name", "data"), [
+    (META, b"\x01" * 7),
+    (META, b"\x02" + bytes(19)),
+    ("person:p", b"\x01" * 20),
+    ("person:p", encode_person(_person(2))[:-8]),
+    ("building:b", b"\x01" * 39),
+])
+def test_corrupt_records_raise_pgg_error_naming_the_record(name: str, data: bytes) -> None:
+    with pytest.raises(PggError, match=name):
+        decode_state({name: data})
+
+
+def test_encode_rejects_inconsistent_history() -> None:
+    track = _person(3)
+    track.t_s.append(99.0)
+    with pytest.raises(ValueError, match="lengths differ"):
+        encode_person(track)
