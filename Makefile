@@ -18,10 +18,11 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 lint: $(STAMP)
-	$(BIN)/ruff check pgg tests bench
+	$(BIN)/ruff check pgg services scripts tests bench
 
 typecheck: $(STAMP)
-	$(BIN)/mypy pgg
+	$(BIN)/mypy pgg services scripts
+	$(BIN)/python scripts/gen_protos.py --check
 
 unit: $(STAMP)
 	$(BIN)/pytest
@@ -29,7 +30,7 @@ unit: $(STAMP)
 test: lint typecheck unit
 
 run: $(STAMP)
-	$(BIN)/pgg demo
+	$(BIN)/pgg serve
 
 bench: $(STAMP)
 	$(BIN)/python bench/throughput.py

@@ -19,6 +19,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
     from pgg.demo import add_demo_command
     from pgg.osm.cli import add_map_commands
+    from pgg.serve import add_serve_commands
     from pgg.sim.cli import add_simulate_command
 
     parser = argparse.ArgumentParser(
@@ -27,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_map_commands(sub)
     add_demo_command(sub)
     add_simulate_command(sub)
+    add_serve_commands(sub)
     return parser
 
 

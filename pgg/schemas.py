@@ -43,6 +43,8 @@ class RigidTransform(_Model):
         norm = math.sqrt(sum(c * c for c in value))
         if not 0.9 < norm < 1.1:
             raise ValueError(f"quaternion norm is {norm:.3g}; expected a unit quaternion")
+        if abs(norm - 1.0) < 1e-12:
+            return value  # already unit: keep it bit-stable across re-validation
         return tuple(c / norm for c in value)
 
 

@@ -203,7 +203,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
-    facts = _facts(osm_map, touched, beliefs, persons)
+    facts = facts_for(osm_map, touched, beliefs, persons)
     new_state = replace(state, beliefs=beliefs, persons=persons, n_persons=n_persons,
                         windows_applied=state.windows_applied + 1)
     return WindowResult(window.window_id, facts, counts, skipped), new_state
@@ -299,8 +299,9 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
         "surface": None if i is None else feats.surface[i]})
 
 
-def _facts(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
-           persons: dict[str, PersonTrack]) -> list[Fact]:
+def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
+              persons: dict[str, PersonTrack]) -> list[Fact]:
+    """Facts of the named tracks (``touched``: state key -> kind), sorted by key."""
     facts: list[Fact] = []
     for name, kind in sorted(touched.items()):
         if kind in ("building", "path"):

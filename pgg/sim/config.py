@@ -73,7 +73,11 @@ class ScenarioConfig:
     own_path_ahead_m: float = 3.0
     """Same for the way under the robot, metres."""
     default_path_width_m: float = 3.0
-    """Width of a path whose width is not tagged (boxes and car offsets), metres."""
+    """Width of a way whose width is not tagged and whose highway type has no typical
+    width in :data:`pgg.sim.render.TYPICAL_WIDTH_M`, metres."""
+    path_lateral_frac: float = 0.9
+    """Where across its width a path detection's point lands: uniform within this
+    fraction of the half width either side of the centre line (0 = on the line)."""
     person_spacing_m: float = 60.0
     """Mean spacing of pedestrians spawned along the route, metres."""
     person_speed_kmh: tuple[float, float] = (3.0, 6.0)

@@ -31,6 +31,14 @@ KIND_LABELS = ("building", "path", "person", "car")
 CASCADE_M = (25.0, 75.0)
 """Stage ends of the ray cast (see :meth:`Renderer._cascade`), metres."""
 PATH_SAMPLE_M = 1.0
+#: Typical carriageway/way width by highway type (m), for ways without a width tag:
+#: two lanes of ~3-3.5 m for roads, less for minor ways (European street design).
+TYPICAL_WIDTH_M = {
+    "motorway": 11.0, "trunk": 10.0, "primary": 9.0, "secondary": 8.0, "tertiary": 7.0,
+    "unclassified": 6.0, "residential": 6.0, "living_street": 5.0, "service": 4.0,
+    "pedestrian": 6.0, "track": 3.0, "footway": 2.0, "cycleway": 2.0, "path": 1.5,
+    "steps": 2.0, "bridleway": 2.0, "platform": 3.0,
+}
 """Spacing of the ground points sampled along each path, metres."""
 
 
@@ -155,9 +163,21 @@ class Renderer:
             feats.append(np.full(n + 1, f, dtype=np.int64))
         self.path_pts = np.concatenate(pts) if pts else np.zeros((0, 2))
         self.path_feat = np.concatenate(feats) if feats else np.zeros(0, np.int64)
+        # unit normal of the way at each sample (central differences within a way)
+        tangent = np.zeros_like(self.path_pts)
+        if len(self.path_pts) > 1:
+            same_next = np.r_[self.path_feat[1:] == self.path_feat[:-1], False]
+            same_prev = np.r_[False, self.path_feat[1:] == self.path_feat[:-1]]
+            nxt = np.where(same_next[:, None], np.roll(self.path_pts, -1, axis=0), self.path_pts)
+            prv = np.where(same_prev[:, None], np.roll(self.path_pts, 1, axis=0), self.path_pts)
+            tangent = nxt - prv
+        norm = np.maximum(np.hypot(tangent[:, 0], tangent[:, 1]), 1e-9)
+        self.path_normal = np.column_stack([-tangent[:, 1] / norm, tangent[:, 0] / norm])
         self.path_tree = shapely.STRtree(shapely.points(self.path_pts))
         w = osm_map.paths.width_m
-        self.path_width = np.where(np.isfinite(w) & (w > 0), w, cfg.default_path_width_m)
+        typical = np.array([TYPICAL_WIDTH_M.get(u, cfg.default_path_width_m)
+                            for u in osm_map.paths.usage])
+        self.path_width = np.where(np.isfinite(w) & (w > 0), w, typical)
 
     # -- buildings ---------------------------------------------------------------
 
@@ -249,8 +269,14 @@ class Renderer:
 
     # -- paths -------------------------------------------------------------------
 
-    def paths(self, cam: CameraTrack, fan_rng: FloatArray) -> tuple[Sightings, list[set[int]]]:
-        """One detection per path seen on the ground, and the visible paths per frame."""
+    def paths(self, cam: CameraTrack, fan_rng: FloatArray, rng: np.random.Generator,
+              ) -> tuple[Sightings, list[set[int]]]:
+        """One detection per path seen on the ground, and the visible paths per frame.
+
+        The detection's point is where a segmentation mask's centroid lands: on the
+        way's surface, anywhere across its width (``path_lateral_frac``), not on
+        the OSM centre line.
+        """
         cfg = self.cfg
         n_frames = len(cam.axis_az)
         lo, hi = cam.centre[:, :2].min(axis=0), cam.centre[:, :2].max(axis=0)
@@ -281,12 +307,34 @@ class Renderer:
             return Sightings.empty(), visible
         ahead = np.where(feat == cam.way[fi], cfg.own_path_ahead_m, cfg.path_ahead_m)
         z = p[:, 2]
-        score = np.where(z >= ahead, z, 1e6 - z)
-        order = np.lexsort((score, fi * len(self.path_width) + feat))
-        key = (fi * len(self.path_width) + feat)[order]
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = key[1:] != key[:-1]
-        row = order[first]
+        # A mask's centroid: the pixel-area-weighted median (area ~ 1 / z^2) of the
+        # way's visible ground samples beyond `ahead` (all samples if none is).
+        group = fi * len(self.path_width) + feat
+        order = np.lexsort((z, group))
+        g, zs = group[order], z[order]
+        start = np.ones(len(order), dtype=bool)
+        start[1:] = g[1:] != g[:-1]
+        gid = np.cumsum(start) - 1
+        w = np.where(zs >= ahead[order], 1.0 / np.maximum(zs, 0.5) ** 2, 0.0)
+        total = np.bincount(gid, weights=w)
+        w = np.where(total[gid] > 0.0, w, 1.0)
+        total = np.bincount(gid, weights=w)
+        cum = np.cumsum(w)
+        before = np.r_[0.0, cum][np.flatnonzero(start)][gid]
+        past_half = (cum - before) >= 0.5 * total[gid]
+        first_past = past_half & ~np.r_[False, past_half[:-1] & ~start[1:]]
+        row = order[first_past]
+        if cfg.path_lateral_frac > 0.0 and len(row):
+            offset = rng.uniform(-1.0, 1.0, len(row)) * cfg.path_lateral_frac * 0.5 \
+                * self.path_width[feat[row]]
+            ground = self.path_pts[si[row]] + self.path_normal[si[row]] * offset[:, None]
+            p_row = cam.optical(np.column_stack([ground, np.zeros(len(row))]), fi[row])
+            u_row, v_row = _pixels(cfg, p_row)
+            fine = (p_row[:, 2] > 0.5) & (u_row >= 0) & (u_row <= cfg.width_px) & \
+                (v_row >= 0) & (v_row <= cfg.height_px)
+            u[row] = np.where(fine, u_row, u[row])
+            v[row] = np.where(fine, v_row, v[row])
+            z[row] = np.where(fine, p_row[:, 2], z[row])
         f = cfg.focal_px
         uc, vc, zc = u[row], v[row], z[row]
         half_w = np.maximum(f * self.path_width[feat[row]] / 2.0 / zc, 8.0)

@@ -11,6 +11,7 @@ from pgg.geo import CameraModel, Rigid, project_pixels, rpy_to_matrix
 from pgg.osm import OsmMap, id_to_key
 from pgg.schemas import Window
 from pgg.sim import Recording
+from pgg.sim.render import TYPICAL_WIDTH_M
 
 
 def _camera_xy(window: Window, osm_map: OsmMap) -> tuple[np.ndarray, np.ndarray]:
@@ -101,12 +102,17 @@ def test_path_boxes_back_project_onto_their_way(exact: Recording, vaduz: OsmMap)
     index = {int(k): i for i, k in enumerate(vaduz.paths.keys)}
     paths = vaduz.paths
     own = 0
+    spread = 0.0
     for window, truth in zip(exact.windows, exact.truth, strict=True):
         pts, ids = _back_project(window, vaduz, "path")
         feats = [index[id_to_key(truth["detections"][t]["osm_id"])] for t in ids]
-        width = np.where(np.isfinite(paths.width_m[feats]), paths.width_m[feats], 3.0)
+        typical = np.array([TYPICAL_WIDTH_M.get(paths.usage[f], 3.0) for f in feats])
+        width = np.where(np.isfinite(paths.width_m[feats]), paths.width_m[feats], typical)
         d = shapely.distance(shapely.points(pts), paths.geoms[feats])
+        # on the way's surface (across its width), not only on the centre line
         assert np.all(d < width / 2 + 0.5), window.window_id
+        spread += float(np.mean(d))
         under = truth["path_under_robot"]
         own += under in {truth["detections"][t]["osm_id"] for t in ids}
     assert own >= 0.8 * len(exact.windows)  # the way under the robot is seen ahead of it
+    assert spread / len(exact.windows) > 0.3  # points spread across the width

@@ -1,0 +1,212 @@
+"""``pgg serve`` (embedded mode: the gateway in one process) and ``pgg replay``.
+
+``pgg serve`` runs the REST gateway with every stage in-process, the in-memory
+store (``PGG_REDIS_URL`` switches to Redis) and the bundled map, by default on
+127.0.0.1:8080; when ``services.gateway.grpc_server`` is installed it also
+serves gRPC on the same pipeline (:50051). ``pgg replay`` posts a recording's
+``windows.jsonl`` to a running gateway and prints the grounded descriptions.
+
+This is the one place in ``pgg`` that reaches into ``services`` (lazily).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import importlib
+import inspect
+import json
+import sys
+from collections.abc import Awaitable, Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+from pgg.errors import InvalidInput, UpstreamUnavailable
+
+GRPC_MODULE = "services.gateway.grpc_server"
+
+
+def add_serve_commands(subparsers: Any) -> None:
+    """Register ``pgg serve`` and ``pgg replay``."""
+    serve = subparsers.add_parser("serve", help="run the gateway (REST + gRPC) in one process")
+    serve.add_argument("--host", default=None, help="interface (default 127.0.0.1 or PGG_HOST)")
+    serve.add_argument("--port", type=int, default=None, help="REST port (default 8080)")
+    serve.add_argument("--grpc-port", type=int, default=None,
+                       help="gRPC port (default 50051; 0 = no gRPC)")
+    serve.add_argument("--map", default=None, help="OSM file (default: bundled Vaduz extract)")
+    serve.set_defaults(func=run_serve)
+
+    replay = subparsers.add_parser("replay", help="post a recording to a running gateway")
+    replay.add_argument("path", nargs="?", default=None,
+                        help="windows.jsonl, or a recording directory holding one")
+    replay.add_argument("--url", default="http://127.0.0.1:8080", help="gateway base URL")
+    replay.add_argument("--walk", type=int, default=0, metavar="N",
+                        help="no path: replay N simulated windows on the bundled map")
+    replay.add_argument("--no-finalize", action="store_true",
+                        help="do not finalize the recordings afterwards")
+    replay.add_argument("--json", action="store_true", help="print result JSON lines only")
+    replay.set_defaults(func=run_replay)
+
+
+# --------------------------------------------------------------------------- serve
+
+
+async def _start_grpc(pipeline: Any, port: int, host: str,
+                      ) -> Callable[[], Awaitable[None]] | None:
+    try:
+        module = importlib.import_module(GRPC_MODULE)
+    except ModuleNotFoundError as exc:
+        if exc.name != GRPC_MODULE:
+            raise
+        print("pgg serve: gRPC not available (no services.gateway.grpc_server)",
+              file=sys.stderr)
+        return None
+    start = module.start_grpc_server
+    extra = {"host": host} if "host" in inspect.signature(start).parameters else {}
+    server = start(pipeline, port, **extra)
+    if inspect.isawaitable(server):
+        server = await server
+    print(f"pgg serve: gRPC on {host}:{port}", file=sys.stderr)
+
+    async def stop() -> None:
+        done = server.stop(1.0)
+        if inspect.isawaitable(done):
+            await done
+
+    return stop
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    """Run until interrupted; returns the exit code."""
+    import uvicorn
+
+    from services.gateway.app import create_app
+    from services.gateway.settings import GatewaySettings
+
+    overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
+                                   ("grpc_port", args.grpc_port), ("map", args.map))
+                 if v is not None}
+    settings = GatewaySettings(**overrides)
+    grpc_port = settings.grpc_port
+
+    async def on_start(pipeline: Any) -> Callable[[], Awaitable[None]] | None:
+        return await _start_grpc(pipeline, grpc_port, settings.host) if grpc_port else None
+
+    app = create_app(settings, on_start=on_start)
+    store = "redis" if settings.redis_url else "in-memory"
+    print(f"pgg serve: REST on http://{settings.host}:{settings.port} ({store} store, "
+          f"map {settings.map})", file=sys.stderr)
+    server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port,
+                                           log_level=settings.log_level))
+    asyncio.run(server.serve())
+    return 0
+
+
+# --------------------------------------------------------------------------- replay
+
+
+def _window_lines(path: Path) -> Iterator[dict[str, Any]]:
+    file = path / "windows.jsonl" if path.is_dir() else path
+    if not file.is_file():
+        raise InvalidInput("path", f"no windows.jsonl at {path}")
+    with file.open(encoding="utf-8") as fh:
+        for n, line in enumerate(fh, 1):
+            if line.strip():
+                try:
+                    yield json.loads(line)
+                except json.JSONDecodeError as exc:
+                    raise InvalidInput("path", f"{file}:{n}: not JSON ({exc.msg})") from exc
+
+
+def _walk(n: int) -> list[dict[str, Any]]:
+    from pgg.osm.load import BUNDLED_MAP, load_map
+    from pgg.sim.walk import WalkConfig, walk_windows
+
+    windows, _ = walk_windows(load_map(BUNDLED_MAP), WalkConfig(n_windows=n))
+    return [json.loads(w.model_dump_json()) for w in windows]
+
+
+def _bar(done: int, total: int, width: int = 30) -> str:
+    filled = width * done // max(total, 1)
+    return f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}"
+
+
+def _problem(resp: Any) -> str:
+    try:
+        body = resp.json()
+        return f"{resp.status_code} {body.get('title')}: {body.get('detail')}"
+    except ValueError:
+        return f"{resp.status_code}: {resp.text[:200]}"
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """Post every window, print descriptions, then finalize; exit 1 if any window failed."""
+    import httpx
+
+    if args.path is not None:
+        windows = list(_window_lines(Path(args.path)))
+    elif args.walk > 0:
+        windows = _walk(args.walk)
+    else:
+        raise InvalidInput("path", "give a windows.jsonl / recording directory, or --walk N")
+    failed = 0
+    recordings: dict[tuple[str, str], None] = {}
+    bar = sys.stderr.isatty() and not args.json
+    nl = "\n" if bar else ""  # end the progress line before other output
+    try:
+        with httpx.Client(base_url=args.url.rstrip("/"), timeout=30.0) as client:
+            for i, window in enumerate(windows, 1):
+                resp = client.post("/v1/windows", json=window)
+                wid = window.get("window_id", f"#{i}")
+                if bar:
+                    print(_bar(i, len(windows)), end="", file=sys.stderr, flush=True)
+                if resp.status_code != 200:
+                    failed += 1
+                    print(f"{nl}pgg replay: window {wid}: {_problem(resp)}",
+                          file=sys.stderr)
+                    continue
+                recordings[(window["robot_id"], window["recording_id"])] = None
+                result = resp.json()
+                if args.json:
+                    print(json.dumps(result))
+                else:
+                    print(f"{nl}[{wid}] {result['description']}")
+            if bar:
+                print(file=sys.stderr)
+            if not args.no_finalize:
+                for robot, rec in recordings:
+                    resp = client.post(f"/v1/recordings/{robot}/{rec}/finalize")
+                    if resp.status_code != 200:
+                        failed += 1
+                        print(f"pgg replay: finalize {robot}/{rec}: {_problem(resp)}",
+                              file=sys.stderr)
+                    elif args.json:
+                        print(json.dumps(resp.json()))
+                    else:
+                        for fact in resp.json()["speeds"]:
+                            print(f"{fact['track_id']}: {fact['speed_kmh']:.1f} +- "
+                                  f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
+    except httpx.HTTPError as exc:
+        raise UpstreamUnavailable(f"gateway at {args.url}: {type(exc).__name__}: {exc}") from exc
+    print(f"pgg replay: {len(windows) - failed}/{len(windows)} windows grounded",
+          file=sys.stderr)
+    return 1 if failed else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m pgg.serve serve|replay ...`` (until the lead wires these into ``pgg``)."""
+    from pgg.errors import PggError
+
+    parser = argparse.ArgumentParser(prog="pgg")
+    add_serve_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    try:
+        code: int = args.func(args)
+    except PggError as exc:
+        print(f"pgg: error: {exc}", file=sys.stderr)
+        return 2
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The augmentation stage service (stateless; parse, call the core, map errors)."""

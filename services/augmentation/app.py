@@ -1,0 +1,28 @@
+"""The augmentation stage service: ``uvicorn services.augmentation.app:create_app --factory``.
+
+Until the LLM issue lands it rewrites the description with the template.
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from pgg.pipeline import AugmentRequest, AugmentResponse, LocalAugmentation
+from services.augmentation.settings import AugmentationSettings
+from services.common.app import base_app
+from services.common.problems import problem_responses
+
+
+def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
+    """The augmentation service."""
+    cfg = settings or AugmentationSettings()
+    app = base_app("augmentation", "pgg augmentation stage", cfg)
+    stage = LocalAugmentation()
+
+    @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
+              responses=problem_responses(413, 422))
+    async def augment(req: AugmentRequest) -> AugmentResponse:
+        text = await stage.augment(req.window, req.facts, req.counts)
+        return AugmentResponse(description=text)
+
+    return app

@@ -1,0 +1,1 @@
+"""What every pgg service shares: settings base, problem+json, body limits, metrics."""

@@ -1,0 +1,76 @@
+"""Prometheus metrics of a service: request latency per route, errors by type.
+
+Each app owns a :class:`prometheus_client.CollectorRegistry`, so several apps
+in one process (tests, embedded mode) never collide.
+"""
+
+from __future__ import annotations
+
+import time
+
+from fastapi import FastAPI, Response
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram
+from prometheus_client.exposition import generate_latest
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0,
+                     2.5, 5.0)
+
+
+class ServiceMetrics:
+    """The metrics every service exports (``pgg_http_*``, ``pgg_errors_total``)."""
+
+    def __init__(self, service: str, registry: CollectorRegistry | None = None) -> None:
+        self.service = service
+        self.registry = registry or CollectorRegistry()
+        self.request_seconds = Histogram(
+            "pgg_http_request_duration_seconds", "HTTP request latency by route template (s)",
+            ["service", "method", "route", "status"], buckets=LATENCY_BUCKETS_S,
+            registry=self.registry)
+        self.errors = Counter("pgg_errors_total", "Problem responses by problem type",
+                              ["service", "type"], registry=self.registry)
+
+    def count_error(self, slug: str) -> None:
+        self.errors.labels(self.service, slug).inc()
+
+    def exposition(self) -> Response:
+        return Response(generate_latest(self.registry), media_type=CONTENT_TYPE_LATEST)
+
+
+class MetricsMiddleware:
+    """Observe each HTTP request's latency under its route template (pure ASGI)."""
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
+        self.app = app
+        self.metrics = metrics
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+        status = 500
+
+        async def send_status(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = int(message["status"])
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_status)
+        finally:
+            route = scope.get("route")
+            template = getattr(route, "path", None) or "unmatched"
+            self.metrics.request_seconds.labels(self.metrics.service, scope["method"], template,
+                                                str(status)).observe(time.perf_counter() - t0)
+
+
+def install_metrics(app: FastAPI, metrics: ServiceMetrics) -> None:
+    """Add the middleware and ``GET /metrics`` (Prometheus text format)."""
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+
+    @app.get("/metrics", include_in_schema=True, tags=["ops"],
+             response_class=Response, summary="Prometheus metrics")
+    async def metrics_endpoint() -> Response:
+        return metrics.exposition()

@@ -1,0 +1,170 @@
+"""RFC 9457 problem+json for every error a pgg service returns.
+
+The status comes from :data:`pgg.errors.ERROR_TABLE`; ``field`` names the
+offending input field as a dotted path (``frames[2].pose.lat_deg``), converted
+from pydantic's ``loc``.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from pgg.errors import PggError, mapping_for
+
+PROBLEM_MEDIA_TYPE = "application/problem+json"
+TYPE_BASE = "urn:pgg:problem:"
+_LOG = logging.getLogger("pgg.services")
+
+
+class Problem(BaseModel):
+    """An RFC 9457 problem detail."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str
+    field: str | None = None
+    limit: str | None = None
+
+
+class BodyTooLarge(HTTPException):
+    """The request body exceeds the configured limit (413).
+
+    An HTTPException so that FastAPI re-raises it from body parsing instead of
+    turning it into a 400.
+    """
+
+    def __init__(self, limit_name: str, limit_bytes: int) -> None:
+        super().__init__(413, f"request body exceeds {limit_name}={limit_bytes} bytes")
+        self.limit_name = limit_name
+        self.limit_bytes = limit_bytes
+
+
+def slug(title: str) -> str:
+    """``"invalid input"`` -> ``"invalid-input"`` (the tail of the problem ``type``)."""
+    return re.sub(r"[^a-z0-9]+", "-", title.lower()).strip("-")
+
+
+def field_path(loc: Sequence[int | str]) -> str:
+    """pydantic ``loc`` -> dotted field path; the ``body``/``query``/``path`` head is dropped.
+
+    ``("body", "frames", 2, "pose", "lat_deg")`` -> ``"frames[2].pose.lat_deg"``.
+    """
+    parts = list(loc)
+    if parts and parts[0] in ("body", "query", "path", "header", "cookie"):
+        parts = parts[1:]
+    path = ""
+    for part in parts:
+        if isinstance(part, int):
+            path += f"[{part}]"
+        else:
+            path += ("." if path else "") + str(part)
+    return path or "body"
+
+
+def problem_response(request: Request, status: int, title: str, detail: str, *,
+                     field: str | None = None, limit: str | None = None,
+                     headers: dict[str, str] | None = None) -> JSONResponse:
+    """A problem+json response for ``request``."""
+    body: dict[str, Any] = {"type": TYPE_BASE + slug(title), "title": title, "status": status,
+                            "detail": detail, "instance": request.url.path}
+    if field is not None:
+        body["field"] = field
+    if limit is not None:
+        body["limit"] = limit
+    observe = getattr(request.app.state, "on_problem", None)
+    if observe is not None:
+        observe(slug(title))
+    return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
+
+
+async def _pgg_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, PggError)
+    mapping = mapping_for(exc)
+    if mapping.http_status >= 500:
+        _LOG.warning("%s %s: %s", request.method, request.url.path, exc)
+    return problem_response(request, mapping.http_status, exc.title, exc.message,
+                            field=getattr(exc, "field", None))
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = exc.errors()
+    first = errors[0] if errors else {"loc": ("body",), "msg": "invalid request"}
+    if first.get("type") == "json_invalid":
+        pos = first["loc"][-1]
+        ctx: Any = first.get("ctx") or {}
+        reason = ctx.get("error", "invalid JSON") if isinstance(ctx, dict) else "invalid JSON"
+        return problem_response(request, 422, "invalid input",
+                                f"body: not valid JSON at character {pos} ({reason})",
+                                field="body")
+    path = field_path(tuple(first.get("loc", ("body",))))
+    more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+    return problem_response(request, 422, "invalid input", f"{path}: {first['msg']}{more}",
+                            field=path)
+
+
+async def _too_large(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, BodyTooLarge)
+    return problem_response(request, 413, "payload too large", str(exc.detail), field="body",
+                            limit=exc.limit_name)
+
+
+async def _http_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    title = {404: "not found", 405: "method not allowed"}.get(exc.status_code, "http error")
+    return problem_response(request, exc.status_code, title, str(exc.detail),
+                            headers=dict(exc.headers) if exc.headers else None)
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    _LOG.exception("unhandled error on %s %s", request.method, request.url.path)
+    return problem_response(request, 500, "internal error",
+                            f"unexpected {type(exc).__name__}; see the service log")
+
+
+def install_problem_handlers(app: FastAPI, on_problem: Callable[[str], None] | None = None,
+                             ) -> None:
+    """Route every error of ``app`` to problem+json; ``on_problem(slug)`` counts them."""
+    app.state.on_problem = on_problem
+    app.add_exception_handler(PggError, _pgg_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(BodyTooLarge, _too_large)
+    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(Exception, _unexpected)
+
+
+def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses=`` entries documenting problem+json for ``statuses``."""
+    words = {400: "bad request", 404: "unknown resource", 409: "conflict",
+             413: "body over PGG_MAX_BODY_BYTES", 422: "invalid input (field names the path)",
+             503: "a dependency (state store, stage service) is unavailable"}
+    ref = {"$ref": "#/components/schemas/Problem"}
+    return {s: {"description": words.get(s, "error"),
+                "content": {PROBLEM_MEDIA_TYPE: {"schema": ref}}} for s in statuses}
+
+
+def add_problem_schema(app: FastAPI) -> None:
+    """Make ``app.openapi()`` include the :class:`Problem` schema the responses refer to."""
+    base = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = base()
+            comps = schema.setdefault("components", {}).setdefault("schemas", {})
+            comps["Problem"] = Problem.model_json_schema(
+                ref_template="#/components/schemas/{model}")
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -1,0 +1,1 @@
+"""The public gateway: REST API over :class:`pgg.pipeline.Pipeline`."""

@@ -1,0 +1,57 @@
+"""Gateway settings (``PGG_`` environment prefix), built once in the app factory."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from pgg.osm.load import BUNDLED_MAP
+from pgg.pipeline import PipelineConfig, WindowLimits
+from services.common.settings import ServiceSettings
+
+
+class GatewaySettings(ServiceSettings):
+    """Everything the gateway reads from its environment.
+
+    Attributes:
+        grpc_port: gRPC port for ``pgg serve`` / the gRPC server (``PGG_GRPC_PORT``).
+        redis_url: ``redis://...``; unset = in-memory store (``PGG_REDIS_URL``).
+        map: OSM extract loaded at start-up by a local grounding stage (``PGG_MAP``).
+        model: association model name, ``default`` or ``paper`` (``PGG_MODEL``).
+        grounding_url, perception_url, augmentation_url: a stage service's base URL;
+            unset = that stage runs in-process (``PGG_GROUNDING_URL`` ...).
+        max_frames, max_detections_per_frame, max_image_px: window limits (422 over them).
+        max_map_bytes: largest ``PUT /v1/maps`` upload (413 over it).
+        result_ttl_s: how long a window's result answers duplicates (s).
+        recording_ttl_s: an idle recording expires after this (s).
+        finished_ttl_s: a finalized recording expires after this (s).
+        stage_timeout_s: timeout of each call to a remote stage (s).
+    """
+
+    port: int = Field(default=8080, ge=0, le=65535)
+    grpc_port: int = Field(default=50051, ge=0, le=65535)
+    redis_url: str | None = None
+    map: str = str(BUNDLED_MAP)
+    model: str = "default"
+    grounding_url: str | None = None
+    perception_url: str | None = None
+    augmentation_url: str | None = None
+    max_frames: int = Field(default=2000, gt=0)
+    max_detections_per_frame: int = Field(default=1000, gt=0)
+    max_image_px: int = Field(default=50_000_000, gt=0)
+    max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
+    result_ttl_s: float = Field(default=3600.0, gt=0)
+    recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
+    finished_ttl_s: float = Field(default=86400.0, gt=0)
+    stage_timeout_s: float = Field(default=10.0, gt=0)
+
+    def pipeline_config(self) -> PipelineConfig:
+        """The plain arguments :func:`pgg.pipeline.build_pipeline` takes."""
+        return PipelineConfig(
+            map_path=self.map, model=self.model, redis_url=self.redis_url or None,
+            perception_url=self.perception_url or None,
+            grounding_url=self.grounding_url or None,
+            augmentation_url=self.augmentation_url or None,
+            limits=WindowLimits(self.max_frames, self.max_detections_per_frame,
+                                self.max_image_px),
+            result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
+            finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s)

@@ -1,0 +1,1 @@
+"""The grounding stage service (stateless; parse, call the core, map errors)."""

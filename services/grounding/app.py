@@ -1,0 +1,89 @@
+"""The grounding stage service: ``uvicorn services.grounding.app:create_app --factory``.
+
+Stateless: each request carries the window and the recording's partial state
+(base64 records, :mod:`pgg.state.records`) and gets the facts and the new
+records back. It holds only the map (replaceable with ``PUT /v1/maps``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from functools import lru_cache
+from typing import Annotated
+
+from fastapi import Depends, FastAPI, Query, Request
+
+from pgg.grounding.config import config_by_name
+from pgg.grounding.window import GroundingConfig
+from pgg.osm.load import load_map
+from pgg.pipeline import (
+    MAP_FORMATS,
+    FactsRequest,
+    FactsResponse,
+    GroundRequest,
+    GroundResponse,
+    LocalGrounding,
+    MapInfo,
+    records_from_wire,
+    records_to_wire,
+)
+from pgg.state.records import decode_state, encode_state
+from services.common.app import base_app
+from services.common.problems import problem_responses
+from services.grounding.settings import GroundingSettings
+
+
+@lru_cache(maxsize=16)
+def _config(model: str) -> GroundingConfig:
+    return GroundingConfig(association=config_by_name(model))
+
+
+def _stage(request: Request) -> LocalGrounding:
+    stage: LocalGrounding = request.app.state.stage
+    return stage
+
+
+StageDep = Annotated[LocalGrounding, Depends(_stage)]
+
+
+def create_app(settings: GroundingSettings | None = None) -> FastAPI:
+    """The grounding service; the map is loaded at start-up from ``PGG_MAP``."""
+    cfg = settings or GroundingSettings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        app.state.stage = LocalGrounding(load_map(cfg.map))
+        yield
+
+    app = base_app("grounding", "pgg grounding stage", cfg, lifespan=lifespan,
+                   body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
+
+    @app.post("/v1/ground", response_model=GroundResponse, tags=["grounding"],
+              responses=problem_responses(413, 422))
+    async def ground(req: GroundRequest, stage: StageDep) -> GroundResponse:
+        state = decode_state(records_from_wire(req.records))
+        result, new_state = await stage.ground(req.window, state, config=_config(req.model))
+        return GroundResponse(window_id=result.window_id, facts=result.facts,
+                              counts=result.counts, skipped=result.skipped,
+                              records=records_to_wire(encode_state(new_state)))
+
+    @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
+              responses=problem_responses(413, 422))
+    async def facts(req: FactsRequest, stage: StageDep) -> FactsResponse:
+        state = decode_state(records_from_wire(req.records))
+        return FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
+                                                     config=_config(req.model)))
+
+    @app.get("/v1/maps", response_model=MapInfo, tags=["maps"])
+    async def get_map(stage: StageDep) -> MapInfo:
+        return await stage.map_info()
+
+    @app.put("/v1/maps", response_model=MapInfo, tags=["maps"],
+             responses=problem_responses(413, 422))
+    async def put_map(request: Request, stage: StageDep,
+                      format: Annotated[str, Query(description=", ".join(MAP_FORMATS))],
+                      ) -> MapInfo:
+        return await stage.replace_map(await request.body(), format)
+
+    return app

@@ -1,0 +1,20 @@
+"""Grounding service settings (``PGG_`` prefix)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from pgg.osm.load import BUNDLED_MAP
+from services.common.settings import ServiceSettings
+
+
+class GroundingSettings(ServiceSettings):
+    """Attributes:
+        map: OSM extract loaded at start-up (``PGG_MAP``).
+        max_map_bytes: largest ``PUT /v1/maps`` upload (``PGG_MAX_MAP_BYTES``).
+    """
+
+    port: int = Field(default=8081, ge=0, le=65535)
+    max_body_bytes: int = Field(default=32 * 1024 * 1024, gt=0)
+    map: str = str(BUNDLED_MAP)
+    max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)

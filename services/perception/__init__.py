@@ -1,0 +1,1 @@
+"""The perception stage service (stateless; parse, call the core, map errors)."""

@@ -1,0 +1,30 @@
+"""The perception stage service: ``uvicorn services.perception.app:create_app --factory``.
+
+Until the perception issue lands it passes the window's detections through.
+"""
+
+from __future__ import annotations
+
+from fastapi import FastAPI, Response
+
+from pgg.pipeline import LocalPerception
+from pgg.schemas import Window
+from services.common.app import base_app
+from services.common.problems import problem_responses
+from services.perception.settings import PerceptionSettings
+
+
+def create_app(settings: PerceptionSettings | None = None) -> FastAPI:
+    """The perception service."""
+    cfg = settings or PerceptionSettings()
+    app = base_app("perception", "pgg perception stage", cfg)
+    stage = LocalPerception()
+
+    @app.post("/v1/perceive", response_model=Window, tags=["perception"],
+              responses=problem_responses(413, 422))
+    async def perceive(window: Window) -> Response:
+        # Serialized directly: re-validating the output would re-normalize quaternions.
+        out = await stage.perceive(window)
+        return Response(out.model_dump_json(), media_type="application/json")
+
+    return app

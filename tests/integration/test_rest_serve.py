@@ -1,0 +1,60 @@
+"""``pgg serve`` (embedded mode) as a process, and ``pgg replay`` against it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.sim.walk import WalkConfig, walk_windows
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from rest_procs import ROOT, Proc, free_port
+
+
+@pytest.fixture(scope="module")
+def served() -> Iterator[Proc]:
+    port = free_port()
+    proc = Proc(["-m", "pgg.serve", "serve", "--port", str(port), "--grpc-port", "0"], port,
+                ready_path="/readyz")
+    yield proc
+    proc.stop()
+
+
+def _replay(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "pgg.serve", "replay", *args], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
+
+
+def test_replay_walk_prints_descriptions_and_speeds(served: Proc) -> None:
+    out = _replay("--url", served.url, "--walk", "3")
+    assert out.returncode == 0, out.stderr
+    assert "[demo-walk-7/0000] A person, Person_01, walks at" in out.stdout
+    assert "Person_01:" in out.stdout and "RTS-smoothed" in out.stdout
+    assert "3/3 windows grounded" in out.stderr
+
+
+def test_replay_jsonl_directory_reports_failures(served: Proc, tmp_path: Path) -> None:
+    windows, _ = walk_windows(load_map(BUNDLED_MAP), WalkConfig(seed=11, n_windows=2))
+    lines = [w.model_dump_json() for w in windows]
+    bad = json.loads(lines[0])
+    bad["frames"][0]["pose"]["lat_deg"] = 123.0
+    bad["window_id"] = "bad"
+    (tmp_path / "windows.jsonl").write_text("\n".join([*lines, json.dumps(bad)]) + "\n")
+    out = _replay("--url", served.url, "--json", str(tmp_path))
+    assert out.returncode == 1
+    results = [json.loads(line) for line in out.stdout.splitlines()]
+    assert [r.get("window_id") for r in results[:2]] == [w.window_id for w in windows]
+    assert "speeds" in results[2]
+    assert "window bad: 422 invalid input: frames[0].pose.lat_deg" in out.stderr
+
+
+def test_replay_without_gateway_fails_cleanly() -> None:
+    out = _replay("--url", f"http://127.0.0.1:{free_port()}", "--walk", "1")
+    assert out.returncode == 2 and "pgg: error: gateway at" in out.stderr

@@ -1,0 +1,239 @@
+"""The gRPC service over a fake pipeline: status codes, details, streams that survive errors."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import socket
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any
+
+import grpc
+import pytest
+
+from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
+from pgg.pipeline import FinalizeResult
+from pgg.schemas import Fact, GroundedResult, Window
+from pgg.state import RecordingKey
+from services.gateway import grpc_convert
+from services.gateway.grpc_server import _address, start_grpc_server
+from services.gateway.pb import grounding_pb2, grounding_pb2_grpc, window_pb2
+
+FAILURES: dict[str, PggError | Exception] = {
+    "late": Conflict("window seq 1 is not after the last applied seq 4; late windows are rejected"),
+    "down": UpstreamUnavailable("state store: connection refused"),
+    "bad-geometry": InvalidInput("frames[0].detections[0].bbox_xyxy_px", "outside the image"),
+    "crash": RuntimeError("secret internals"),
+}
+"""window_id -> what the fake pipeline raises for it."""
+
+
+class FakePipeline:
+    """Grounds by echoing; raises what :data:`FAILURES` names for a window_id."""
+
+    def __init__(self) -> None:
+        self.seen: list[str] = []
+
+    async def process(self, window: Window) -> GroundedResult:
+        self.seen.append(window.window_id)
+        if window.window_id in FAILURES:
+            raise FAILURES[window.window_id]
+        return GroundedResult(
+            window_id=window.window_id, description=f"{len(window.frames)} frames",
+            facts=[Fact(kind="count", track_id="frames", n_observations=len(window.frames))],
+            counts={"frames": len(window.frames)}, timings_ms={"total": 0.5})
+
+    async def finalize(self, key: RecordingKey) -> FinalizeResult:
+        if key.recording_id == "unknown":
+            raise NotFound(f"recording {key.robot_id}/{key.recording_id} has no stored state")
+        if key.recording_id == "crash":
+            raise RuntimeError("secret internals")
+        return FinalizeResult(robot_id=key.robot_id, recording_id=key.recording_id,
+                              windows_applied=3, speeds=[], matches=[])
+
+
+def _window(window_id: str, seq: int = 0, lat_deg: float = 47.14) -> window_pb2.Window:
+    return window_pb2.Window(
+        robot_id="r1", recording_id="rec", window_id=window_id, seq=seq, t_start_s=0.0,
+        t_end_s=1.0, camera={"width_px": 640, "height_px": 480, "fx_px": 500.0, "fy_px": 500.0,
+                             "cx_px": 320.0, "cy_px": 240.0},
+        frames=[{"t_s": 0.5, "pose": {"lat_deg": lat_deg, "lon_deg": 9.52}}])
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+Stub = Any  # grounding_pb2_grpc.GroundingStub (generated, untyped)
+
+
+@contextlib.asynccontextmanager
+async def _serving(pipeline: Any) -> AsyncIterator[Stub]:
+    port = _free_port()
+    server = await start_grpc_server(pipeline, port)
+    try:
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+            yield grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
+    finally:
+        await server.stop(None)
+
+
+def _run(test: Callable[[Stub, FakePipeline], Awaitable[None]]) -> FakePipeline:
+    pipeline = FakePipeline()
+
+    async def main() -> None:
+        async with _serving(pipeline) as stub:
+            await test(stub, pipeline)
+
+    asyncio.run(main())
+    return pipeline
+
+
+def _trailers(err: grpc.aio.AioRpcError) -> dict[str, str]:
+    return {k: v for k, v in err.trailing_metadata() or ()}
+
+
+def test_unary_returns_the_pipeline_result() -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        reply = await stub.GroundWindow(grounding_pb2.GroundWindowRequest(window=_window("w0")))
+        result = grpc_convert.result_from_proto(reply)
+        assert (result.window_id, result.description, result.counts) == (
+            "w0", "1 frames", {"frames": 1})
+
+    assert _run(test).seen == ["w0"]
+
+
+UNARY_ERRORS = [
+    ("late", grpc.StatusCode.ABORTED, "conflict", None, "late windows are rejected"),
+    ("down", grpc.StatusCode.UNAVAILABLE, "upstream unavailable", None, "state store"),
+    ("bad-geometry", grpc.StatusCode.INVALID_ARGUMENT, "invalid input",
+     "frames[0].detections[0].bbox_xyxy_px", "frames[0].detections[0].bbox_xyxy_px: outside"),
+    ("crash", grpc.StatusCode.INTERNAL, "pgg error", None, "gateway log"),
+]
+
+
+@pytest.mark.parametrize(("window_id", "code", "title", "field", "details"), UNARY_ERRORS,
+                         ids=[row[0] for row in UNARY_ERRORS])
+def test_unary_errors_follow_the_table(window_id: str, code: grpc.StatusCode, title: str,
+                                       field: str | None, details: str,
+                                       caplog: pytest.LogCaptureFixture) -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        with pytest.raises(grpc.aio.AioRpcError) as err:
+            await stub.GroundWindow(grounding_pb2.GroundWindowRequest(window=_window(window_id)))
+        assert err.value.code() == code
+        assert details in err.value.details()
+        assert "secret" not in err.value.details()
+        trailers = _trailers(err.value)
+        assert trailers["pgg-error-title"] == title
+        assert trailers.get("pgg-error-field") == field
+
+    with caplog.at_level(logging.ERROR, logger="services.gateway.grpc_server"):
+        _run(test)
+    assert ("secret internals" in caplog.text) == (window_id == "crash")
+
+
+@pytest.mark.parametrize(("request_", "field"), [
+    (grounding_pb2.GroundWindowRequest(), "window"),
+    (grounding_pb2.GroundWindowRequest(window=_window("w", lat_deg=91.0)),
+     "frames[0].pose.lat_deg"),
+    (grounding_pb2.GroundWindowRequest(window=_window("w", seq=-3)), "seq"),
+], ids=["no-window", "lat-out-of-range", "negative-seq"])
+def test_invalid_window_is_invalid_argument_naming_the_field(
+        request_: grounding_pb2.GroundWindowRequest, field: str) -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        with pytest.raises(grpc.aio.AioRpcError) as err:
+            await stub.GroundWindow(request_)
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert err.value.details().startswith(f"{field}: ")
+        assert _trailers(err.value)["pgg-error-field"] == field
+
+    assert _run(test).seen == []  # rejected before the pipeline
+
+
+def test_stream_answers_every_window_in_order_and_survives_errors() -> None:
+    ids = ["w0", "late", "w1", "bad-pose", "crash", "down", "w2"]
+
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
+            for seq, window_id in enumerate(ids):
+                lat = 123.0 if window_id == "bad-pose" else 47.14
+                yield grounding_pb2.GroundWindowRequest(window=_window(window_id, seq, lat))
+
+        replies = [r async for r in stub.StreamWindows(requests())]
+        assert [r.window_id for r in replies] == ids
+        kinds = {r.window_id: r.WhichOneof("payload") for r in replies}
+        assert kinds == {"w0": "result", "late": "error", "w1": "result", "bad-pose": "error",
+                         "crash": "error", "down": "error", "w2": "result"}
+        errors = {r.window_id: r.error for r in replies if r.HasField("error")}
+        assert errors["late"].code == "ABORTED" and errors["down"].code == "UNAVAILABLE"
+        assert errors["crash"].code == "INTERNAL" and "secret" not in errors["crash"].message
+        assert (errors["bad-pose"].code, errors["bad-pose"].field) == (
+            "INVALID_ARGUMENT", "frames[0].pose.lat_deg")
+        assert replies[-1].result.description == "1 frames"
+
+    assert _run(test).seen == ["w0", "late", "w1", "crash", "down", "w2"]
+
+
+def test_stream_results_arrive_before_the_client_half_closes() -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        call = stub.StreamWindows()
+        for seq in range(3):
+            await call.write(grounding_pb2.GroundWindowRequest(window=_window(f"w{seq}", seq)))
+            reply = await asyncio.wait_for(call.read(), timeout=10)
+            assert reply.window_id == f"w{seq}" and reply.HasField("result")
+        await call.done_writing()
+        assert await call.read() == grpc.aio.EOF
+        assert await call.code() == grpc.StatusCode.OK
+
+    _run(test)
+
+
+def test_finalize() -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        reply = await stub.Finalize(grounding_pb2.FinalizeRequest(robot_id="r1",
+                                                                  recording_id="rec"))
+        assert grpc_convert.finalize_from_proto(reply) == FinalizeResult(
+            robot_id="r1", recording_id="rec", windows_applied=3, speeds=[], matches=[])
+
+    _run(test)
+
+
+@pytest.mark.parametrize(("robot_id", "recording_id", "code", "field"), [
+    ("r1", "unknown", grpc.StatusCode.NOT_FOUND, None),
+    ("", "rec", grpc.StatusCode.INVALID_ARGUMENT, "robot_id"),
+    ("r1", "a{b}", grpc.StatusCode.INVALID_ARGUMENT, "recording_id"),
+    ("r1", "crash", grpc.StatusCode.INTERNAL, None),
+], ids=["unknown", "empty-robot", "hash-tag-braces", "crash"])
+def test_finalize_errors(robot_id: str, recording_id: str, code: grpc.StatusCode,
+                         field: str | None) -> None:
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        with pytest.raises(grpc.aio.AioRpcError) as err:
+            await stub.Finalize(grounding_pb2.FinalizeRequest(robot_id=robot_id,
+                                                              recording_id=recording_id))
+        assert err.value.code() == code
+        assert _trailers(err.value).get("pgg-error-field") == field
+
+    _run(test)
+
+
+def test_taken_port_fails_to_start() -> None:
+    async def main() -> None:
+        port = _free_port()
+        first = await start_grpc_server(FakePipeline(), port)
+        try:
+            with pytest.raises(OSError, match=f"127.0.0.1:{port}"):
+                await start_grpc_server(FakePipeline(), port)
+        finally:
+            await first.stop(None)
+
+    asyncio.run(main())
+
+
+@pytest.mark.parametrize(("host", "address"), [
+    ("127.0.0.1", "127.0.0.1:50051"), ("0.0.0.0", "0.0.0.0:50051"), ("::1", "[::1]:50051"),
+    ("localhost", "localhost:50051")])
+def test_address(host: str, address: str) -> None:
+    assert _address(host, 50051) == address

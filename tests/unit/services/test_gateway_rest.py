@@ -1,0 +1,218 @@
+"""The gateway REST API in-process: results, exactly-once, every bad path as problem+json."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+from fastapi import FastAPI
+from svc_helpers import AppClient
+
+from pgg.osm.load import BUNDLED_MAP
+from pgg.schemas import Window
+from services.gateway.app import create_app
+from services.gateway.settings import GatewaySettings
+
+Make = Callable[[FastAPI], AppClient]
+PROBLEM_KEYS = {"type", "title", "status", "detail", "instance"}
+
+
+def _body(window: Window, **changes: Any) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(window.model_dump_json())
+    data.update(changes)
+    return data
+
+
+def _problem(resp: Any, status: int, field: str | None = None) -> dict[str, Any]:
+    assert resp.status_code == status, resp.text
+    assert resp.headers["content-type"].startswith("application/problem+json")
+    body: dict[str, Any] = resp.json()
+    assert set(body) >= PROBLEM_KEYS
+    assert body["status"] == status and body["type"].startswith("urn:pgg:problem:")
+    if field is not None:
+        assert body["field"] == field, body
+        assert field in body["detail"]
+    return body
+
+
+@pytest.fixture
+def api(make_client: Make) -> AppClient:
+    return make_client(create_app(GatewaySettings()))
+
+
+def test_window_returns_grounded_facts(api: AppClient, walk: list[Window]) -> None:
+    resp = api.post("/v1/windows", json=_body(walk[0]))
+    assert resp.status_code == 200, resp.text
+    out = resp.json()
+    assert out["window_id"] == walk[0].window_id and out["description"]
+    building = next(f for f in out["facts"] if f["kind"] == "building" and f["osm_id"])
+    assert building["osm_id"].startswith(("way/", "relation/"))
+    assert 0.0 <= building["probability"] <= 1.0 and building["evidence"]
+    assert {"perception", "grounding", "augmentation", "total"} <= set(out["timings_ms"])
+    assert resp.headers["x-pgg-duplicate"] == "false"
+
+
+def test_duplicate_window_gets_the_same_result(api: AppClient, walk: list[Window]) -> None:
+    first = api.post("/v1/windows", json=_body(walk[0]))
+    again = api.post("/v1/windows", json=_body(walk[0]))
+    assert again.status_code == 200 and again.content == first.content
+    assert again.headers["x-pgg-duplicate"] == "true"
+
+
+def test_late_window_is_409(api: AppClient, walk: list[Window]) -> None:
+    assert api.post("/v1/windows", json=_body(walk[1])).status_code == 200
+    late = api.post("/v1/windows", json=_body(walk[0]))
+    body = _problem(late, 409)
+    assert "late windows are rejected" in body["detail"]
+    assert body["title"] == "conflict"
+
+
+@pytest.mark.parametrize(("mutate", "field"), [
+    (lambda d: d["frames"][2]["pose"].update(lat_deg=91.0), "frames[2].pose.lat_deg"),
+    (lambda d: d["frames"][0]["detections"][0].update(label="ufo"),
+     "frames[0].detections[0].label"),
+    (lambda d: d.pop("robot_id"), "robot_id"),
+    (lambda d: d.update(colour="red"), "colour"),
+    (lambda d: d["camera"].update(fx_px=-1.0), "camera.fx_px"),
+    (lambda d: d.update(seq=-1), "seq"),
+    (lambda d: d.update(recording_id="a{b}"), "recording_id"),
+    (lambda d: d["frames"][0]["detections"][0].update(bbox_xyxy_px=[-500, -500, -400, -400]),
+     "frames[0].detections[0].bbox_xyxy_px"),
+])
+def test_invalid_window_names_the_field(api: AppClient, walk: list[Window],
+                                        mutate: Callable[[dict[str, Any]], Any],
+                                        field: str) -> None:
+    data = _body(walk[0])
+    mutate(data)
+    _problem(api.post("/v1/windows", json=data), 422, field)
+
+
+def test_malformed_json_is_422_on_body(api: AppClient) -> None:
+    resp = api.post("/v1/windows", content=b"{not json",
+                    headers={"content-type": "application/json"})
+    _problem(resp, 422, "body")
+
+
+@pytest.mark.parametrize(("settings", "field", "limit"), [
+    ({"max_frames": 3}, "frames", "PGG_MAX_FRAMES=3"),
+    ({"max_detections_per_frame": 0 + 1}, "frames[0].detections",
+     "PGG_MAX_DETECTIONS_PER_FRAME=1"),
+    ({"max_image_px": 1000}, "camera", "PGG_MAX_IMAGE_PX=1000"),
+])
+def test_window_limits_are_422_naming_the_limit(make_client: Make, walk: list[Window],
+                                                settings: dict[str, int], field: str,
+                                                limit: str) -> None:
+    api = make_client(create_app(GatewaySettings(**settings)))  # type: ignore[arg-type]
+    window = walk[0]
+    if "max_detections_per_frame" in settings:  # make frame 0 carry two detections
+        dets = [d for f in window.frames for d in f.detections][:2]
+        frames = [window.frames[0].model_copy(update={"detections": dets}),
+                  *window.frames[1:]]
+        window = window.model_copy(update={"frames": frames})
+    body = _problem(api.post("/v1/windows", json=_body(window)), 422, field)
+    assert limit in body["detail"]
+
+
+@pytest.mark.parametrize("chunked", [False, True])
+def test_body_over_limit_is_413(make_client: Make, walk: list[Window], chunked: bool) -> None:
+    api = make_client(create_app(GatewaySettings(max_body_bytes=1000)))
+    raw = walk[0].model_dump_json().encode()
+
+    async def chunks() -> Any:  # no content-length: the running count must trip
+        yield raw[:600]
+        yield raw[600:]
+
+    content: Any = chunks() if chunked else raw
+    resp = api.post("/v1/windows", content=content,
+                    headers={"content-type": "application/json"})
+    body = _problem(resp, 413, "body")
+    assert body["limit"] == "PGG_MAX_BODY_BYTES" and "PGG_MAX_BODY_BYTES=1000" in body["detail"]
+
+
+@pytest.mark.parametrize(("method", "path"), [
+    ("POST", "/v1/recordings/robot-x/rec-y/finalize"),
+    ("GET", "/v1/recordings/robot-x/rec-y/tracks"),
+    ("DELETE", "/v1/recordings/robot-x/rec-y"),
+])
+def test_unknown_recording_is_404(api: AppClient, method: str, path: str) -> None:
+    body = _problem(api.request(method, path), 404)
+    assert "robot-x/rec-y" in body["detail"] and body["instance"] == path
+
+
+def test_bad_recording_id_in_path_is_422(api: AppClient) -> None:
+    _problem(api.get("/v1/recordings/r%7Bx/rec/tracks"), 422, "robot_id")
+
+
+def test_unknown_route_and_method_are_problems(api: AppClient) -> None:
+    _problem(api.get("/v1/nope"), 404)
+    _problem(api.request("GET", "/v1/windows"), 405)
+
+
+def test_recording_lifecycle(api: AppClient, walk: list[Window]) -> None:
+    for w in walk:
+        assert api.post("/v1/windows", json=_body(w)).status_code == 200
+    base = f"/v1/recordings/{walk[0].robot_id}/{walk[0].recording_id}"
+    tracks = api.get(f"{base}/tracks").json()
+    assert tracks["windows_applied"] == len(walk) and tracks["n_persons"] == 1
+    assert {f["kind"] for f in tracks["tracks"]} >= {"building", "path", "person"}
+    final = api.post(f"{base}/finalize").json()
+    assert [s["track_id"] for s in final["speeds"]] == ["Person_01"]
+    assert 3.0 < final["speeds"][0]["speed_kmh"] < 7.0  # the walk's person: 5 km/h
+    assert any(m["kind"] == "path" and m["track_id"] == "robot" for m in final["matches"])
+    erased = api.request("DELETE", base).json()
+    assert erased["deleted_keys"] > 0
+    _problem(api.get(f"{base}/tracks"), 404)
+
+
+def test_map_replace_and_bad_uploads(make_client: Make) -> None:
+    api = make_client(create_app(GatewaySettings(max_map_bytes=2_000_000)))
+    before = api.get("/v1/maps").json()
+    assert before["buildings"] > 100
+    bad = api.request("PUT", "/v1/maps", params={"format": "osm"}, content=b"<osm><broken")
+    _problem(bad, 422, "map")
+    assert api.get("/v1/maps").json() == before  # the old map stays
+    _problem(api.request("PUT", "/v1/maps", params={"format": "shp"}, content=b"x"), 422,
+             "format")
+    _problem(api.request("PUT", "/v1/maps", content=b"x"), 422, "format")  # missing
+    big = api.request("PUT", "/v1/maps", params={"format": "osm"}, content=b" " * 2_000_001)
+    assert _problem(big, 413)["limit"] == "PGG_MAX_MAP_BYTES"
+    ok = api.request("PUT", "/v1/maps", params={"format": "osm.gz"},
+                     content=BUNDLED_MAP.read_bytes())
+    assert ok.status_code == 200, ok.text
+    assert ok.json()["buildings"] == before["buildings"]
+    assert ok.json()["loaded_at_unix_s"] >= before["loaded_at_unix_s"]
+
+
+def test_health_ready_and_metrics(api: AppClient, walk: list[Window]) -> None:
+    assert api.get("/healthz").json()["status"] == "ok"
+    ready = api.get("/readyz").json()
+    assert ready["status"] == "ready" and set(ready["checks"]) == {
+        "state_store", "perception", "grounding", "augmentation"}
+    api.post("/v1/windows", json=_body(walk[0]))
+    api.post("/v1/windows", json=_body(walk[0]))
+    api.post("/v1/windows", json={"robot_id": "r"})
+    text = api.get("/metrics").text
+    assert 'pgg_windows_total{outcome="applied"} 1.0' in text
+    assert 'pgg_windows_total{outcome="duplicate"} 1.0' in text
+    assert 'route="/v1/windows"' in text and "pgg_http_request_duration_seconds_bucket" in text
+    assert 'pgg_errors_total{service="gateway",type="invalid-input"} 1.0' in text
+    assert 'pgg_state_store_seconds_count{op="commit"} 1.0' in text
+
+
+def test_readyz_fails_when_a_remote_stage_is_down(make_client: Make) -> None:
+    settings = GatewaySettings(augmentation_url="http://127.0.0.1:9", stage_timeout_s=0.5)
+    body = _problem(make_client(create_app(settings)).get("/readyz"), 503)
+    assert "augmentation" in body["detail"] and body["title"] == "upstream unavailable"
+
+
+def test_remote_stage_down_fails_window_with_503(make_client: Make,
+                                                  walk: list[Window]) -> None:
+    settings = GatewaySettings(augmentation_url="http://127.0.0.1:9", stage_timeout_s=0.5)
+    api = make_client(create_app(settings))
+    body = _problem(api.post("/v1/windows", json=_body(walk[0])), 503)
+    assert "augmentation stage" in body["detail"]
+    # Nothing was committed: a retry once the stage is back is a first application.
+    assert api.get(f"/v1/recordings/{walk[0].robot_id}/{walk[0].recording_id}/tracks"
+                   ).status_code == 404

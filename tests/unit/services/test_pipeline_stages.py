@@ -1,0 +1,127 @@
+"""Pipeline stages: limits, wire records, remote error mapping, local == remote (in-process)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+
+import httpx
+import pytest
+from fastapi import FastAPI
+from svc_helpers import AppClient
+
+from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
+from pgg.osm.map import OsmMap
+from pgg.pipeline import (
+    LocalGrounding,
+    Pipeline,
+    RemoteAugmentation,
+    RemoteGrounding,
+    RemotePerception,
+    RemoteStage,
+    WindowLimits,
+    check_limits,
+    recording_key,
+    records_from_wire,
+    records_to_wire,
+)
+from pgg.schemas import Window
+from pgg.state import MemoryStore
+from services.augmentation.app import create_app as augmentation_app
+from services.common.problems import field_path, slug
+from services.grounding.app import create_app as grounding_app
+from services.perception.app import create_app as perception_app
+
+
+@pytest.mark.parametrize(("loc", "path"), [
+    (("body", "frames", 2, "pose", "lat_deg"), "frames[2].pose.lat_deg"),
+    (("query", "format"), "format"),
+    (("body",), "body"),
+    (("camera", "distortion", 0), "camera.distortion[0]"),
+])
+def test_field_path(loc: tuple[int | str, ...], path: str) -> None:
+    assert field_path(loc) == path
+
+
+def test_slug() -> None:
+    assert slug("upstream unavailable") == "upstream-unavailable"
+
+
+def test_limits_pass_at_the_limit(walk: list[Window]) -> None:
+    w = walk[0]
+    most = max(len(f.detections) for f in w.frames)
+    check_limits(w, WindowLimits(len(w.frames), most, w.camera.width_px * w.camera.height_px))
+    with pytest.raises(InvalidInput, match="PGG_MAX_FRAMES"):
+        check_limits(w, WindowLimits(max_frames=len(w.frames) - 1))
+
+
+def test_records_wire_round_trip_and_bad_base64() -> None:
+    records = {"_meta": b"\x00\x01\xff", "person:p1": bytes(range(256))}
+    assert records_from_wire(records_to_wire(records)) == records
+    with pytest.raises(InvalidInput) as info:
+        records_from_wire({"x": "not base64!"})
+    assert info.value.field == "records.x"
+
+
+@pytest.mark.parametrize(("status", "body", "cls", "field"), [
+    (422, {"detail": "frames[0].t_s: bad", "field": "frames[0].t_s"}, InvalidInput,
+     "frames[0].t_s"),
+    (404, {"detail": "gone"}, NotFound, None),
+    (409, {"detail": "late"}, Conflict, None),
+    (503, {"detail": "down"}, UpstreamUnavailable, None),
+    (500, {"detail": "boom"}, PggError, None),
+])
+def test_remote_problem_maps_back_to_the_pgg_error(status: int, body: dict[str, str],
+                                                   cls: type[PggError],
+                                                   field: str | None) -> None:
+    transport = httpx.MockTransport(lambda req: httpx.Response(status, json=body))
+    stage = RemoteStage("grounding", "http://stage", transport=transport)
+    with pytest.raises(PggError) as info:
+        asyncio.run(stage.call("GET", "/healthz"))
+    assert type(info.value) is cls
+    if field is not None:
+        assert isinstance(info.value, InvalidInput)
+        assert info.value.field == field and info.value.reason == "bad"
+
+
+def test_unreachable_stage_is_upstream_unavailable() -> None:
+    def refuse(request: httpx.Request) -> httpx.Response:
+        raise httpx.ConnectError("connection refused", request=request)
+
+    stage = RemoteStage("perception", "http://stage", transport=httpx.MockTransport(refuse))
+    with pytest.raises(UpstreamUnavailable, match="perception stage at http://stage"):
+        asyncio.run(stage.call("GET", "/healthz"))
+
+
+def test_local_and_remote_stages_agree_in_process(
+        make_client: Callable[[FastAPI], AppClient], vaduz: OsmMap,
+        walk: list[Window]) -> None:
+    """The stage services over ASGI give the same results as the in-process stages."""
+    g = make_client(grounding_app())
+    p = make_client(perception_app())
+    a = make_client(augmentation_app())
+
+    async def run(remote: bool) -> tuple[list[str], str, str]:
+        def t(c: AppClient) -> httpx.ASGITransport:
+            return httpx.ASGITransport(app=c.app)
+
+        if remote:
+            pipe = Pipeline(MemoryStore(), RemoteGrounding("http://g", transport=t(g)),
+                            perception=RemotePerception("http://p", transport=t(p)),
+                            augmentation=RemoteAugmentation("http://a", transport=t(a)))
+        else:
+            pipe = Pipeline(MemoryStore(), LocalGrounding(vaduz))
+        out = []
+        for w in walk:
+            res = await pipe.process(w)
+            out.append(res.model_copy(update={"timings_ms": {}}).model_dump_json())
+        key = recording_key(walk[0].robot_id, walk[0].recording_id)
+        final = (await pipe.finalize(key)).model_dump_json()
+        tracks = (await pipe.tracks(key)).model_dump_json()
+        await pipe.close()
+        return out, final, tracks
+
+    # The stage apps' lifespans run on their clients' loops; the ASGI calls below run
+    # on this one, which is fine: the stages hold no loop-bound state.
+    assert g.app.state.stage is not None
+    assert asyncio.run(run(remote=True)) == asyncio.run(run(remote=False))
