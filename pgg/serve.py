@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gzip
 import importlib
 import inspect
 import json
@@ -106,10 +107,14 @@ def run_serve(args: argparse.Namespace) -> int:
 
 
 def _window_lines(path: Path) -> Iterator[dict[str, Any]]:
-    file = path / "windows.jsonl" if path.is_dir() else path
+    file = path
+    if path.is_dir():
+        file = next((p for p in (path / "windows.jsonl", path / "windows.jsonl.gz")
+                     if p.is_file()), path / "windows.jsonl")
     if not file.is_file():
         raise InvalidInput("path", f"no windows.jsonl at {path}")
-    with file.open(encoding="utf-8") as fh:
+    opener: Any = gzip.open if file.name.endswith(".gz") else open
+    with opener(file, "rt", encoding="utf-8") as fh:
         for n, line in enumerate(fh, 1):
             if line.strip():
                 try:

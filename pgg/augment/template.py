@@ -39,16 +39,20 @@ def template_description(facts: Sequence[Fact], counts: dict[str, int] | None = 
     path = robot_path or (paths[0] if paths else None)
     named = sorted({f.name for f in sure if f.kind == "building" and f.osm_id and f.name})
     persons = [f for f in sure if f.kind == "person"]
-    parts: list[str] = []
-    for person in persons:
-        speed = f" walks at {person.speed_kmh:.0f} km/h" if person.speed_kmh is not None else \
-            " is"
-        parts.append(f"A person, {person.track_id},{speed}")
-    if not parts:
-        parts.append("The robot moves")
-    sentence = " and ".join(parts)
+
+    def speed(p: Fact) -> str:
+        return f"{p.speed_kmh:.0f} km/h" if p.speed_kmh is not None else "an unknown speed"
+
+    if len(persons) == 1:
+        sentence = f"A person, {persons[0].track_id}, walks at {speed(persons[0])}"
+    elif persons:
+        names = [f"{p.track_id} ({speed(p)})" for p in persons]
+        sentence = f"{len(persons)} persons, {', '.join(names[:-1])} and {names[-1]}, walk"
+    else:
+        sentence = "The robot moves"
     if path is not None:
-        sentence += f" along a {_path_phrase(path)}"
+        phrase = _path_phrase(path)
+        sentence += f" along {'an' if phrase[0] in 'aeiou' else 'a'} {phrase}"
     if named:
         sentence += " near " + ", ".join(f"Building {n}" if n.isupper() and len(n) <= 3 else n
                                          for n in named)

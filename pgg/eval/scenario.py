@@ -13,6 +13,11 @@ the paper:
 - ``gt_vs_detection`` (the detector): the true ids of the detected objects
   (a false positive is its own wrong id) vs the ids truly visible.
 
+As in the paper ("the best match of a track is the argmax of its final
+belief"), a track's prediction in every window it appears in is its match at
+the end of the recording; ``online`` sets keep the match as it stood after each
+window, for a service that must answer before the recording ends.
+
 Speeds: the RTS-smoothed speed of every person track observed for at least
 ``min_track_s`` against the true speed at the same times. Cars: per window
 unique car tracks vs real cars in view.
@@ -28,6 +33,7 @@ import numpy as np
 
 from pgg.errors import InvalidInput
 from pgg.eval.metrics import Estimate, count_mae, f1_with_ci, rmse, subset_accuracy_with_ci
+from pgg.grounding.association import summarize
 from pgg.grounding.kalman import smooth_track
 from pgg.grounding.window import (
     ROBOT_PATH_TRACK,
@@ -35,6 +41,7 @@ from pgg.grounding.window import (
     RecordingState,
     ground_window,
 )
+from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import Window
 
@@ -48,6 +55,7 @@ class WindowSets:
 
     predicted: list[set[str]] = field(default_factory=list)  # all tracks of the window
     predicted_detected: list[set[str]] = field(default_factory=list)  # detection tracks only
+    online: list[set[str]] = field(default_factory=list)  # matches as they stood then
     detected: list[set[str]] = field(default_factory=list)  # true ids of detections (+ FPs)
     detected_true: list[set[str]] = field(default_factory=list)  # true ids, FPs left out
     visible: list[set[str]] = field(default_factory=list)  # ground truth
@@ -85,15 +93,19 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
     state = RecordingState()
     cars: list[tuple[int, int]] = []
     person_truth: dict[str, tuple[list[float], list[float]]] = {}
+    tracks_in: dict[str, list[list[str]]] = {kind: [] for kind in KINDS}
+    robot_path: list[set[str]] = []
     for window, t in zip(windows, truth, strict=True):
         result, state = ground_window(osm_map, window, state, config)
         dets: Mapping[str, Mapping[str, Any]] = t["detections"]
+        robot_path.append({f.osm_id for f in result.facts if f.kind == "path"
+                           and f.track_id == ROBOT_PATH_TRACK and f.osm_id})
         for kind in KINDS:
             s = sets[kind]
             facts = [f for f in result.facts if f.kind == kind]
-            s.predicted.append({f.osm_id for f in facts if f.osm_id})
-            s.predicted_detected.append({f.osm_id for f in facts
-                                         if f.osm_id and f.track_id != ROBOT_PATH_TRACK})
+            s.online.append({f.osm_id for f in facts if f.osm_id})
+            tracks_in[kind].append([f"{kind}:{f.track_id}" for f in facts
+                                    if f.track_id != ROBOT_PATH_TRACK])
             ids = {tid: d.get("osm_id") for tid, d in dets.items() if d["label"] == kind}
             s.detected_true.append({v for v in ids.values() if v})
             s.detected.append({v if v else f"false-positive:{tid}" for tid, v in ids.items()})
@@ -103,6 +115,12 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
             times, speeds = person_truth.setdefault(tid, ([], []))
             times.extend(p["t_s"])
             speeds.extend(p["speed_kmh"])
+    final = {name: summarize(belief).best_key for name, belief in state.beliefs.items()}
+    for kind in KINDS:
+        for w, names in enumerate(tracks_in[kind]):
+            matched = {key_to_id(k) for k in (final.get(n) for n in names) if k is not None}
+            sets[kind].predicted_detected.append(matched)
+            sets[kind].predicted.append(matched | (robot_path[w] if kind == "path" else set()))
     errors, sample_errors = _speed_errors(state, person_truth, config, min_track_s)
     return RecordingScore(sets, errors, sample_errors, cars)
 
@@ -159,6 +177,9 @@ def summarize_scores(scores: Sequence[RecordingScore], *, seed: int = 0,
             "gt_vs_detection": _estimates(_pool(scores, kind, "detected"),
                                           _pool(scores, kind, "visible"), seed, n_resamples),
         }
+        table[f"{kind}s_online_f1"] = f1_with_ci(
+            _pool(scores, kind, "online"), _pool(scores, kind, "visible"),
+            n_resamples=n_resamples, seed=seed).value
     errors = [e for s in scores for e in s.speed_errors_kmh]
     samples = [e for s in scores for e in s.speed_sample_errors_kmh]
     cars = [c for s in scores for c in s.car_counts]

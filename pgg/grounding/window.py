@@ -193,7 +193,9 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
 
     robot_key = f"path:{ROBOT_PATH_TRACK}"
     if cfg.association.own_path:
-        prior = beliefs.get(robot_key, TrackBelief.new(cfg.association))
+        # The robot changes ways as it moves: each window grounds the way under it
+        # from that window's poses alone (60 poses at 20 Hz are plenty).
+        prior = TrackBelief.new(cfg.association)
         # Pose covariance; the floor keeps it positive definite for a perfect fix.
         cov = (np.maximum(sig_pos_f, 0.05) ** 2)[:, None, None] * np.eye(2)[None]
         beliefs[robot_key] = own_path_update(osm_map, prior, t_f, pos_f[:, :2], cfg.association,

@@ -75,6 +75,11 @@ class ScenarioConfig:
     default_path_width_m: float = 3.0
     """Width of a way whose width is not tagged and whose highway type has no typical
     width in :data:`pgg.sim.render.TYPICAL_WIDTH_M`, metres."""
+    min_path_visible_m: float = 8.0
+    """Length of a way that must be in view for it to count as a visible path (a
+    segmentation of a few metres of side street at a junction is not a path), m."""
+    area_inset_m: tuple[float, float] = (1.0, 5.0)
+    """How far inside an area way (a plaza polygon) its detection's point lies, metres."""
     path_lateral_frac: float = 0.9
     """Where across its width a path detection's point lands: uniform within this
     fraction of the half width either side of the centre line (0 = on the line)."""
@@ -106,7 +111,7 @@ class ScenarioConfig:
     """Farthest detectable car, metres."""
 
     # -- pose noise ----------------------------------------------------------------
-    gnss_bias_sigma_m: float = 1.0
+    gnss_bias_sigma_m: float = 1.5
     """GNSS bias 1-sigma per axis (first-order Gauss-Markov, steady state), metres."""
     gnss_bias_tau_s: float = 45.0
     """GNSS bias correlation time, seconds."""
@@ -124,11 +129,11 @@ class ScenarioConfig:
     """Extra miss probability at the label's maximum range, growing with (r / r_max)^2."""
     miss_occlusion: float = 0.5
     """Extra miss probability of a fully occluded/truncated object (times the fraction)."""
-    fp_per_frame: float = 0.1
+    fp_per_frame: float = 0.03
     """False-positive tracks born per frame (Poisson mean)."""
     fp_label_weights: tuple[float, float, float, float] = (0.3, 0.2, 0.3, 0.2)
     """Relative frequency of false-positive labels: building, path, person, car."""
-    fp_life_frames: tuple[int, int] = (1, 5)
+    fp_life_frames: tuple[int, int] = (5, 40)
     """Lifetime range of a false-positive track, frames."""
     fp_depth_m: tuple[float, float] = (3.0, 80.0)
     """Depth range of a false positive (uniform), metres."""
@@ -136,7 +141,9 @@ class ScenarioConfig:
     """Bounding-box corner jitter 1-sigma, pixels."""
     sigma_disp_px: float = 0.5
     """Stereo disparity 1-sigma, pixels: depth sigma = z^2 sigma_disp / (f B)."""
-    bleed_prob: float = 0.05
+    path_sigma_disp_px: float = 1.0
+    """Stereo disparity 1-sigma on ground (path) regions, pixels (low texture)."""
+    bleed_prob: float = 0.35
     """Probability that a depth sample bled onto a nearer occluder (tree, fence) (0-1)."""
     bleed_factor: tuple[float, float] = (0.3, 0.8)
     """Range of the factor a bled depth is multiplied by (uniform)."""
@@ -225,7 +232,8 @@ class ScenarioConfig:
         zero: dict[str, Any] = dict(
             gnss_bias_sigma_m=0.0, gnss_white_sigma_m=0.0, heading_sigma_deg=0.0,
             miss_base=0.0, miss_range=0.0, miss_occlusion=0.0, fp_per_frame=0.0,
-            bbox_jitter_px=0.0, sigma_disp_px=0.0, bleed_prob=0.0, id_switch_prob=0.0,
+            bbox_jitter_px=0.0, sigma_disp_px=0.0, path_sigma_disp_px=0.0, bleed_prob=0.0,
+            id_switch_prob=0.0,
             score_sigma=0.0)
         zero.update(overrides)
         return cls(**zero)

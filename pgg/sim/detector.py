@@ -79,9 +79,14 @@ def _jitter(cfg: ScenarioConfig, rng: np.random.Generator, box: FloatArray) -> F
     return np.column_stack([x0, y0, x1, y1])
 
 
-def stereo_depth(cfg: ScenarioConfig, rng: np.random.Generator, z: FloatArray) -> FloatArray:
-    """Noisy stereo depth (M,) metres for true optical z (M,): z^2 law plus mask bleed."""
-    sigma = z * z * cfg.sigma_disp_px / (cfg.focal_px * cfg.baseline_m)
+def stereo_depth(cfg: ScenarioConfig, rng: np.random.Generator, z: FloatArray,
+                 sigma_disp_px: FloatArray | float | None = None) -> FloatArray:
+    """Noisy stereo depth (M,) metres for true optical z (M,): z^2 law plus mask bleed.
+
+    ``sigma_disp_px`` (scalar or (M,)) overrides ``cfg.sigma_disp_px``.
+    """
+    disp = cfg.sigma_disp_px if sigma_disp_px is None else sigma_disp_px
+    sigma = z * z * disp / (cfg.focal_px * cfg.baseline_m)
     noisy = z + rng.normal(0.0, 1.0, len(z)) * sigma
     bled = rng.random(len(z)) < cfg.bleed_prob
     factor = rng.uniform(*cfg.bleed_factor, len(z))
@@ -121,7 +126,9 @@ def detect(cfg: ScenarioConfig, rng: np.random.Generator, fp_rng: np.random.Gene
                      + cfg.miss_occlusion * seen.hidden_frac, 0.0, 0.95)
     kept = rng.random(len(seen)) >= p_miss
     box = _jitter(cfg, rng, seen.bbox)
-    depth = stereo_depth(cfg, rng, seen.depth_m)
+    # Ground regions are low-texture: stereo matching on asphalt is noisier.
+    disp = np.where(seen.kind == PATH, cfg.path_sigma_disp_px, cfg.sigma_disp_px)
+    depth = stereo_depth(cfg, rng, seen.depth_m, disp)
     score = np.clip(0.95 - 0.3 * seen.range_frac - 0.2 * seen.hidden_frac
                     + rng.normal(0.0, 1.0, len(seen)) * cfg.score_sigma, 0.05, 1.0)
     switch = rng.random(len(seen)) < cfg.id_switch_prob

@@ -50,9 +50,10 @@ def read_recording(directory: str | Path) -> Recording:
     win_path = next((p for p in candidates if p.is_file()), None)
     if win_path is None:
         raise NotFound(f"no windows.jsonl or windows.jsonl.gz in {d}")
-    truth_path = d / "truth.jsonl"
-    if not truth_path.is_file():
-        raise NotFound(f"no truth.jsonl in {d}")
+    truth_path = next((p for p in (d / "truth.jsonl", d / "truth.jsonl.gz") if p.is_file()),
+                      None)
+    if truth_path is None:
+        raise NotFound(f"no truth.jsonl or truth.jsonl.gz in {d}")
     windows, truth = [], []
     for n, line in enumerate(_lines(win_path), start=1):
         try:

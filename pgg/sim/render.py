@@ -301,6 +301,13 @@ class Renderer:
         ok[ok] &= dist[ok] < fan_rng[fi[ok], ray[ok]]
         fi, si, p, u, v, dist = fi[ok], si[ok], p[ok], u[ok], v[ok], dist[ok]
         feat = self.path_feat[si]
+        # A stub of a way (a side street glimpsed at a junction) is no path in view:
+        # keep ways with at least min_path_visible_m of ground samples in the frame.
+        group = fi * len(self.path_width) + feat
+        _, inverse, counts = np.unique(group, return_inverse=True, return_counts=True)
+        long_enough = counts[inverse] * PATH_SAMPLE_M >= cfg.min_path_visible_m
+        fi, si, p, u, v, dist = (a[long_enough] for a in (fi, si, p, u, v, dist))
+        feat = feat[long_enough]
         for f, g in set(zip(fi.tolist(), feat.tolist(), strict=True)):
             visible[f].add(g)
         if not len(fi):
@@ -327,6 +334,15 @@ class Renderer:
         if cfg.path_lateral_frac > 0.0 and len(row):
             offset = rng.uniform(-1.0, 1.0, len(row)) * cfg.path_lateral_frac * 0.5 \
                 * self.path_width[feat[row]]
+            # An area way is sampled on its outline: move its point inside the polygon.
+            area = self.map.paths.is_area[feat[row]]
+            if area.any():
+                depth_in = rng.uniform(*cfg.area_inset_m, int(area.sum()))
+                base = self.path_pts[si[row]][area]
+                normal = self.path_normal[si[row]][area]
+                geoms = self.map.paths.geoms[feat[row]][area]
+                plus = shapely.contains_xy(geoms, *(base + normal * depth_in[:, None]).T)
+                offset[area] = np.where(plus, depth_in, -depth_in)
             ground = self.path_pts[si[row]] + self.path_normal[si[row]] * offset[:, None]
             p_row = cam.optical(np.column_stack([ground, np.zeros(len(row))]), fi[row])
             u_row, v_row = _pixels(cfg, p_row)

@@ -15,24 +15,27 @@ from pgg.schemas import Fact
 DATA = Path(__file__).resolve().parents[1] / "data" / "osm"
 
 
-def test_demo_prints_grounded_descriptions(capsys: pytest.CaptureFixture[str]) -> None:
+def test_demo_replays_the_sample_over_http(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["demo", "--windows", "3"]) == 0
     out = capsys.readouterr().out
-    assert "grounded: A person, Person_01, walks at" in out
-    assert "buildings in view matched to their OSM element" in out
+    assert out.count("grounded: ") == 3
+    assert "3/3 windows grounded via http://127.0.0.1:" in out
+    assert "km/h (RTS-smoothed)" in out
 
 
 def test_demo_json_lines(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--windows", "2", "--json", "--model", "paper"]) == 0
+    assert main(["demo", "--windows", "2", "--json"]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert [line["window_id"] for line in lines] == ["demo-walk-7/0000", "demo-walk-7/0001"]
-    assert all(any(f["kind"] == "building" for f in line["facts"]) for line in lines)
+    assert [line["window_id"] for line in lines[:2]] == ["vaduz-sample/0000",
+                                                        "vaduz-sample/0001"]
+    assert all(any(f["kind"] == "building" for f in line["facts"]) for line in lines[:2])
+    assert "speeds" in lines[2]  # the finalize result
 
 
-def test_unknown_model_is_a_clean_error(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo", "--model", "best"]) == 2
-    err = capsys.readouterr().err
-    assert "best" in err and "paper" in err
+def test_demo_without_a_recording_is_a_clean_error(tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--recording", str(tmp_path)]) == 2
+    assert "no windows.jsonl" in capsys.readouterr().err
 
 
 def test_map_info_and_clip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -66,3 +69,7 @@ def test_template_states_only_confident_facts() -> None:
     text = template_description(facts, {"car": 16, "person": 1})
     assert text == ("A person, Person_01, walks at 5 km/h along a sand footway near "
                     "Building O. In view: 16 cars.")
+    two = [*facts, Fact(kind="person", track_id="Person_02", speed_kmh=3.2)]
+    two[1] = two[1].model_copy(update={"surface": "asphalt"})
+    assert template_description(two).startswith(
+        "2 persons, Person_01 (5 km/h) and Person_02 (3 km/h), walk along an asphalt footway")

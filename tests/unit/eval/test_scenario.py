@@ -97,3 +97,23 @@ def test_truth_must_line_up() -> None:
     with pytest.raises(InvalidInput) as info:
         score_recording(_map(), windows, bad, GroundingConfig())
     assert info.value.field == "truth[0].window_id"
+
+
+def test_bundled_sample_recording_scores() -> None:
+    """The bundled sample replays through the scorer; pgg's default beats the paper's model."""
+    from pgg.demo import SAMPLE
+    from pgg.osm.load import BUNDLED_MAP, load_map
+    from pgg.sim import read_recording
+
+    rec = read_recording(SAMPLE)
+    assert len(rec.windows) == 40 and all(len(w.frames) == 60 for w in rec.windows)
+    osm_map = load_map(BUNDLED_MAP)
+    tables = {name: summarize_scores([score_recording(
+        osm_map, rec.windows, rec.truth, GroundingConfig(association=cfg))], n_resamples=100)
+        for name, cfg in (("paper", AssociationConfig.paper()),
+                          ("default", AssociationConfig.default()))}
+    paper, default = (tables[n]["buildings"]["osm_vs_detection"]["f1"].value
+                      for n in ("paper", "default"))
+    assert default >= 0.95
+    assert default > paper
+    assert tables["default"]["speed_rmse_kmh"] <= 1.5

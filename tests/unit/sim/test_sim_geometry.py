@@ -80,7 +80,7 @@ def _back_project(window: Window, osm_map: OsmMap, label: str,
                               sigma_pos_m=0.0, sigma_yaw_rad=0.0)
         points.append(proj.point_enu[:, :2])
         ids.extend(str(d.track_id) for d in dets)
-    return np.concatenate(points), ids
+    return (np.concatenate(points) if points else np.zeros((0, 2))), ids
 
 
 def test_building_boxes_back_project_onto_their_footprint(exact: Recording,
@@ -111,7 +111,7 @@ def test_path_boxes_back_project_onto_their_way(exact: Recording, vaduz: OsmMap)
         d = shapely.distance(shapely.points(pts), paths.geoms[feats])
         # on the way's surface (across its width), not only on the centre line
         assert np.all(d < width / 2 + 0.5), window.window_id
-        spread += float(np.mean(d))
+        spread += float(np.mean(d)) if len(d) else 0.0
         under = truth["path_under_robot"]
         own += under in {truth["detections"][t]["osm_id"] for t in ids}
     assert own >= 0.8 * len(exact.windows)  # the way under the robot is seen ahead of it

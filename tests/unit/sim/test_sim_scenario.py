@@ -135,7 +135,9 @@ def test_depth_noise_grows_with_z_squared(vaduz: OsmMap) -> None:
     base = ScenarioConfig.noiseless()
     sigma_disp = 0.5
     a = simulate(vaduz, base, seed=8, minutes=2.0)
-    b = simulate(vaduz, ScenarioConfig.noiseless(sigma_disp_px=sigma_disp), seed=8, minutes=2.0)
+    b = simulate(vaduz, ScenarioConfig.noiseless(sigma_disp_px=sigma_disp,
+                                                 path_sigma_disp_px=sigma_disp),
+                 seed=8, minutes=2.0)
     z, dz = [], []
     for wa, wb in zip(a.windows, b.windows, strict=True):
         for fa, fb in zip(wa.frames, wb.frames, strict=True):
