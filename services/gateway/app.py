@@ -3,10 +3,18 @@
 Settings come from the environment (``PGG_`` prefix, :class:`GatewaySettings`)
 unless passed in; the :class:`pgg.pipeline.Pipeline` is built at start-up
 (lifespan) from them, or injected (tests, ``pgg serve``).
+
+When ``PGG_GRPC_PORT`` is set (and not 0) the app also serves gRPC on the same
+pipeline at ``PGG_HOST:PGG_GRPC_PORT`` for as long as it runs, so the one command
+Docker, compose and Kubernetes run (they all set it) serves both APIs. Left unset,
+the app serves REST alone: several gateways started without it on one host (tests,
+benchmarks) do not fight over the default port. ``pgg serve`` starts gRPC itself
+(an ``on_start`` hook, default port 50051), never twice.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 
@@ -14,9 +22,15 @@ from fastapi import FastAPI
 
 from pgg.pipeline import Pipeline, build_pipeline
 from services.common.app import base_app
+from services.gateway.grpc_server import start_grpc_server
 from services.gateway.metrics import GatewayMetrics, TimedStore
 from services.gateway.routes import ops, router
 from services.gateway.settings import GatewaySettings
+
+logger = logging.getLogger(__name__)
+
+GRPC_GRACE_S = 1.0
+"""On shutdown, in-flight gRPC calls get this long before they are cancelled."""
 
 OnStart = Callable[[Pipeline], Awaitable[Callable[[], Awaitable[None]] | None]]
 """Start-up hook (e.g. start gRPC on the same pipeline); may return a stop coroutine."""
@@ -28,15 +42,24 @@ last applied) get 409; a repeated window_id returns the stored result."""
 
 
 def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | None = None,
-               on_start: OnStart | None = None) -> FastAPI:
+               on_start: OnStart | None = None, grpc: bool | None = None) -> FastAPI:
     """The gateway FastAPI app.
 
     Args:
         settings: default :class:`GatewaySettings` read from the environment now.
         pipeline: use this pipeline instead of building one (the app does not close it).
-        on_start: awaited with the pipeline once it is ready.
+        on_start: awaited with the pipeline once it is ready (``pgg serve`` starts
+            its gRPC server here).
+        grpc: serve gRPC on ``settings.host:settings.grpc_port`` (when the port is
+            not 0) from start-up to shutdown, on the same pipeline. Default: when
+            no ``on_start`` hook is given and ``grpc_port`` was set explicitly
+            (``PGG_GRPC_PORT`` or the ``GatewaySettings`` argument), not left at
+            its default.
     """
     cfg = settings or GatewaySettings()
+    explicit = "grpc_port" in cfg.model_fields_set
+    serve_grpc = (on_start is None and explicit) if grpc is None else grpc
+    serve_grpc = serve_grpc and cfg.grpc_port > 0
     metrics = GatewayMetrics()
 
     @asynccontextmanager
@@ -46,9 +69,16 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         pipe.store = TimedStore(pipe.store, metrics.store_seconds)
         app.state.pipeline = pipe
         stop = await on_start(pipe) if on_start is not None else None
+        grpc_server = None
         try:
+            if serve_grpc:
+                grpc_server = await start_grpc_server(pipe, cfg.grpc_port, cfg.host,
+                                                      max_message_bytes=cfg.max_body_bytes)
+                logger.info("gateway: gRPC on %s:%d", cfg.host, cfg.grpc_port)
             yield
         finally:
+            if grpc_server is not None:
+                await grpc_server.stop(GRPC_GRACE_S)
             if stop is not None:
                 await stop()
             if own:

@@ -13,7 +13,9 @@ class GatewaySettings(ServiceSettings):
     """Everything the gateway reads from its environment.
 
     Attributes:
-        grpc_port: gRPC port for ``pgg serve`` / the gRPC server (``PGG_GRPC_PORT``).
+        grpc_port: gRPC port of the gateway (``PGG_GRPC_PORT``; 0 = REST only). ``pgg
+            serve`` uses the default 50051; ``uvicorn services.gateway.app:create_app
+            --factory`` serves gRPC only when it is set (Docker, compose, k8s set it).
         redis_url: ``redis://...``; unset = in-memory store (``PGG_REDIS_URL``).
         map: OSM extract loaded at start-up by a local grounding stage (``PGG_MAP``).
         model: association model name, ``default`` or ``paper`` (``PGG_MODEL``).
