@@ -16,8 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import predict, rts_smoother, update
+from filterpy.kalman import rts_smoother
 
 from pgg.errors import InvalidInput
 
@@ -28,6 +27,9 @@ KMH_PER_MPS = 3.6
 H = np.array([[1.0, 0.0, 0.0, 0.0],
               [0.0, 0.0, 1.0, 0.0]])
 _VEL = np.array([1, 3])
+_POS = np.array([0, 2])
+_POS_POS = np.ix_(_POS, _POS)
+_EYE4 = np.eye(4)
 _STATE = struct.Struct("<BxxxId4d10d")
 _TRIU = np.triu_indices(4)
 
@@ -115,10 +117,47 @@ def transition(dt_s: float) -> FloatArray:
 
 
 def process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
-    """Q: discrete white-noise acceleration of variance accel_sigma^2 over dt, per axis."""
-    q: FloatArray = Q_discrete_white_noise(dim=2, dt=dt_s, var=config.accel_sigma_mps2 ** 2,
-                                           block_size=2)
-    return q
+    """Q: discrete white-noise acceleration of variance accel_sigma^2 over dt, per axis.
+
+    filterpy's ``Q_discrete_white_noise(dim=2, dt, var, block_size=2)``, written out
+    (same expressions, so the same bits) without its scipy ``block_diag`` call.
+    """
+    # per axis: G G^T var with G = [dt^2 / 2, dt] (position, velocity)
+    q = [[.25 * dt_s**4, .5 * dt_s**3],
+         [.5 * dt_s**3, dt_s**2]]
+    out = np.zeros((4, 4))
+    out[:2, :2] = q
+    out[2:, 2:] = q
+    result: FloatArray = out * config.accel_sigma_mps2 ** 2
+    return result
+
+
+def predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: FloatArray,
+                   config: KalmanConfig) -> tuple[FloatArray, FloatArray]:
+    """One constant-velocity predict over ``dt_s`` then a position update, unchecked.
+
+    filterpy's functional ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)``
+    (Joseph form) with their operations in the same order, so the results are the
+    same to the bit; the products with the 0/1 matrix ``H`` are exact row/column
+    picks here. Callers check their inputs (:func:`kalman_step` does).
+
+    Args:
+        x: (4,) state; P: (4, 4) its covariance.
+        dt_s: time since the state (s), > 0.
+        z: (2,) observed east/north position (m); R: (2, 2) its covariance (m^2).
+        config: filter parameters.
+    """
+    F = transition(dt_s)
+    x = np.dot(F, x)
+    P = np.dot(np.dot(F, P), F.T) + process_noise(dt_s, config)
+    y = z - x[_POS]  # innovation z - H x
+    S = P[_POS_POS] + R  # H P H^T + R
+    K = np.dot(P[:, _POS], np.linalg.inv(S))  # P H^T S^-1
+    x = x + np.dot(K, y)
+    I_KH = _EYE4.copy()
+    I_KH[:, _POS] -= K  # I - K H
+    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
+    return x, P
 
 
 def _measurement_noise(R: FloatArray | None, n: int, config: KalmanConfig) -> FloatArray:
@@ -172,10 +211,8 @@ def kalman_step(state: KalmanState, t_s: float, z: npt.ArrayLike,
     _check_track([state.t_s, t_s], np.vstack([np.zeros(2), np.asarray(z, np.float64).reshape(2)]))
     r = _measurement_noise(None if R is None else np.asarray(R).reshape(1, 2, 2), 1, cfg)[0]
     dt = float(t_s) - state.t_s
-    x, P = predict(state.x, state.P, transition(dt), process_noise(dt, cfg))
-    x, P = update(x, P, np.asarray(z, np.float64).reshape(2), r, H)
-    return KalmanState(np.asarray(x, np.float64), np.asarray(P, np.float64), float(t_s),
-                       state.n + 1)
+    x, P = predict_update(state.x, state.P, dt, np.asarray(z, np.float64).reshape(2), r, cfg)
+    return KalmanState(x, P, float(t_s), state.n + 1)
 
 
 def filter_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,

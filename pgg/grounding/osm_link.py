@@ -86,29 +86,33 @@ def occluded(candidate: IntArray, hit: IntArray, hit_range_m: FloatArray,
 
 
 def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntArray,
-                   radius: FloatArray) -> BoolArray:
+                   radius: FloatArray, wanted: BoolArray | None = None) -> BoolArray:
     """Whether some camera ray through the detection reaches candidate ``fidx`` first.
 
     The rays fan across the detection's bearing interval (VISIBILITY_RAYS of them),
     or one ray through the observed point when there is no interval; each runs
-    to the observed range plus the search radius.
+    to the observed range plus the search radius. Rays are cast only for the
+    observations of the ``wanted`` pairs (default: all); the other pairs get False.
     """
     assert obs.camera_enu is not None
-    n = len(obs)
-    cam = obs.camera_enu
-    ray = obs.point_enu - cam
-    reach = np.hypot(ray[:, 0], ray[:, 1]) + radius + OCCLUSION_TOLERANCE_M
+    cast = np.unique(oi if wanted is None else oi[wanted])  # observations that need rays
+    cam = obs.camera_enu[cast]
+    ray = obs.point_enu[cast] - cam
+    reach = np.hypot(ray[:, 0], ray[:, 1]) + radius[cast] + OCCLUSION_TOLERANCE_M
     if obs.az_min_rad is not None and obs.az_max_rad is not None:
         frac = np.linspace(0.0, 1.0, VISIBILITY_RAYS)
-        lo = obs.az_min_rad - VISIBILITY_MARGIN_RAD
-        az = lo[:, None] + (obs.az_max_rad + VISIBILITY_MARGIN_RAD - lo)[:, None] * frac
+        lo = obs.az_min_rad[cast] - VISIBILITY_MARGIN_RAD
+        az = lo[:, None] + (obs.az_max_rad[cast] + VISIBILITY_MARGIN_RAD - lo)[:, None] * frac
     else:
         az = np.arctan2(ray[:, 1], ray[:, 0])[:, None]
     k = az.shape[1]
     hit, _ = osm_map.first_hit("building", np.repeat(cam, k, axis=0), az.reshape(-1),
                                np.repeat(reach, k))
-    hits = hit.reshape(n, k)
+    hits = np.full((len(obs), k), -1, dtype=np.int64)
+    hits[cast] = hit.reshape(len(cast), k)
     out: BoolArray = np.any(hits[oi] == fidx[:, None], axis=1)
+    if wanted is not None:
+        out &= wanted
     return out
 
 
@@ -136,7 +140,8 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
             f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
             miss = ~bearing_overlap(obs.az_min_rad[oi], obs.az_max_rad[oi], f_min, f_max)
-        seen = _reached_first(osm_map, obs, oi, fidx, radius)
+        # a candidate already missed by the bearing test needs no ray
+        seen = _reached_first(osm_map, obs, oi, fidx, radius, None if miss is None else ~miss)
         # A candidate inside the bearing interval that no ray reaches first is hidden
         # behind another footprint (one outside it is already penalised as a miss).
         occ = ~seen if miss is None else (~seen & ~miss)

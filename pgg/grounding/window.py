@@ -30,6 +30,7 @@ from pgg.grounding.kalman import (
     KalmanState,
     kalman_init,
     kalman_step,
+    predict_update,
     smooth_track,
     speed_kmh,
 )
@@ -256,20 +257,37 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
              cov: FloatArray, persons: dict[str, PersonTrack], n_persons: int,
              cfg: GroundingConfig, touched: dict[str, str]) -> int:
     """Kalman-update person tracks in time order; returns the new person count."""
-    for i in sorted(rows, key=lambda r: t_s[r]):
+    if not rows:
+        return n_persons
+    # kalman_step's input checks, for all rows at once; a row that fails them takes
+    # kalman_step itself below, which raises just as before.
+    idx = np.asarray(rows, dtype=np.int64)
+    r_all = cov[idx, :2, :2]
+    ok = (np.isfinite(t_s[idx]) & np.isfinite(point[idx, :2]).all(axis=1)
+          & np.isfinite(r_all).all(axis=(1, 2)))
+    if ok.any():
+        sym = 0.5 * (r_all[ok] + r_all[ok].transpose(0, 2, 1))
+        ok[ok] = (np.linalg.eigvalsh(sym) > 0.0).all(axis=1)
+    valid = dict(zip(rows, ok.tolist(), strict=True))
+    times = t_s.tolist()
+    for i in sorted(rows, key=times.__getitem__):
         name = f"person:{tracks[i]}"
+        t = times[i]
         z, r = point[i, :2], cov[i, :2, :2]
         track = persons.get(name)
         if track is None:
             n_persons += 1
-            track = PersonTrack(kalman_init(float(t_s[i]), z, r, cfg.kalman),
+            track = PersonTrack(kalman_init(t, z, r, cfg.kalman),
                                 pseudonym=f"Person_{n_persons:02d}")
-        elif t_s[i] <= track.state.t_s:
+        elif t <= track.state.t_s:
             continue  # a second box of the same track in one frame
+        elif valid[i]:
+            old = track.state
+            x, P = predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman)
+            track = replace(track, state=KalmanState(x, P, t, old.n + 1))
         else:
-            track = replace(track, state=kalman_step(track.state, float(t_s[i]), z, r,
-                                                     cfg.kalman))
-        track.t_s.append(float(t_s[i]))
+            track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
+        track.t_s.append(t)
         track.z_enu.append((float(z[0]), float(z[1])))
         track.r_enu.append(r)
         persons[name] = track
@@ -281,7 +299,7 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
                       belief: TrackBelief) -> Fact:
     result = summarize(belief)
     feats = osm_map.features(kind)
-    index = {int(k): i for i, k in enumerate(feats.keys)}
+    index = feats.index_of_key
 
     def label(key: int) -> str | None:
         i = index.get(key)

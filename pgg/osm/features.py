@@ -12,6 +12,7 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -174,6 +175,11 @@ class FeatureSet:
 
     def __len__(self) -> int:
         return len(self.keys)
+
+    @cached_property
+    def index_of_key(self) -> dict[int, int]:
+        """OSM key -> index into this set (the last one for a repeated key); built once."""
+        return {k: i for i, k in enumerate(self.keys.tolist())}
 
     @property
     def ids(self) -> list[str]:

@@ -35,6 +35,25 @@ def _wrap(angle: FloatArray) -> FloatArray:
     return wrapped
 
 
+#: Relative rounding bound of :func:`_side`'s determinant (the exact bound is
+#: ~3.3e-16 of ``|left| + |right|``; this leaves a wide margin).
+_ORIENT_REL_ERR = 1e-12
+
+
+def _side(dx: FloatArray, dy: FloatArray, rx: FloatArray, ry: FloatArray) -> IntArray:
+    """Sign of the cross product ``d x r`` per element: +1 (r left of d), -1, or 0 when unsure.
+
+    ``d = q - p`` and ``r = t - p`` give the turn p -> q -> t. 0 covers collinear points
+    and any determinant within the float64 rounding bound, so a non-zero sign is exact.
+    """
+    left = dx * ry
+    right = dy * rx
+    det = left - right
+    bound = _ORIENT_REL_ERR * (np.abs(left) + np.abs(right))
+    out: IntArray = (det > bound).astype(np.int64) - (det < -bound)
+    return out
+
+
 def _rings(geom: object) -> list[tuple[FloatArray, bool]]:
     """Coordinate chains of a geometry: (coords (K, 2), is_exterior_or_line)."""
     kind = shapely.get_type_id(geom)
@@ -60,6 +79,7 @@ class EdgeIndex:
 
     Attributes:
         a: (S, 2) edge start points, ENU metres.
+        b: (S, 2) edge end points, ENU metres (the tree's segments are ``a -> b``).
         d: (S, 2) edge vectors ``b - a``, metres.
         feature: int64 (S,) index of the owning feature.
         chain: int64 (S,) index of the owning ring/line (edges of one chain are
@@ -71,6 +91,7 @@ class EdgeIndex:
     """
 
     a: FloatArray
+    b: FloatArray
     d: FloatArray
     feature: IntArray
     chain: IntArray
@@ -115,7 +136,7 @@ class EdgeIndex:
         area_ids = np.flatnonzero(is_area).astype(np.int64)
         edge_geoms = shapely.linestrings(np.stack([a, b], axis=1)) if len(a) else \
             np.zeros(0, dtype=object)
-        return cls(a=a, d=b - a, feature=feature, chain=chain, outer=outer,
+        return cls(a=a, b=b, d=b - a, feature=feature, chain=chain, outer=outer,
                    feat_start=feat_start, is_area=is_area,
                    edge_tree=shapely.STRtree(edge_geoms),
                    area_tree=shapely.STRtree(np.asarray(geoms, dtype=object)[area_ids]),
@@ -207,8 +228,7 @@ class EdgeIndex:
         ends = origins + u * max_range[:, None]
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
-            rays = shapely.linestrings(np.stack([origins[lo:hi], ends[lo:hi]], axis=1))
-            qi, ei = self.edge_tree.query(rays, predicate="intersects")
+            qi, ei = self._crossing(origins[lo:hi], ends[lo:hi])
             if not len(qi):
                 continue
             o, uu, a, d = origins[lo + qi], u[lo + qi], self.a[ei], self.d[ei]
@@ -231,6 +251,44 @@ class EdgeIndex:
             hit[lo + qi[sel]] = self.feature[ei[sel]]
             rng[lo + qi[sel]] = s[sel]
         return hit, rng
+
+    def _crossing(self, origins: FloatArray, ends: FloatArray) -> tuple[IntArray, IntArray]:
+        """(ray, edge) pairs whose closed segments intersect, as an STRtree 'intersects' query.
+
+        Same pairs in the same order as ``edge_tree.query(rays, predicate="intersects")``
+        (the tree's envelope traversal, filtered): the envelope query is cheap, and the
+        orientation signs of the four endpoints settle almost every pair in numpy
+        (a GEOS predicate per pair costs ~10x more). A pair whose signs are not certain
+        in float64 (touching, collinear, or within a rounding bound of either) is left
+        to GEOS, so the result is GEOS's exactly.
+        """
+        rays = shapely.linestrings(np.stack([origins, ends], axis=1))
+        qi, ei = self.edge_tree.query(rays)
+        if not len(qi):
+            return qi, ei
+        # 1-D coordinate arrays: gathering them is several times faster than (M, 2) rows
+        px, py = origins[:, 0][qi], origins[:, 1][qi]
+        rx, ry = (ends[:, 0] - origins[:, 0])[qi], (ends[:, 1] - origins[:, 1])[qi]
+        ax, ay = self.a[:, 0][ei], self.a[:, 1][ei]
+        bx, by = self.b[:, 0][ei], self.b[:, 1][ei]
+        # sides of the edge's end points relative to the ray's line
+        s_ab = _side(rx, ry, ax - px, ay - py) * _side(rx, ry, bx - px, by - py)
+        open_ = np.flatnonzero(s_ab != 1)  # 1: both strictly on one side, certainly apart
+        qi, ei, s_ab = qi[open_], ei[open_], s_ab[open_]
+        px, py, ax, ay = px[open_], py[open_], ax[open_], ay[open_]
+        ex, ey = ends[:, 0][qi], ends[:, 1][qi]  # not px + rx: that is rounded
+        # sides of the ray's end points relative to the edge's line
+        dx, dy = bx[open_] - ax, by[open_] - ay
+        s_pe = _side(dx, dy, px - ax, py - ay) * _side(dx, dy, ex - ax, ey - ay)
+        keep = (s_ab == -1) & (s_pe == -1)  # proper crossing, certainly intersects
+        unsure = np.flatnonzero((s_pe != 1) & ~keep)
+        if len(unsure):
+            # prepared, as the tree's predicate query (GEOS treats a zero-length
+            # line differently in the prepared and the plain predicate)
+            ray_geoms = rays[qi[unsure]]
+            shapely.prepare(ray_geoms)
+            keep[unsure] = shapely.intersects(ray_geoms, self.edge_tree.geometries[ei[unsure]])
+        return qi[keep], ei[keep]
 
     # -- bearings ----------------------------------------------------------------
 

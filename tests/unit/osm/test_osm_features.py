@@ -65,3 +65,10 @@ def test_feature_set_derives_columns_and_checks_shapes() -> None:
                    width_m=fs.width_m, lanes=fs.lanes, is_area=fs.is_area)
     assert len(fs.subset(np.array([False]))) == 0
     assert len(FeatureSet.empty("path")) == 0
+
+
+def test_index_of_key_is_last_index_per_key() -> None:
+    pt = shapely.Point(0, 0).buffer(1.0)
+    fs = FeatureSet.from_tags("building", [9, 5, 9], [pt, pt, pt], [{}, {}, {}])
+    assert fs.index_of_key == {9: 2, 5: 1}
+    assert fs.index_of_key is fs.index_of_key  # built once

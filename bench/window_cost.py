@@ -1,0 +1,143 @@
+"""CPU cost per window of :func:`pgg.grounding.window.ground_window`, split by stage.
+
+Replays the bundled sample recording (state carried across windows) once per model
+(``paper``, ``default``) and reports CPU milliseconds per window (``time.process_time``,
+single-threaded BLAS), best of ``--repeat`` replays, in total and per stage:
+
+* ``projection``: ``project_pixels`` + ``bearing_interval`` (pixels -> ENU);
+* ``building`` / ``path``: association of building / path detections with the map
+  (candidate query, visibility, belief update);
+* ``own_path``: the "path under the robot" update from the poses;
+* ``persons``: the person Kalman updates;
+* ``facts``: building the facts of the touched tracks;
+* ``other``: the rest (flattening, checks, counts, state copy).
+
+The stages are timed by wrapping the functions ``ground_window`` calls through its
+module namespace, so nothing in ``pgg`` changes to be measured. The wrappers add a
+few microseconds per call; ``total`` is measured without them.
+
+Usage: ``python bench/window_cost.py [--repeat N] [--windows N] [--json]``.
+"""
+
+# ruff: noqa: E402  (thread limits must be set before numpy is imported)
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import json
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+from pgg.demo import SAMPLE
+from pgg.grounding import window as win
+from pgg.grounding.config import AssociationConfig
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.osm.map import OsmMap
+from pgg.schemas import Window
+from pgg.sim import read_recording
+
+STAGES = ("projection", "building", "path", "own_path", "persons", "facts", "other")
+MODELS = ("paper", "default")
+
+
+def _stage_of(name: str, args: tuple[Any, ...]) -> str:
+    if name in ("project_pixels", "bearing_interval"):
+        return "projection"
+    if name == "_associate":
+        return str(args[1])  # kind
+    return {"own_path_update": "own_path", "_persons": "persons",
+            "facts_for": "facts"}[name]
+
+
+@contextmanager
+def _timed(spent: dict[str, float]) -> Iterator[None]:
+    """Wrap the stage functions of :mod:`pgg.grounding.window`; add CPU seconds to ``spent``."""
+    names = ("project_pixels", "bearing_interval", "_associate", "own_path_update",
+             "_persons", "facts_for")
+    saved = {n: getattr(win, n) for n in names}
+
+    def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.process_time()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                stage = _stage_of(name, args)
+                spent[stage] = spent.get(stage, 0.0) + time.process_time() - t0
+        return timed
+
+    for n, fn in saved.items():
+        setattr(win, n, wrap(n, fn))
+    try:
+        yield
+    finally:
+        for n, fn in saved.items():
+            setattr(win, n, fn)
+
+
+def _replay(osm_map: OsmMap, windows: list[Window], cfg: win.GroundingConfig) -> float:
+    state = win.RecordingState()
+    t0 = time.process_time()
+    for w in windows:
+        _, state = win.ground_window(osm_map, w, state, cfg)
+    return time.process_time() - t0
+
+
+def measure(osm_map: OsmMap, windows: list[Window], model: str, repeat: int
+            ) -> dict[str, float]:
+    """Best-of-``repeat`` CPU ms per window: ``total`` and each of :data:`STAGES`."""
+    cfg = win.GroundingConfig(association=getattr(AssociationConfig, model)())
+    _replay(osm_map, windows[:2], cfg)  # warm caches and lazy imports
+    n = len(windows)
+    total = min(_replay(osm_map, windows, cfg) for _ in range(repeat))
+    best = dict.fromkeys(STAGES, float("inf"))
+    for _ in range(repeat):
+        spent: dict[str, float] = {}
+        with _timed(spent):
+            wrapped = _replay(osm_map, windows, cfg)
+        spent["other"] = wrapped - sum(spent.values())
+        for stage in STAGES:
+            best[stage] = min(best[stage], spent.get(stage, 0.0))
+    out = {"total": 1e3 * total / n}
+    out.update({s: 1e3 * best[s] / n for s in STAGES})
+    return out
+
+
+def main() -> None:
+    """Parse arguments, measure both models, print JSON and a table."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=3, help="replays per model (best of)")
+    parser.add_argument("--windows", type=int, default=0, help="only the first N (0: all)")
+    parser.add_argument("--json", action="store_true", help="print the JSON only")
+    args = parser.parse_args()
+    recording = read_recording(SAMPLE)
+    windows = recording.windows[:args.windows] if args.windows else recording.windows
+    osm_map = load_map(BUNDLED_MAP)
+    n_det = sum(len(f.detections) for w in windows for f in w.frames) / max(len(windows), 1)
+    result: dict[str, Any] = {
+        "windows": len(windows), "detections_per_window": round(n_det, 1),
+        "repeat": args.repeat, "unit": "cpu_ms_per_window",
+        "models": {m: {k: round(v, 3) for k, v in measure(osm_map, windows, m,
+                                                          args.repeat).items()}
+                   for m in MODELS},
+    }
+    print(json.dumps(result))
+    if args.json:
+        return
+    cols = ("total", *STAGES)
+    print()
+    print("| model | " + " | ".join(cols) + " |")
+    print("|---" * (len(cols) + 1) + "|")
+    for m in MODELS:
+        row = result["models"][m]
+        print(f"| {m} | " + " | ".join(f"{row[c]:.2f}" for c in cols) + " |")
+
+
+if __name__ == "__main__":
+    main()
