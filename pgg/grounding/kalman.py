@@ -45,17 +45,31 @@ class KalmanConfig:
             Larger: follows speed changes faster, noisier speeds.
         init_speed_sigma_mps: prior sigma of each velocity component (m/s) at the
             first observation (prior mean 0).
+        gate_chi2: innovation gate: an observation whose squared Mahalanobis
+            innovation ``y^T S^-1 y`` exceeds this (chi-square, 2 dof; 13.8 is the
+            99.9 % point) is an outlier — a depth sample that bled onto a nearer
+            object — and is not folded in. None: every observation is used (the
+            paper's filter).
+        gate_max_gap_s: an observation arriving this long (s) after the last one
+            the track accepted is always accepted, so a track cannot lock out.
     """
 
     sigma_pos_m: float = 10.0
     accel_sigma_mps2: float = 1.0
     init_speed_sigma_mps: float = 2.0
+    gate_chi2: float | None = 13.8
+    gate_max_gap_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("sigma_pos_m", "accel_sigma_mps2", "init_speed_sigma_mps"):
+        for name in ("sigma_pos_m", "accel_sigma_mps2", "init_speed_sigma_mps",
+                     "gate_max_gap_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")
+        if self.gate_chi2 is not None and not (math.isfinite(self.gate_chi2)
+                                               and self.gate_chi2 > 0.0):
+            raise InvalidInput("gate_chi2", f"must be None or a finite number > 0, "
+                                            f"got {self.gate_chi2!r}")
 
 
 @dataclass(frozen=True)
@@ -130,6 +144,18 @@ def process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
     out[2:, 2:] = q
     result: FloatArray = out * config.accel_sigma_mps2 ** 2
     return result
+
+
+def innovation_chi2(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: FloatArray,
+                    config: KalmanConfig) -> float:
+    """Squared Mahalanobis distance ``y^T S^-1 y`` of observation ``z`` from the
+    prediction of ``(x, P)`` over ``dt_s`` (chi-square with 2 dof for an inlier)."""
+    F = transition(dt_s)
+    x_p = F @ x
+    P_p = F @ P @ F.T + process_noise(dt_s, config)
+    y = z - x_p[_POS]
+    S = P_p[_POS_POS] + R
+    return float(y @ np.linalg.solve(S, y))
 
 
 def predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: FloatArray,

@@ -28,6 +28,7 @@ from pgg.grounding.counts import count_tracks
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
+    innovation_chi2,
     kalman_init,
     kalman_step,
     predict_update,
@@ -188,7 +189,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                            proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched)
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
         n_persons = _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu,
-                             persons, state.n_persons, cfg, touched)
+                             persons, state.n_persons, cfg, touched, skipped)
     else:
         n_persons = state.n_persons
 
@@ -255,8 +256,12 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDA
 
 def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
              cov: FloatArray, persons: dict[str, PersonTrack], n_persons: int,
-             cfg: GroundingConfig, touched: dict[str, str]) -> int:
-    """Kalman-update person tracks in time order; returns the new person count."""
+             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int]) -> int:
+    """Kalman-update person tracks in time order; returns the new person count.
+
+    Observations the innovation gate rejects are counted in
+    ``skipped["person_outliers"]``.
+    """
     if not rows:
         return n_persons
     # kalman_step's input checks, for all rows at once; a row that fails them takes
@@ -270,6 +275,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         ok[ok] = (np.linalg.eigvalsh(sym) > 0.0).all(axis=1)
     valid = dict(zip(rows, ok.tolist(), strict=True))
     times = t_s.tolist()
+    rejected = 0
     for i in sorted(rows, key=times.__getitem__):
         name = f"person:{tracks[i]}"
         t = times[i]
@@ -283,6 +289,11 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
             continue  # a second box of the same track in one frame
         elif valid[i]:
             old = track.state
+            gate = cfg.kalman.gate_chi2
+            if (gate is not None and t - old.t_s < cfg.kalman.gate_max_gap_s
+                    and innovation_chi2(old.x, old.P, t - old.t_s, z, r, cfg.kalman) > gate):
+                rejected += 1
+                continue  # an outlier (bled depth): neither filtered nor smoothed
             x, P = predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman)
             track = replace(track, state=KalmanState(x, P, t, old.n + 1))
         else:
@@ -292,6 +303,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         track.r_enu.append(r)
         persons[name] = track
         touched[name] = "person"
+    skipped["person_outliers"] = rejected
     return n_persons
 
 

@@ -152,3 +152,40 @@ def test_partial_state_equals_full_state() -> None:
         stored = replace(partial, beliefs={**stored.beliefs, **partial.beliefs},
                          persons={**stored.persons, **partial.persons})
     assert stored.n_persons == full.n_persons == 1
+
+
+def test_person_depth_outlier_is_gated() -> None:
+    """A person box whose depth bled onto something nearer is not folded in."""
+    from pgg.grounding.kalman import KalmanConfig
+
+    box = [480.0, 300.0, 520.0, 500.0]  # straight ahead; the depth says where
+    frames = []
+    for i in range(12):
+        depth = 4.0 if i == 8 else 10.0 + 0.07 * i  # walking away at ~1.4 m/s; one bled sample
+        frames.append({"label": "person", "bbox_xyxy_px": box, "depth_m": depth,
+                       "track_id": "p1"})
+    window = _window(0.0, [], n_frames=12)
+    for frame, det in zip(window["frames"], frames, strict=True):
+        frame["t_s"] = frame["t_s"] * 0.1  # 20 Hz-like spacing: 0.05 s apart
+        frame["detections"] = [det]
+    gated, state = ground_window(_map(), parse_window(window), RecordingState())
+    assert gated.skipped["person_outliers"] == 1
+    assert len(state.persons["person:p1"].t_s) == 11
+    open_cfg = GroundingConfig(kalman=KalmanConfig(gate_chi2=None))
+    ungated, state2 = ground_window(_map(), parse_window(window), RecordingState(), open_cfg)
+    assert ungated.skipped["person_outliers"] == 0
+    assert len(state2.persons["person:p1"].t_s) == 12
+
+
+def test_innovation_chi2_by_hand() -> None:
+    """At dt -> 0 the prediction is the state: y^T (P_pos + R)^-1 y."""
+    import numpy as np
+
+    from pgg.grounding.kalman import KalmanConfig, innovation_chi2
+
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    P = np.diag([1.0, 0.0, 4.0, 0.0])
+    R = np.diag([3.0, 4.0])
+    z = np.array([2.0, 4.0])
+    # S = diag(4, 8): 2^2 / 4 + 4^2 / 8 = 1 + 2 = 3
+    assert innovation_chi2(x, P, 1e-9, z, R, KalmanConfig()) == pytest.approx(3.0, rel=1e-6)
