@@ -52,13 +52,16 @@ class KalmanConfig:
             paper's filter).
         gate_max_gap_s: an observation arriving this long (s) after the last one
             the track accepted is always accepted, so a track cannot lock out.
+        gate_after_n: the gate applies only once a track has folded in this many
+            observations (before that its prediction is no reference).
     """
 
     sigma_pos_m: float = 10.0
     accel_sigma_mps2: float = 1.0
     init_speed_sigma_mps: float = 2.0
     gate_chi2: float | None = 13.8
-    gate_max_gap_s: float = 1.0
+    gate_max_gap_s: float = 0.3
+    gate_after_n: int = 3
 
     def __post_init__(self) -> None:
         for name in ("sigma_pos_m", "accel_sigma_mps2", "init_speed_sigma_mps",

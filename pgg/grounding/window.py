@@ -290,7 +290,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         elif valid[i]:
             old = track.state
             gate = cfg.kalman.gate_chi2
-            if (gate is not None and t - old.t_s < cfg.kalman.gate_max_gap_s
+            if (gate is not None and old.n >= cfg.kalman.gate_after_n
+                    and t - old.t_s < cfg.kalman.gate_max_gap_s
                     and innovation_chi2(old.x, old.P, t - old.t_s, z, r, cfg.kalman) > gate):
                 rejected += 1
                 continue  # an outlier (bled depth): neither filtered nor smoothed
