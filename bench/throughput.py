@@ -359,7 +359,9 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict[str, Any]] = []
     batches: dict[str, BeliefBatch] = {}
     for name, config in (("paper", AssociationConfig.paper()),
-                         ("default", AssociationConfig.default())):
+                         ("default", AssociationConfig.default()),
+                         ("default-no-visibility",
+                          AssociationConfig.default().ablate("visibility"))):
         run_vectorized(osm_map, _head(wl, 100 * k), config)  # warm-up, not reported
         runs = [run_vectorized(osm_map, wl, config) for _ in range(max(1, args.repeats))]
         stages, batch = min(runs, key=lambda r: r[0]["total_s"])
@@ -393,6 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     res["targets"] = {
         "paper_100k_obs_per_s": by_model["paper"]["obs_per_s"] >= 1e5,
         "default_100k_obs_per_s": by_model["default"]["obs_per_s"] >= 1e5,
+        "default_no_visibility_100k_obs_per_s":
+            by_model["default-no-visibility"]["obs_per_s"] >= 1e5,
         "paper_speedup_over_10x": res["speedup_vs_naive"]["paper"] > 10.0,
         "default_speedup_over_10x": res["speedup_vs_naive"]["default"] > 10.0,
         "map_rss_le_300mb": rss["map_rss_mb"] <= 300.0,

@@ -40,6 +40,8 @@ VISIBILITY_RAYS = 7
 #: The fan is widened by this much on each side (rad): about 2 sigma of a robot's
 #: heading error, so a heading off by a degree does not hide a narrow facade.
 VISIBILITY_MARGIN_RAD = math.radians(2.0)
+#: First stage of the visibility ray cast (m); see :func:`_reached_first`.
+RAY_CASCADE_M = 30.0
 
 
 def half_widths_m(usage: Sequence[str], width_m: FloatArray, lanes: IntArray,
@@ -106,8 +108,15 @@ def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntAr
     else:
         az = np.arctan2(ray[:, 1], ray[:, 0])[:, None]
     k = az.shape[1]
-    hit, _ = osm_map.first_hit("building", np.repeat(cam, k, axis=0), az.reshape(-1),
-                               np.repeat(reach, k))
+    origins, azimuth, far = np.repeat(cam, k, axis=0), az.reshape(-1), np.repeat(reach, k)
+    # Cast short first: most rays meet a facade within RAY_CASCADE_M, and a long ray
+    # costs more (its box overlaps more edges); only rays that met nothing go on.
+    # The first hit is the same as one long cast.
+    hit, _ = osm_map.first_hit("building", origins, azimuth, np.minimum(far, RAY_CASCADE_M))
+    again = (hit < 0) & (far > RAY_CASCADE_M)
+    if again.any():
+        hit[again] = osm_map.first_hit("building", origins[again], azimuth[again],
+                                       far[again])[0]
     hits = np.full((len(obs), k), -1, dtype=np.int64)
     hits[cast] = hit.reshape(len(cast), k)
     out: BoolArray = np.any(hits[oi] == fidx[:, None], axis=1)
