@@ -12,6 +12,8 @@ from pgg.schemas import Fact
 
 MIN_PROBABILITY = 0.5
 """Facts less certain than this are left out of the text."""
+MAX_SPEED_SIGMA_KMH = 1.5
+"""A speed less certain than this (1-sigma, km/h) is not stated (a track just begun)."""
 
 
 def _path_phrase(fact: Fact) -> str:
@@ -40,13 +42,17 @@ def template_description(facts: Sequence[Fact], counts: dict[str, int] | None = 
     named = sorted({f.name for f in sure if f.kind == "building" and f.osm_id and f.name})
     persons = [f for f in sure if f.kind == "person"]
 
-    def speed(p: Fact) -> str:
-        return f"{p.speed_kmh:.0f} km/h" if p.speed_kmh is not None else "an unknown speed"
+    def speed(p: Fact) -> str | None:
+        if p.speed_kmh is None or (p.speed_sigma_kmh is not None
+                                   and p.speed_sigma_kmh > MAX_SPEED_SIGMA_KMH):
+            return None
+        return f"{p.speed_kmh:.0f} km/h"
 
     if len(persons) == 1:
-        sentence = f"A person, {persons[0].track_id}, walks at {speed(persons[0])}"
+        known = speed(persons[0])
+        sentence = f"A person, {persons[0].track_id}, walks" + (f" at {known}" if known else "")
     elif persons:
-        names = [f"{p.track_id} ({speed(p)})" for p in persons]
+        names = [p.track_id + (f" ({speed(p)})" if speed(p) else "") for p in persons]
         sentence = f"{len(persons)} persons, {', '.join(names[:-1])} and {names[-1]}, walk"
     else:
         sentence = "The robot moves"

@@ -73,3 +73,7 @@ def test_template_states_only_confident_facts() -> None:
     two[1] = two[1].model_copy(update={"surface": "asphalt"})
     assert template_description(two).startswith(
         "2 persons, Person_01 (5 km/h) and Person_02 (3 km/h), walk along an asphalt footway")
+    # a speed still too uncertain (a track just begun) is not stated
+    unsure = [f.model_copy(update={"speed_sigma_kmh": 4.0}) if f.kind == "person" else f
+              for f in facts]
+    assert template_description(unsure).startswith("A person, Person_01, walks along a sand")
