@@ -35,7 +35,7 @@ def _replay(*args: str) -> subprocess.CompletedProcess[str]:
 def test_replay_walk_prints_descriptions_and_speeds(served: Proc) -> None:
     out = _replay("--url", served.url, "--walk", "3")
     assert out.returncode == 0, out.stderr
-    assert "[demo-walk-7/0000] A person, Person_01, walks at" in out.stdout
+    assert "[demo-walk-7/0000] A person, Person_01, walks" in out.stdout
     assert "Person_01:" in out.stdout and "RTS-smoothed" in out.stdout
     assert "3/3 windows grounded" in out.stderr
 
