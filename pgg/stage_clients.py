@@ -1,0 +1,123 @@
+"""httpx clients of the stage services (the core's HTTP client module).
+
+Each client implements the same protocol as its local stage
+(:mod:`pgg.stages`); upstream problems map back to pgg errors.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import httpx
+from pydantic import BaseModel
+
+from pgg.errors import ERROR_TABLE, InvalidInput, PggError, UpstreamUnavailable
+from pgg.grounding.window import (
+    RecordingState,
+    WindowResult,
+)
+from pgg.schemas import Fact, Window
+from pgg.stages import (
+    AugmentRequest,
+    AugmentResponse,
+    FactsRequest,
+    FactsResponse,
+    GroundRequest,
+    GroundResponse,
+    MapInfo,
+    records_from_wire,
+    records_to_wire,
+)
+from pgg.state.records import decode_state, encode_state
+
+
+class RemoteStage:
+    """An httpx client to one stage service; upstream problems map back to pgg errors."""
+
+    def __init__(self, name: str, url: str, *, timeout_s: float = 10.0,
+                 transport: httpx.AsyncBaseTransport | None = None) -> None:
+        self.name, self.url = name, url.rstrip("/")
+        self._client = httpx.AsyncClient(base_url=self.url, timeout=timeout_s,
+                                         transport=transport)
+
+    async def call(self, method: str, path: str, body: BaseModel | bytes | None = None,
+                   params: Mapping[str, str] | None = None) -> bytes:
+        content = body.model_dump_json().encode() if isinstance(body, BaseModel) else body
+        headers = {"content-type": "application/json"} if isinstance(body, BaseModel) else {}
+        try:
+            resp = await self._client.request(method, path, content=content, params=params,
+                                              headers=headers)
+        except httpx.HTTPError as exc:
+            raise UpstreamUnavailable(f"{self.name} stage at {self.url}: "
+                                      f"{type(exc).__name__}: {exc}") from exc
+        if resp.status_code >= 400:
+            raise _upstream_error(self.name, resp)
+        return resp.content
+
+    async def health(self) -> None:
+        await self.call("GET", "/healthz")
+
+    async def close(self) -> None:
+        await self._client.aclose()
+
+
+def _upstream_error(stage: str, resp: httpx.Response) -> PggError:
+    """Rebuild the pgg error a stage service reported as problem+json."""
+    try:
+        problem: dict[str, Any] = resp.json()
+    except ValueError:
+        problem = {}
+    detail = str(problem.get("detail") or resp.text[:200] or resp.reason_phrase)
+    by_status = {m.http_status: cls for cls, m in ERROR_TABLE.items() if cls is not PggError}
+    cls = by_status.get(resp.status_code)
+    if cls is InvalidInput:
+        fld = str(problem.get("field") or "body")
+        return InvalidInput(fld, detail.removeprefix(f"{fld}: "))
+    if cls is not None:
+        return cls(detail)
+    return PggError(f"{stage} stage answered {resp.status_code}: {detail}")
+
+
+class RemotePerception(RemoteStage):
+    def __init__(self, url: str, **kw: Any) -> None:
+        super().__init__("perception", url, **kw)
+
+    async def perceive(self, window: Window) -> Window:
+        return Window.model_validate_json(await self.call("POST", "/v1/perceive", window))
+
+
+class RemoteAugmentation(RemoteStage):
+    def __init__(self, url: str, **kw: Any) -> None:
+        super().__init__("augmentation", url, **kw)
+
+    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int]) -> str:
+        req = AugmentRequest(window=window, facts=facts, counts=counts)
+        out = await self.call("POST", "/v1/augment", req)
+        return AugmentResponse.model_validate_json(out).description
+
+
+class RemoteGrounding(RemoteStage):
+    def __init__(self, url: str, model: str = "default", **kw: Any) -> None:
+        super().__init__("grounding", url, **kw)
+        self.model = model
+
+    async def ground(self, window: Window, state: RecordingState,
+                     ) -> tuple[WindowResult, RecordingState]:
+        req = GroundRequest(model=self.model, window=window,
+                            records=records_to_wire(encode_state(state)))
+        out = GroundResponse.model_validate_json(await self.call("POST", "/v1/ground", req))
+        result = WindowResult(out.window_id, out.facts, out.counts, out.skipped)
+        return result, decode_state(records_from_wire(out.records))
+
+    async def facts(self, state: RecordingState, *, smoothed: bool) -> list[Fact]:
+        req = FactsRequest(model=self.model, records=records_to_wire(encode_state(state)),
+                           smoothed=smoothed)
+        return FactsResponse.model_validate_json(await self.call("POST", "/v1/facts", req)).facts
+
+    async def map_info(self) -> MapInfo:
+        return MapInfo.model_validate_json(await self.call("GET", "/v1/maps"))
+
+    async def replace_map(self, data: bytes, fmt: str) -> MapInfo:
+        out = await self.call("PUT", "/v1/maps", data, params={"format": fmt})
+        return MapInfo.model_validate_json(out)
