@@ -196,22 +196,3 @@ def run_replay(args: argparse.Namespace) -> int:
     print(f"pgg replay: {len(windows) - failed}/{len(windows)} windows grounded",
           file=sys.stderr)
     return 1 if failed else 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m pgg.serve serve|replay ...`` (until the lead wires these into ``pgg``)."""
-    from pgg.errors import PggError
-
-    parser = argparse.ArgumentParser(prog="pgg")
-    add_serve_commands(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    try:
-        code: int = args.func(args)
-    except PggError as exc:
-        print(f"pgg: error: {exc}", file=sys.stderr)
-        return 2
-    return code
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -20,14 +20,14 @@ from rest_procs import ROOT, Proc, free_port
 @pytest.fixture(scope="module")
 def served() -> Iterator[Proc]:
     port = free_port()
-    proc = Proc(["-m", "pgg.serve", "serve", "--port", str(port), "--grpc-port", "0"], port,
+    proc = Proc(["-m", "pgg.cli", "serve", "--port", str(port), "--grpc-port", "0"], port,
                 ready_path="/readyz")
     yield proc
     proc.stop()
 
 
 def _replay(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "pgg.serve", "replay", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "pgg.cli", "replay", *args], cwd=ROOT,
                           capture_output=True, text=True, timeout=120,
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
 
