@@ -136,7 +136,8 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     footprint).
     """
     radius = search_radius_m(obs, config)
-    cands = osm_map.candidates(kind, obs.point_enu, radius)
+    cands = osm_map.candidates(kind, obs.point_enu, radius,
+                               inside_zero=not (kind == "building" and config.facade_distance))
     feats = osm_map.features(kind)
     fidx = cands.feature_index
     oi = cands.obs_index
