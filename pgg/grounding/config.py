@@ -18,8 +18,7 @@ ModelName = Literal["paper", "default"]
 
 #: The improvements over the paper, one boolean switch each (see AssociationConfig).
 IMPROVEMENTS: tuple[str, ...] = (
-    "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "facade_distance",
-    "path_areas", "own_path",
+    "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "path_areas", "own_path",
 )
 
 #: Typical carriageway/path width in metres per ``highway`` value, used by
@@ -53,10 +52,6 @@ class AssociationConfig:
             ``occluded_penalty`` and of candidates outside the detection's bearing
             interval by ``bearing_penalty`` (buildings).
         path_areas: subtract half the way's width from the centre-line distance.
-        facade_distance: a building detection's point lies on the facade it saw, so
-            its distance to a candidate is to the footprint's outline even inside
-            it (the paper counts any point inside a footprint as a perfect match,
-            which a depth sample that overshot the facade exploits).
         own_path: run the "robot path" update from the robot's own positions
             (see :func:`pgg.grounding.osm_link.own_path_update`).
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
@@ -88,7 +83,6 @@ class AssociationConfig:
     null_hypothesis: bool = True
     visibility: bool = True
     path_areas: bool = True
-    facade_distance: bool = True
     own_path: bool = True
     sigma_m: float = 10.0
     sigma_map_m: float = 2.0

@@ -136,8 +136,7 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     footprint).
     """
     radius = search_radius_m(obs, config)
-    cands = osm_map.candidates(kind, obs.point_enu, radius,
-                               inside_zero=not (kind == "building" and config.facade_distance))
+    cands = osm_map.candidates(kind, obs.point_enu, radius)
     feats = osm_map.features(kind)
     fidx = cands.feature_index
     oi = cands.obs_index

@@ -144,7 +144,7 @@ class EdgeIndex:
 
     # -- nearest points -------------------------------------------------------
 
-    def nearest(self, points: FloatArray, radius: FloatArray, inside_zero: bool = True,
+    def nearest(self, points: FloatArray, radius: FloatArray,
                 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
         """All features within ``radius`` of each point, with the nearest point.
 
@@ -157,7 +157,7 @@ class EdgeIndex:
             distance; ``offset`` (M, 2) = nearest point minus query point (zero
             and distance 0 when the point lies inside a polygon).
         """
-        parts = [self._nearest_chunk(points[i:i + CHUNK], radius[i:i + CHUNK], i, inside_zero)
+        parts = [self._nearest_chunk(points[i:i + CHUNK], radius[i:i + CHUNK], i)
                  for i in range(0, len(points), CHUNK)]
         if not parts:
             return (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0),
@@ -166,7 +166,6 @@ class EdgeIndex:
                 np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]))
 
     def _nearest_chunk(self, pts: FloatArray, rad: FloatArray, base: int,
-                       inside_zero: bool = True,
                        ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
         boxes = shapely.box(pts[:, 0] - rad, pts[:, 1] - rad, pts[:, 0] + rad, pts[:, 1] + rad)
         qi, ei = self.edge_tree.query(boxes)
@@ -180,10 +179,7 @@ class EdgeIndex:
         keep = dist2 <= rad[qi] ** 2
         qi, fi, dist2, off = qi[keep], self.feature[ei[keep]], dist2[keep], off[keep]
         # inside a polygon: distance 0 even when every edge is beyond the radius
-        if inside_zero:
-            pq, pa = self.area_tree.query(shapely.points(pts), predicate="within")
-        else:
-            pq = pa = np.zeros(0, dtype=np.int64)
+        pq, pa = self.area_tree.query(shapely.points(pts), predicate="within")
         if len(pq):
             qi = np.concatenate([pq, qi])
             fi = np.concatenate([self.area_ids[pa], fi])

@@ -138,8 +138,7 @@ class OsmMap:
 
     def candidates(self, kind: Literal["building", "path"], points_enu: npt.ArrayLike,
                    radius_m: float | npt.ArrayLike, *,
-                   max_candidates: int | None = None,
-                   inside_zero: bool = True) -> Candidates:
+                   max_candidates: int | None = None) -> Candidates:
         """Features of ``kind`` within ``radius_m`` of each point.
 
         Args:
@@ -148,16 +147,13 @@ class OsmMap:
             radius_m: search radius, metres, scalar or (N,). Larger radii cost
                 time roughly in proportion to the area searched.
             max_candidates: keep only the nearest k per point (None: all).
-            inside_zero: a point inside a polygon is at distance 0 from it (the
-                paper's definition); False: the distance to its outline even
-                inside (a facade observation lies on the outline).
 
         Returns:
             :class:`Candidates`, sorted by observation then distance.
         """
         pts = _points(points_enu, "points_enu")
         rad = _per_point(radius_m, len(pts), "radius_m")
-        obs, feat, dist, off = self._edges(kind).nearest(pts, rad, inside_zero)
+        obs, feat, dist, off = self._edges(kind).nearest(pts, rad)
         if max_candidates is not None:
             if max_candidates < 1:
                 raise InvalidInput("max_candidates", f"must be >= 1, got {max_candidates}")

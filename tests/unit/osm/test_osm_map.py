@@ -80,23 +80,6 @@ def test_points_inside_have_zero_distance_and_offset(vaduz: OsmMap) -> None:
     assert np.all(cand.offset_enu[own] == 0.0)
 
 
-def test_outline_distance_inside_when_asked(vaduz: OsmMap) -> None:
-    """inside_zero=False: the distance to the footprint's outline, inside or out."""
-    geoms = vaduz.buildings.geoms
-    pts = shapely.get_coordinates(shapely.point_on_surface(geoms))
-    cand = vaduz.candidates("building", pts, 30.0, inside_zero=False)
-    own = cand.feature_index == cand.obs_index
-    rows = np.flatnonzero(own)
-    ring_distance = shapely.distance(shapely.points(pts[cand.obs_index[rows]]),
-                                     shapely.boundary(geoms[cand.feature_index[rows]]))
-    # oracle: shapely's distance to the outline (GEOS), for every point found in range
-    np.testing.assert_allclose(cand.distance_m[rows], ring_distance, atol=1e-6)
-    assert np.all(cand.distance_m[rows] > 0.0)
-    nearest = shapely.points(pts[cand.obs_index[rows]] + cand.offset_enu[rows])
-    outline = shapely.boundary(geoms[cand.feature_index[rows]])
-    np.testing.assert_allclose(shapely.distance(nearest, outline), 0.0, atol=1e-6)
-
-
 @pytest.mark.parametrize("k", [1, 3])
 def test_max_candidates_keeps_nearest(vaduz: OsmMap, k: int) -> None:
     pts = _query_points(vaduz, "building", 200, 7)
