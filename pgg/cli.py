@@ -18,6 +18,7 @@ from pgg.errors import PggError
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
     from pgg.demo import add_demo_command
+    from pgg.eval.cli import add_eval_command
     from pgg.osm.cli import add_map_commands
     from pgg.serve import add_serve_commands
     from pgg.sim.cli import add_simulate_command
@@ -29,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_demo_command(sub)
     add_simulate_command(sub)
     add_serve_commands(sub)
+    add_eval_command(sub)
     return parser
 
 
