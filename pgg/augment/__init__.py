@@ -1,5 +1,19 @@
-"""Augmentation: rewriting a scene description so that it carries verified facts."""
+"""Augmentation: rewriting a scene description so that it carries verified facts.
 
-from pgg.augment.template import template_description
+:func:`augment` asks an OpenAI-compatible LLM (:class:`ChatClient`), checks the
+answer (:func:`check`), re-prompts with what is wrong and falls back to the
+deterministic :func:`complete_description`.
+"""
 
-__all__ = ["template_description"]
+from pgg.augment.facts import FactSheet, fact_sheet
+from pgg.augment.llm import ChatClient, CircuitBreaker, CircuitOpen, LlmSettings
+from pgg.augment.prompt import load_prompt
+from pgg.augment.rewrite import Augmented, AugmentSettings, augment
+from pgg.augment.template import complete_description, template_description
+from pgg.augment.validate import Verdict, check
+
+__all__ = [
+    "AugmentSettings", "Augmented", "ChatClient", "CircuitBreaker", "CircuitOpen", "FactSheet",
+    "LlmSettings", "Verdict", "augment", "check", "complete_description", "fact_sheet",
+    "load_prompt", "template_description",
+]

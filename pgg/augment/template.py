@@ -68,3 +68,37 @@ def template_description(facts: Sequence[Fact], counts: dict[str, int] | None = 
         sentence += " In view: " + ", ".join(
             f"{v} {k}{'s' if v != 1 else ''}" for k, v in sorted(counted.items())) + "."
     return sentence
+
+
+def complete_description(baseline: str | None, facts: Sequence[Fact],
+                         counts: dict[str, int] | None = None) -> str:
+    """The fallback text: the baseline kept verbatim, then every confident fact.
+
+    :func:`template_description` names one path (the robot's); the paths it
+    leaves out follow in an extra sentence, so every fact that
+    :func:`pgg.augment.facts.fact_sheet` selects is stated by construction.
+
+    Args:
+        baseline: the robot's or VLM's own description (None or "" when absent).
+        facts: grounded facts of a window.
+        counts: unique tracks per counted class in the window.
+    """
+    sure = [f for f in facts if f.probability is None or f.probability >= MIN_PROBABILITY]
+    robot_path = next((f for f in sure if f.kind == "path" and f.track_id == "robot"
+                       and f.osm_id), None)
+    paths = [f for f in sure if f.kind == "path" and f.osm_id]
+    stated = robot_path or (paths[0] if paths else None)
+    others: list[str] = []
+    seen = {stated.osm_id} if stated is not None else set()
+    for f in paths:
+        if f.osm_id not in seen:
+            seen.add(f.osm_id)
+            others.append(_path_phrase(f))
+    text = template_description(facts, counts)
+    if others:
+        text += " Also nearby: " + ", ".join(
+            f"{'an' if p[0] in 'aeiou' else 'a'} {p}" for p in others) + "."
+    base = (baseline or "").strip()
+    if base:
+        return f"{base}{'' if base[-1] in '.!?' else '.'} {text}"
+    return text

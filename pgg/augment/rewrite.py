@@ -1,0 +1,137 @@
+"""Checked LLM rewriting: ask, check, re-prompt with what is wrong, else the template.
+
+:func:`augment` never raises for an LLM failure: a server that is down, slow,
+refusing, disabled (``client=None``) or behind an open circuit, and an answer
+that still fails the check after the repairs, all end in the deterministic
+:func:`~pgg.augment.template.complete_description`, which keeps the baseline and
+states every fact by construction. The result says which path produced the text.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pgg.augment.facts import fact_sheet
+from pgg.augment.llm import ChatClient
+from pgg.augment.prompt import ANSWER_SCHEMA, DEFAULT_PROMPT, load_prompt, parse_answer
+from pgg.augment.template import complete_description
+from pgg.augment.validate import Verdict, check
+from pgg.errors import PggError
+from pgg.schemas import Fact
+
+AugmentPath = Literal["llm", "llm_repaired", "template"]
+
+
+@dataclass(frozen=True)
+class AugmentSettings:
+    """How hard to try before falling back.
+
+    Args:
+        max_repairs: re-prompts after a failed check (the paper's errors are
+            mostly single omissions; one or two repairs fix most, each costs
+            a full generation).
+        deadline_s: budget for the whole LLM exchange, repairs included; past
+            it the template answers, so a slow model never stalls a window.
+        structured: request the JSON-schema answer (``response_format``); turn
+            off for servers or models that reject it.
+        prompt_version: which ``prompts/<version>.txt`` to use.
+    """
+
+    max_repairs: int = 2
+    deadline_s: float = 60.0
+    structured: bool = True
+    prompt_version: str = DEFAULT_PROMPT
+
+
+@dataclass(frozen=True)
+class Augmented:
+    """A checked description.
+
+    Attributes:
+        text: the description returned to the user.
+        path: ``"llm"`` (first answer passed), ``"llm_repaired"`` (passed after
+            ``repairs`` re-prompts) or ``"template"`` (the fallback).
+        repairs: re-prompts sent (also when they did not help).
+        verdict: the check of ``text``.
+        repaired: the items the failed checks named (what the repairs addressed).
+        reason: why the template was used (None on an LLM path).
+    """
+
+    text: str
+    path: AugmentPath
+    repairs: int
+    verdict: Verdict
+    repaired: tuple[str, ...] = field(default_factory=tuple)
+    reason: str | None = None
+
+
+@dataclass
+class _Progress:
+    repairs: int = 0
+    repaired: list[str] = field(default_factory=list)
+    reason: str = "LLM answer failed the check"
+
+
+async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[str, int] | None,
+                  client: ChatClient | None,
+                  settings: AugmentSettings | None = None) -> Augmented:
+    """Rewrite ``baseline`` with the window's facts, checked; never raises for LLM failures.
+
+    Args:
+        baseline: the robot's or VLM's description (None when the window has none).
+        facts: grounded facts of the window.
+        counts: unique tracks per counted class.
+        client: the LLM; None disables it (template only).
+        settings: repair and deadline policy.
+    """
+    settings = settings or AugmentSettings()
+    counts = dict(counts or {})
+    sheet = fact_sheet(facts, counts)
+    progress = _Progress()
+    if client is not None:
+        try:
+            async with asyncio.timeout(settings.deadline_s):
+                done = await _ask(baseline, facts, counts, client, settings, progress)
+            if done is not None:
+                return done
+        except TimeoutError:
+            progress.reason = f"LLM exceeded the {settings.deadline_s:g} s deadline"
+        except PggError as exc:  # UpstreamUnavailable, CircuitOpen, InvalidInput, NotFound
+            progress.reason = f"{type(exc).__name__}: {exc.message}"
+    else:
+        progress.reason = "LLM disabled"
+    text = complete_description(baseline, facts, counts)
+    return Augmented(text=text, path="template", repairs=progress.repairs,
+                     verdict=check(text, sheet, baseline=baseline),
+                     repaired=tuple(dict.fromkeys(progress.repaired)), reason=progress.reason)
+
+
+async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, int],
+               client: ChatClient, settings: AugmentSettings,
+               progress: _Progress) -> Augmented | None:
+    prompt = load_prompt(settings.prompt_version)
+    sheet = fact_sheet(facts, counts)
+    messages = prompt.messages(baseline, sheet)
+    schema = ANSWER_SCHEMA if settings.structured else None
+    for attempt in range(settings.max_repairs + 1):
+        content = await client.complete(messages, json_schema=schema)
+        text = parse_answer(content)
+        verdict = (check(text, sheet, baseline=baseline) if text is not None
+                   else Verdict(ok=False))
+        if verdict.ok and text is not None:
+            return Augmented(text=text, path="llm" if attempt == 0 else "llm_repaired",
+                             repairs=attempt, verdict=verdict,
+                             repaired=tuple(dict.fromkeys(progress.repaired)))
+        progress.repaired += [*verdict.missing, *verdict.foreign] + (
+            ["baseline dropped"] if verdict.dropped_baseline else []) + (
+            ["answer not the requested JSON"] if text is None else [])
+        if attempt == settings.max_repairs:
+            break
+        messages = [*messages, {"role": "assistant", "content": content},
+                    prompt.repair_message(verdict, baseline)]
+        progress.repairs += 1
+    progress.reason = f"LLM answer failed the check after {progress.repairs} repairs"
+    return None

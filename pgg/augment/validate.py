@@ -1,0 +1,267 @@
+"""Check a rewritten description against the facts it must carry.
+
+Three rules, each a cheap lexical test (no model):
+
+* **missing** -- every confident fact is stated: building names, path usage
+  and surface words, person pseudonyms, person speeds (a number followed by
+  km/h within :data:`SPEED_TOLERANCE_KMH`), counts (digits or number words
+  followed, within two words, by the class noun).
+* **foreign** -- no name or number appears that is neither in the facts nor in
+  the baseline: ``Person_NN`` pseudonyms, numbers (plain and with km/h), and
+  capitalised tokens that are not sentence-initial (a capitalised run such as
+  "The Kunsthaus" is checked word by word; a lone sentence-initial word is not,
+  since "Pedestrians" and "Nearby" start sentences too -- a known blind spot).
+* **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
+  content words (crudely stemmed) survive in the text.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+from pgg.augment.facts import FactSheet, fact_sheet
+from pgg.schemas import Fact
+
+SPEED_TOLERANCE_KMH = 1.0
+"""A stated speed may differ from the fact by this much (rounding to whole km/h, and a margin)."""
+BASELINE_KEEP = 0.6
+"""Least share of the baseline's content words the text must keep. A rewrite that
+adds facts keeps nearly all (>= 0.8 in practice); one that replaces the baseline
+keeps a few function-like nouns (<= 0.3); 0.6 sits between and tolerates rephrasing."""
+
+
+
+def _wordlist(text: str) -> list[str]:
+    return text.split()
+
+
+NUMBER_WORDS: dict[str, int] = {w: i for i, w in enumerate(_wordlist(
+    "zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen "
+    "fifteen sixteen seventeen eighteen nineteen twenty"))} | {
+    "thirty": 30, "forty": 40, "fifty": 50, "sixty": 60, "seventy": 70, "eighty": 80,
+    "ninety": 90, "hundred": 100}
+STOPWORDS = frozenset(_wordlist(
+    "the and with that this there their they them then than from into onto over under near "
+    "along past while where when which who whom whose what are was were been being has have "
+    "had its it's his her our your for not but nor yet also some any all each every other "
+    "such very just only about around between behind front left right side next one two "
+    "can could would should will may might must shall does did doing out off down upon "
+    "scene view image frame"))
+COMMON_CAPITALISED = frozenset(_wordlist(
+    "a an the in on at near along next to there this these those it its he she they we "
+    "behind beside further ahead on one two three several many some both and but while as "
+    "meanwhile also nearby across around past from with by of for building person km"))
+
+_WORD = re.compile(r"[^\W\d_][\w'\u2019-]*")
+_NUMBER = re.compile(r"(?<![\w.,])(\d+(?:[.,]\d+)?)(?![\w]|[.,]\d)")
+_SPEED_UNIT = re.compile(
+    r"\s*(?:km/h|kmh|kph|km per hour|kilomet(?:er|re)s? (?:per|an) hour)", re.IGNORECASE)
+_PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
+_SENTENCE_START = re.compile(r"(?:^|[.!?:;]\s+|\n\s*|[\"“(]\s*)$")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The outcome of :func:`check`.
+
+    Attributes:
+        ok: no fact missing, nothing foreign, baseline kept.
+        missing: facts not found, e.g. ``"building: Rathaus Vaduz"``.
+        foreign: names or numbers backed by neither facts nor baseline,
+            e.g. ``"name: Kunsthaus"``, ``"speed: 30 km/h"``.
+        dropped_baseline: the text keeps under :data:`BASELINE_KEEP` of the
+            baseline's content words.
+        baseline_overlap: the share it keeps (1.0 for an empty baseline).
+    """
+
+    ok: bool
+    missing: list[str] = field(default_factory=list)
+    foreign: list[str] = field(default_factory=list)
+    dropped_baseline: bool = False
+    baseline_overlap: float = 1.0
+
+
+def _stem(word: str) -> str:
+    w = word.lower().strip("'\u2019-")
+    for _ in range(2):
+        for suffix in ("ing", "ed", "es", "s"):
+            if w.endswith(suffix) and len(w) - len(suffix) >= 3:
+                w = w[: -len(suffix)]
+                break
+    return w
+
+
+def _phrase(words: str, *, plural: bool = False, exact_case: bool = False) -> re.Pattern[str]:
+    body = r"\s+".join(re.escape(w) for w in words.split())
+    return re.compile(rf"(?<!\w){body}{'(?:s|es)?' if plural else ''}(?!\w)",
+                      0 if exact_case else re.IGNORECASE)
+
+
+def _has_name(text: str, name: str) -> bool:
+    short = len(name) <= 3 and name.isupper()  # "A" or "B2": match the case, not every "a"
+    return bool(_phrase(name, exact_case=short).search(text))
+
+
+def _number_value(token: str) -> float | None:
+    if token.lower() in NUMBER_WORDS:
+        return float(NUMBER_WORDS[token.lower()])
+    try:
+        return float(token.replace(",", "."))
+    except ValueError:
+        return None
+
+
+def _speeds(text: str) -> list[tuple[str, float]]:
+    """Every ``<number> km/h`` in ``text``: (as written, value)."""
+    found = []
+    num = "|".join(NUMBER_WORDS)
+    for m in re.finditer(rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{num})(?={_SPEED_UNIT.pattern})", text,
+                         re.IGNORECASE):
+        value = _number_value(m.group(1))
+        if value is not None:
+            found.append((m.group(1), value))
+    return found
+
+
+def _has_count(text: str, noun: str, value: int) -> bool:
+    num = "|".join(NUMBER_WORDS) + ("|a|an|single" if value == 1 else "")
+    noun_re = r"[\s_]+".join(re.escape(w) for w in noun.split())  # "traffic_light(s)"
+    pattern = rf"(?<![\w.,])(\d+|{num})\s+(?:[\w-]+\s+){{0,2}}?{noun_re}(?:s|es)?(?!\w)"
+    for m in re.finditer(pattern, text, re.IGNORECASE):
+        token = m.group(1).lower()
+        if token in ("a", "an", "single") or _number_value(token) == value:
+            return True
+    return False
+
+
+def _missing(text: str, sheet: FactSheet) -> list[str]:
+    out = [f"building: {b}" for b in sheet.buildings if not _has_name(text, b)]
+    for p in sheet.paths:
+        if not _phrase(p.usage, plural=True).search(text):
+            out.append(f"path usage: {p.usage}")
+        if p.surface and not _phrase(p.surface).search(text):
+            out.append(f"path surface: {p.surface}")
+    stated = [v for _, v in _speeds(text)]
+    for person in sheet.persons:
+        if not _phrase(person.pseudonym).search(text):
+            out.append(f"person: {person.pseudonym}")
+        if person.speed_kmh is not None and not any(
+                abs(v - person.speed_kmh) <= SPEED_TOLERANCE_KMH for v in stated):
+            out.append(f"speed: {person.pseudonym} {round(person.speed_kmh)} km/h")
+    out += [f"count: {v} {k}" for k, v in sorted(sheet.counts.items())
+            if not _has_count(text, k.replace("_", " "), v)]
+    return out
+
+
+def _names_of(sheet: FactSheet) -> list[str]:
+    names = [*sheet.buildings, *(p.name for p in sheet.paths if p.name)]
+    return sorted(names, key=len, reverse=True)
+
+
+def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
+    out: list[str] = []
+    known_people = {p.pseudonym.lower() for p in sheet.persons} | {
+        m.group(0).lower() for m in _PSEUDONYM.finditer(baseline)}
+    for m in _PSEUDONYM.finditer(text):
+        if m.group(0).lower() not in known_people and f"person: {m.group(0)}" not in out:
+            out.append(f"person: {m.group(0)}")
+    # names may hold digits ("Haus 12"): blank them before reading numbers
+    scrubbed = _PSEUDONYM.sub(" ", text)
+    for name in _names_of(sheet):
+        scrubbed = _phrase(name).sub(" ", scrubbed)
+    base_numbers = {v for t in _NUMBER.findall(baseline) if (v := _number_value(t)) is not None}
+    base_numbers |= {float(NUMBER_WORDS[w.lower()]) for w in _WORD.findall(baseline)
+                     if w.lower() in NUMBER_WORDS}
+    speeds = [p.speed_kmh for p in sheet.persons if p.speed_kmh is not None]
+    allowed = base_numbers | {float(v) for v in sheet.counts.values()} | {
+        float(len(sheet.persons))} | {float(round(s)) for s in speeds}
+    speed_spans: set[int] = set()
+    for m in re.finditer(rf"(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})(?={_SPEED_UNIT.pattern})",
+                         scrubbed, re.IGNORECASE):
+        speed_spans.add(m.start(1))
+        value = _number_value(m.group(1))
+        if value is None or value in base_numbers:
+            continue
+        if not any(abs(value - s) <= SPEED_TOLERANCE_KMH for s in speeds):
+            out.append(f"speed: {m.group(1)} km/h")
+    for m in _NUMBER.finditer(scrubbed):
+        value = _number_value(m.group(1))
+        if m.start(1) not in speed_spans and value is not None and value not in allowed:
+            out.append(f"number: {m.group(1)}")
+    for m in _WORD.finditer(scrubbed):
+        word = m.group(0).lower()
+        if (m.start() not in speed_spans and word in NUMBER_WORDS and word not in ("one", "zero")
+                and float(NUMBER_WORDS[word]) not in allowed):
+            out.append(f"number: {m.group(0)}")
+    out += [f"name: {n}" for n in _foreign_names(scrubbed, sheet, baseline)]
+    return out
+
+
+def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
+    vocab = {_stem(w) for w in _WORD.findall(" ".join([
+        baseline, *sheet.buildings, *(p.name or "" for p in sheet.paths),
+        *(p.usage for p in sheet.paths), *(p.surface or "" for p in sheet.paths),
+        *sheet.counts]))}
+    words = list(_WORD.finditer(text))
+    found: list[str] = []
+    i = 0
+    while i < len(words):
+        if not words[i].group(0)[0].isupper():
+            i += 1
+            continue
+        run = [words[i]]
+        while (i + len(run) < len(words) and words[i + len(run)].group(0)[0].isupper()
+               and text[run[-1].end():words[i + len(run)].start()].strip() == ""):
+            run.append(words[i + len(run)])
+        initial = bool(_SENTENCE_START.search(text[:run[0].start()]))
+        i += len(run)
+        if initial and len(run) == 1:
+            continue
+        bad = [w.group(0) for w in run
+               if _stem(w.group(0)) not in vocab and w.group(0).lower() not in COMMON_CAPITALISED]
+        if bad and " ".join(bad) not in found:
+            found.append(" ".join(bad))
+    return found
+
+
+def _content_stems(text: str) -> set[str]:
+    return {_stem(w) for w in _WORD.findall(text)
+            if len(w) >= 3 and w.lower() not in STOPWORDS}
+
+
+def baseline_overlap(text: str, baseline: str) -> float:
+    """Share of the baseline's content-word stems found in ``text`` (1.0 if it has none)."""
+    base = _content_stems(baseline)
+    if not base:
+        return 1.0
+    return len(base & _content_stems(text)) / len(base)
+
+
+def check(text: str, facts: Sequence[Fact] | FactSheet, counts: Mapping[str, int] | None = None,
+          baseline: str | None = None) -> Verdict:
+    """Check ``text`` against the facts of its window and its baseline.
+
+    Args:
+        text: the rewritten description.
+        facts: the window's grounded facts (or an already built :class:`FactSheet`;
+            then ``counts`` is ignored).
+        counts: unique tracks per counted class in the window.
+        baseline: the description the rewrite started from (None when absent).
+
+    Returns:
+        The verdict with the missing and foreign items, in text order per rule.
+    """
+    sheet = facts if isinstance(facts, FactSheet) else fact_sheet(facts, counts)
+    base = baseline or ""
+    missing = _missing(text, sheet)
+    foreign = _dedupe(_foreign(text, sheet, base))
+    overlap = baseline_overlap(text, base)
+    dropped = overlap < BASELINE_KEEP
+    return Verdict(ok=not (missing or foreign or dropped), missing=missing, foreign=foreign,
+                   dropped_baseline=dropped, baseline_overlap=round(overlap, 3))
+
+
+def _dedupe(items: Iterable[str]) -> list[str]:
+    return list(dict.fromkeys(items))

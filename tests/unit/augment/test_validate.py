@@ -1,0 +1,102 @@
+"""Each rule of the check on hand-made texts (scene: tests/unit/augment/augment_scene.py)."""
+
+from __future__ import annotations
+
+import pytest
+from augment_scene import BASELINE, COUNTS, DROPPED, FACTS, GOOD, INVENTED, NO_BUILDING
+
+from pgg.augment.validate import BASELINE_KEEP, baseline_overlap, check
+from pgg.schemas import Fact
+
+
+def test_the_good_text_passes() -> None:
+    v = check(GOOD, FACTS, COUNTS, BASELINE)
+    assert v.ok, v
+    assert (v.missing, v.foreign, v.dropped_baseline) == ([], [], False)
+
+
+@pytest.mark.parametrize(("text", "missing"), [
+    (NO_BUILDING, ["building: Rathaus Vaduz"]),
+    (GOOD.replace("Person_01, ", ""), ["person: Person_01"]),
+    (GOOD.replace(" at 5 km/h", ""), ["speed: Person_01 5 km/h"]),
+    (GOOD.replace("sand footway", "footway"), ["path surface: sand"]),
+    (GOOD.replace("sand footway", "sand lane"), ["path usage: footway"]),
+    (GOOD.replace("three cars are", "cars are"), ["count: 3 car"]),
+    (GOOD.replace("three cars", "two cars"), ["count: 3 car"]),
+])
+def test_a_missing_fact_is_named(text: str, missing: list[str]) -> None:
+    v = check(text, FACTS, COUNTS, BASELINE)
+    assert not v.ok
+    assert v.missing == missing
+
+
+@pytest.mark.parametrize("variant", [
+    GOOD.replace("5 km/h", "6 km/h"),             # within 1 km/h of 5.04 (4 is 1.04 off)
+    GOOD.replace("5 km/h", "5.0 kmh"),
+    GOOD.replace("5 km/h", "five kilometres per hour"),
+    GOOD.replace("three cars", "3 cars"),         # digits or words
+    GOOD.replace("three cars are", "three parked cars are"),
+    GOOD.replace("Rathaus Vaduz", "RATHAUS VADUZ"),  # names match case-insensitively
+])
+def test_equivalent_wordings_pass(variant: str) -> None:
+    assert check(variant, FACTS, COUNTS, BASELINE).ok
+
+
+def test_an_uncertain_speed_or_fact_is_not_required() -> None:
+    facts = [Fact(kind="person", track_id="Person_02", speed_kmh=9.0, speed_sigma_kmh=4.0),
+             Fact(kind="building", track_id="b", osm_id="way/1", name="Post", probability=0.3)]
+    v = check("Person_02 walks by.", facts, {}, None)
+    assert v.ok, v
+
+
+def test_a_short_building_name_matches_its_case() -> None:
+    facts = [Fact(kind="building", track_id="b", osm_id="way/1", name="A")]
+    assert check("The robot passes Building A.", facts).ok
+    assert check("The robot passes a building.", facts).missing == ["building: A"]
+
+
+@pytest.mark.parametrize(("text", "foreign"), [
+    (INVENTED, ["name: Kunstmuseum"]),
+    (GOOD.replace("the Rathaus Vaduz", "the Kunsthaus Zürich"),
+     ["name: Kunsthaus Zürich"]),
+    (GOOD + " Person_07 waits.", ["person: Person_07"]),
+    (GOOD.replace("5 km/h", "12 km/h"), ["speed: 12 km/h"]),
+    (GOOD.replace("three cars", "three cars and 8 bicycles"), ["number: 8"]),
+    (GOOD.replace("three cars", "three cars and seven dogs"), ["number: seven"]),
+])
+def test_a_foreign_name_or_number_is_named(text: str, foreign: list[str]) -> None:
+    v = check(text, FACTS, COUNTS, BASELINE)
+    assert not v.ok
+    assert v.foreign == foreign
+
+
+def test_what_the_baseline_says_is_not_foreign() -> None:
+    baseline = BASELINE.replace("building.", "building on Aeulestrasse, 2 dogs at 7 km/h.")
+    text = GOOD.replace("building,", "building on Aeulestrasse, 2 dogs at 7 km/h,")
+    v = check(text, FACTS, COUNTS, baseline)
+    assert v.foreign == [] and v.ok, v
+
+
+def test_digits_inside_a_fact_name_are_not_foreign() -> None:
+    facts = [Fact(kind="building", track_id="b", osm_id="way/1", name="Haus 12")]
+    assert check("The robot passes Haus 12.", facts).ok
+
+
+def test_a_lone_sentence_initial_word_is_not_taken_for_a_name() -> None:
+    v = check(GOOD + " Pedestrians cross. Nearby, a dog sleeps.", FACTS, COUNTS, BASELINE)
+    assert v.foreign == []
+
+
+def test_a_dropped_baseline_is_flagged() -> None:
+    v = check(DROPPED, FACTS, COUNTS, BASELINE)
+    assert v.missing == [] and v.foreign == []
+    assert v.dropped_baseline and not v.ok
+    assert v.baseline_overlap < BASELINE_KEEP
+
+
+def test_baseline_overlap_by_hand() -> None:
+    # content words of the baseline: person red jacket walk(s) sandy path large white building
+    # -> 9 stems; GOOD keeps all but "sandy" and "path": 7/9
+    assert baseline_overlap(GOOD, BASELINE) == pytest.approx(7 / 9)
+    assert baseline_overlap("anything", "") == 1.0
+    assert check("Person_01 walks.", [], None, "").dropped_baseline is False
