@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from pgg.augment.llm import LlmSettings
 from pgg.errors import NotFound
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import (
@@ -226,6 +227,7 @@ class PipelineConfig:
     recording_ttl_s: float = 7 * 86400.0
     finished_ttl_s: float = 86400.0
     stage_timeout_s: float = 10.0
+    llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
 
 
 def build_pipeline(cfg: PipelineConfig) -> Pipeline:
@@ -244,7 +246,7 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     perception: PerceptionStage = (RemotePerception(cfg.perception_url, timeout_s=t)
                                    if cfg.perception_url else LocalPerception())
     augmentation: AugmentationStage = (RemoteAugmentation(cfg.augmentation_url, timeout_s=t)
-                                       if cfg.augmentation_url else LocalAugmentation())
+                                       if cfg.augmentation_url else LocalAugmentation(cfg.llm))
     return Pipeline(store, grounding, perception=perception, augmentation=augmentation,
                     config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s)
 

@@ -18,6 +18,8 @@ from typing import Protocol
 
 from pydantic import BaseModel, ConfigDict
 
+from pgg.augment.llm import ChatClient, LlmSettings
+from pgg.augment.rewrite import AugmentSettings, augment
 from pgg.augment.template import template_description
 from pgg.errors import InvalidInput
 from pgg.grounding.window import (
@@ -229,14 +231,27 @@ class LocalPerception:
 
 
 class LocalAugmentation:
+    """Rewrite the description in process: the checked LLM path when a chat client
+    is configured (repaired, else the complete template rewrite), else the template.
+    """
+
+    def __init__(self, llm: LlmSettings | None = None,
+                 settings: AugmentSettings | None = None) -> None:
+        self._client = ChatClient(llm) if llm is not None else None
+        self._settings = settings
+
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int]) -> str:
-        return template_description(facts, counts)
+        if self._client is None:
+            return template_description(facts, counts)
+        done = await augment(window.description, facts, counts, self._client, self._settings)
+        return done.text
 
     async def health(self) -> None:
         return None
 
     async def close(self) -> None:
-        return None
+        if self._client is not None:
+            await self._client.aclose()
 
 
 class LocalGrounding:

@@ -1,6 +1,7 @@
 """The augmentation stage service: ``uvicorn services.augmentation.app:create_app --factory``.
 
-Until the LLM issue lands it rewrites the description with the template.
+With ``PGG_LLM_URL`` set it rewrites through the checked LLM path (repair, then
+the complete template as fallback); without, with the template.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     """The augmentation service."""
     cfg = settings or AugmentationSettings()
     app = base_app("augmentation", "pgg augmentation stage", cfg)
-    stage = LocalAugmentation()
+    stage = LocalAugmentation(cfg.llm_settings())
 
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
               responses=problem_responses(413, 422))

@@ -6,10 +6,11 @@ from pydantic import Field
 
 from pgg.osm.load import BUNDLED_MAP
 from pgg.pipeline import PipelineConfig, WindowLimits
+from services.common.llm_settings import LlmFields
 from services.common.settings import ServiceSettings
 
 
-class GatewaySettings(ServiceSettings):
+class GatewaySettings(ServiceSettings, LlmFields):
     """Everything the gateway reads from its environment.
 
     Attributes:
@@ -56,4 +57,5 @@ class GatewaySettings(ServiceSettings):
             limits=WindowLimits(self.max_frames, self.max_detections_per_frame,
                                 self.max_image_px),
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
-            finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s)
+            finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
+            llm=self.llm_settings())

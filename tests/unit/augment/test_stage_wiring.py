@@ -1,0 +1,55 @@
+"""The pipeline's augmentation stage uses the checked LLM path when PGG_LLM_URL is set."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+from augment_scene import BASELINE, COUNTS, FACTS, GOOD, INVENTED, answer
+from llm_server import ScriptedLlm
+
+from pgg.augment.template import template_description
+from pgg.schemas import Window
+from pgg.stages import LocalAugmentation
+from services.augmentation.settings import AugmentationSettings
+from services.gateway.settings import GatewaySettings
+
+
+def _window() -> Window:
+    return Window.model_validate({
+        "robot_id": "r", "recording_id": "rec", "window_id": "rec/0", "seq": 0,
+        "t_start_s": 0.0, "t_end_s": 3.0,
+        "camera": {"width_px": 100, "height_px": 100, "fx_px": 50.0, "fy_px": 50.0,
+                   "cx_px": 50.0, "cy_px": 50.0},
+        "frames": [{"t_s": 0.0, "pose": {"lat_deg": 47.14, "lon_deg": 9.52}}],
+        "description": BASELINE})
+
+
+def _run(stage: LocalAugmentation) -> str:
+    async def go() -> str:
+        try:
+            return await stage.augment(_window(), list(FACTS), dict(COUNTS))
+        finally:
+            await stage.close()
+    return asyncio.run(go())
+
+
+def test_no_llm_configured_is_the_template() -> None:
+    settings = GatewaySettings()
+    assert settings.llm_settings() is None
+    assert _run(LocalAugmentation(settings.llm_settings())) == \
+        template_description(list(FACTS), dict(COUNTS))
+
+
+@pytest.mark.parametrize("server", ["openai", "openwebui"])
+def test_llm_answer_is_used_and_checked(llm: ScriptedLlm, server: str,
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PGG_LLM_URL", llm.base_url)
+    monkeypatch.setenv("PGG_LLM_SERVER", server)
+    monkeypatch.setenv("PGG_LLM_API_KEY", "k")
+    llm.push(answer(INVENTED), answer(GOOD))  # a foreign building, then repaired
+    text = _run(LocalAugmentation(AugmentationSettings().llm_settings()))
+    assert text == GOOD
+    paths = {seen.path for seen in llm.seen}
+    assert paths == {"/api/chat/completions" if server == "openwebui"
+                     else "/v1/chat/completions"}
