@@ -15,7 +15,6 @@ import argparse
 import gzip
 import json
 import socket
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -100,52 +99,24 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def _replay(url: str, windows: list[dict[str, Any]], truth: dict[str, dict[str, Any]],
             as_json: bool) -> int:
-    import httpx
+    from pgg.serve import replay
 
-    from pgg.serve import _bar, _problem
+    tally = {"hits": 0, "total": 0}
 
-    bar = sys.stderr.isatty() and not as_json
-    hits = total = failed = 0
-    try:
-        with httpx.Client(base_url=url.rstrip("/"), timeout=30.0) as client:
-            for i, window in enumerate(windows, 1):
-                resp = client.post("/v1/windows", json=window)
-                if bar:
-                    print(_bar(i, len(windows)), end="", file=sys.stderr, flush=True)
-                nl = "\n" if bar else ""
-                if resp.status_code != 200:
-                    failed += 1
-                    print(f"{nl}window {window['window_id']}: {_problem(resp)}",
-                          file=sys.stderr)
-                    continue
-                result = resp.json()
-                t = truth.get(window["window_id"])
-                if t is not None:
-                    seen = {f["osm_id"] for f in result["facts"]
-                            if f["kind"] == "building" and f.get("osm_id")}
-                    hits += len(seen & set(t["buildings_visible"]))
-                    total += len(t["buildings_visible"])
-                if as_json:
-                    print(json.dumps(result))
-                else:
-                    print(f"{nl}[{window['window_id']}]\n  baseline: {window.get('description')}"
-                          f"\n  grounded: {result['description']}")
-            if bar:
-                print(file=sys.stderr)
-            robot, rec = windows[0]["robot_id"], windows[0]["recording_id"]
-            final = client.post(f"/v1/recordings/{robot}/{rec}/finalize")
-            if final.status_code != 200:
-                print(f"finalize: {_problem(final)}", file=sys.stderr)
-                return 1
-            if as_json:
-                print(json.dumps(final.json()))
-            else:
-                for fact in final.json()["speeds"]:
-                    print(f"{fact['track_id']}: {fact['speed_kmh']:.1f} +- "
-                          f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
-    except httpx.HTTPError as exc:
-        raise UpstreamUnavailable(f"gateway at {url}: {type(exc).__name__}: {exc}") from exc
+    def score(window: dict[str, Any], result: dict[str, Any]) -> None:
+        t = truth.get(window["window_id"])
+        if t is not None:
+            seen = {f["osm_id"] for f in result["facts"]
+                    if f["kind"] == "building" and f.get("osm_id")}
+            tally["hits"] += len(seen & set(t["buildings_visible"]))
+            tally["total"] += len(t["buildings_visible"])
+
+    def describe(window: dict[str, Any], result: dict[str, Any]) -> str:
+        return (f"[{window['window_id']}]\n  baseline: {window.get('description')}"
+                f"\n  grounded: {result['description']}")
+
+    failed = replay(url, windows, as_json=as_json, describe=describe, on_result=score)
     if not as_json:
         print(f"{len(windows) - failed}/{len(windows)} windows grounded via {url}; visible "
-              f"buildings named in the window's facts: {hits}/{total}")
+              f"buildings named in the window's facts: {tally['hits']}/{tally['total']}")
     return 1 if failed else 0

@@ -18,7 +18,7 @@ import importlib
 import inspect
 import json
 import sys
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -144,22 +144,31 @@ def _problem(resp: Any) -> str:
         return f"{resp.status_code}: {resp.text[:200]}"
 
 
-def run_replay(args: argparse.Namespace) -> int:
-    """Post every window, print descriptions, then finalize; exit 1 if any window failed."""
+def _line(window: dict[str, Any], result: dict[str, Any]) -> str:
+    return f"[{window.get('window_id')}] {result['description']}"
+
+
+def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False,
+           finalize: bool = True, describe: Callable[[dict[str, Any], dict[str, Any]], str]
+           = _line, on_result: Callable[[dict[str, Any], dict[str, Any]], None] | None = None,
+           ) -> int:
+    """Post ``windows`` in order to the gateway at ``url`` and finalize their recordings.
+
+    Prints each result (JSON with ``as_json``, else ``describe(window, result)``) and
+    the RTS-smoothed speeds, with a progress bar on a terminal; ``on_result`` sees
+    every grounded window. Returns the number of failed requests.
+
+    Raises:
+        UpstreamUnavailable: the gateway cannot be reached.
+    """
     import httpx
 
-    if args.path is not None:
-        windows = list(_window_lines(Path(args.path)))
-    elif args.walk > 0:
-        windows = _walk(args.walk)
-    else:
-        raise InvalidInput("path", "give a windows.jsonl / recording directory, or --walk N")
     failed = 0
     recordings: dict[tuple[str, str], None] = {}
-    bar = sys.stderr.isatty() and not args.json
+    bar = sys.stderr.isatty() and not as_json
     nl = "\n" if bar else ""  # end the progress line before other output
     try:
-        with httpx.Client(base_url=args.url.rstrip("/"), timeout=30.0) as client:
+        with httpx.Client(base_url=url.rstrip("/"), timeout=30.0) as client:
             for i, window in enumerate(windows, 1):
                 resp = client.post("/v1/windows", json=window)
                 wid = window.get("window_id", f"#{i}")
@@ -172,27 +181,37 @@ def run_replay(args: argparse.Namespace) -> int:
                     continue
                 recordings[(window["robot_id"], window["recording_id"])] = None
                 result = resp.json()
-                if args.json:
-                    print(json.dumps(result))
-                else:
-                    print(f"{nl}[{wid}] {result['description']}")
+                if on_result is not None:
+                    on_result(window, result)
+                print(json.dumps(result) if as_json else f"{nl}{describe(window, result)}")
             if bar:
                 print(file=sys.stderr)
-            if not args.no_finalize:
-                for robot, rec in recordings:
-                    resp = client.post(f"/v1/recordings/{robot}/{rec}/finalize")
-                    if resp.status_code != 200:
-                        failed += 1
-                        print(f"pgg replay: finalize {robot}/{rec}: {_problem(resp)}",
-                              file=sys.stderr)
-                    elif args.json:
-                        print(json.dumps(resp.json()))
-                    else:
-                        for fact in resp.json()["speeds"]:
-                            print(f"{fact['track_id']}: {fact['speed_kmh']:.1f} +- "
-                                  f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
+            for robot, rec in recordings if finalize else ():
+                resp = client.post(f"/v1/recordings/{robot}/{rec}/finalize")
+                if resp.status_code != 200:
+                    failed += 1
+                    print(f"pgg replay: finalize {robot}/{rec}: {_problem(resp)}",
+                          file=sys.stderr)
+                elif as_json:
+                    print(json.dumps(resp.json()))
+                else:
+                    for fact in resp.json()["speeds"]:
+                        print(f"{fact['track_id']}: {fact['speed_kmh']:.1f} +- "
+                              f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
     except httpx.HTTPError as exc:
-        raise UpstreamUnavailable(f"gateway at {args.url}: {type(exc).__name__}: {exc}") from exc
+        raise UpstreamUnavailable(f"gateway at {url}: {type(exc).__name__}: {exc}") from exc
+    return failed
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    """Post every window, print descriptions, then finalize; exit 1 if any window failed."""
+    if args.path is not None:
+        windows = list(_window_lines(Path(args.path)))
+    elif args.walk > 0:
+        windows = _walk(args.walk)
+    else:
+        raise InvalidInput("path", "give a windows.jsonl / recording directory, or --walk N")
+    failed = replay(args.url, windows, as_json=args.json, finalize=not args.no_finalize)
     print(f"pgg replay: {len(windows) - failed}/{len(windows)} windows grounded",
           file=sys.stderr)
     return 1 if failed else 0
