@@ -165,6 +165,8 @@ def predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: 
                    config: KalmanConfig) -> tuple[FloatArray, FloatArray]:
     """One constant-velocity predict over ``dt_s`` then a position update, unchecked.
 
+    The same as :func:`gated_predict_update` without a gate.
+
     filterpy's functional ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)``
     (Joseph form) with their operations in the same order, so the results are the
     same to the bit; the products with the 0/1 matrix ``H`` are exact row/column
@@ -176,11 +178,23 @@ def predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: 
         z: (2,) observed east/north position (m); R: (2, 2) its covariance (m^2).
         config: filter parameters.
     """
+    updated = gated_predict_update(x, P, dt_s, z, R, config, None)
+    assert updated is not None  # no gate, never rejected
+    return updated
+
+
+def gated_predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray,
+                         R: FloatArray, config: KalmanConfig, gate_chi2: float | None,
+                         ) -> tuple[FloatArray, FloatArray] | None:
+    """:func:`predict_update`, or None when the innovation ``y^T S^-1 y`` exceeds
+    ``gate_chi2`` (the prediction is computed once for both; None: no gate)."""
     F = transition(dt_s)
     x = np.dot(F, x)
     P = np.dot(np.dot(F, P), F.T) + process_noise(dt_s, config)
     y = z - x[_POS]  # innovation z - H x
     S = P[_POS_POS] + R  # H P H^T + R
+    if gate_chi2 is not None and float(y @ np.linalg.solve(S, y)) > gate_chi2:
+        return None
     K = np.dot(P[:, _POS], np.linalg.inv(S))  # P H^T S^-1
     x = x + np.dot(K, y)
     I_KH = _EYE4.copy()

@@ -28,10 +28,9 @@ from pgg.grounding.counts import count_tracks
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
-    innovation_chi2,
+    gated_predict_update,
     kalman_init,
     kalman_step,
-    predict_update,
     smooth_track,
     speed_kmh,
 )
@@ -289,14 +288,14 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
             continue  # a second box of the same track in one frame
         elif valid[i]:
             old = track.state
-            gate = cfg.kalman.gate_chi2
-            if (gate is not None and old.n >= cfg.kalman.gate_after_n
-                    and t - old.t_s < cfg.kalman.gate_max_gap_s
-                    and innovation_chi2(old.x, old.P, t - old.t_s, z, r, cfg.kalman) > gate):
+            gated = (old.n >= cfg.kalman.gate_after_n
+                     and t - old.t_s < cfg.kalman.gate_max_gap_s)
+            updated = gated_predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman,
+                                           cfg.kalman.gate_chi2 if gated else None)
+            if updated is None:
                 rejected += 1
                 continue  # an outlier (bled depth): neither filtered nor smoothed
-            x, P = predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman)
-            track = replace(track, state=KalmanState(x, P, t, old.n + 1))
+            track = replace(track, state=KalmanState(*updated, t, old.n + 1))
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
         track.t_s.append(t)
