@@ -120,13 +120,14 @@ class Pipeline:
             t2 = time.perf_counter()
             result, new_state = await self.grounding.ground(seen, state)
             t3 = time.perf_counter()
-            text = await self.augmentation.augment(seen, result.facts, result.counts)
+            augmented = await self.augmentation.augment(seen, result.facts, result.counts)
             t4 = time.perf_counter()
             timings = {"perception": (t1 - t0) * 1e3, "grounding": (t3 - t2) * 1e3,
                        "augmentation": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3}
-            grounded = GroundedResult(window_id=result.window_id, description=text,
+            grounded = GroundedResult(window_id=result.window_id,
+                                      description=augmented.description,
                                       facts=result.facts, counts=result.counts,
-                                      skipped=result.skipped,
+                                      skipped=result.skipped, augmentation=augmented.report,
                                       timings_ms={k: round(v, 3) for k, v in timings.items()})
             return grounded.model_dump_json().encode(), new_state
 

@@ -8,11 +8,22 @@ naming the dotted field path, via :func:`parse_window`.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import itertools
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from pgg.errors import InvalidInput
 
@@ -24,6 +35,27 @@ every class except buildings and paths is counted."""
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+
+
+def _bytes_in(value: Any) -> bytes:
+    """Raw bytes as they are (gRPC, Python callers); text as base64 (JSON)."""
+    if isinstance(value, bytes | bytearray | memoryview):
+        return bytes(value)
+    if isinstance(value, str):
+        try:
+            return base64.b64decode(value, validate=True)
+        except (binascii.Error, ValueError) as exc:
+            raise ValueError("not valid base64") from exc
+    raise ValueError(f"expected bytes or base64 text, got {type(value).__name__}")
+
+
+def _bytes_out(value: bytes) -> str:
+    return base64.b64encode(value).decode("ascii")
+
+
+WireBytes = Annotated[bytes, BeforeValidator(_bytes_in),
+                      PlainSerializer(_bytes_out, return_type=str, when_used="json")]
+"""Binary payload: base64 text in JSON, raw bytes in gRPC and in Python."""
 
 
 class _Model(BaseModel):
@@ -84,6 +116,11 @@ class Detection(_Model):
     bbox_xyxy_px: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
     depth_m: float | None = Field(default=None, gt=0.0, le=1.0e4, allow_inf_nan=False)
     track_id: str | None = Field(default=None, min_length=1, max_length=128)
+    depth_sigma_m: float | None = Field(default=None, gt=0.0, le=1.0e4, allow_inf_nan=False)
+    """1-sigma of ``depth_m`` when its source is not the stereo rig (LiDAR, ground
+    plane, a depth net); None: the stereo z^2 model (or the given-depth default)."""
+    embedding: list[FiniteFloat] | None = Field(default=None, min_length=1, max_length=2048)
+    """Re-ID appearance embedding (persons); any length, compared by cosine."""
 
     @field_validator("label")
     @classmethod
@@ -101,12 +138,71 @@ class Detection(_Model):
         return value
 
 
+class EncodedImage(_Model):
+    """A camera image as JPEG or PNG file bytes (base64 text in JSON)."""
+
+    data: WireBytes = Field(min_length=1)
+
+
+class DepthImage(_Model):
+    """A depth map registered to the left image.
+
+    ``png_uint16_mm``: a 16-bit single-channel PNG in millimetres, 0 = no depth.
+    ``float32_m``: raw little-endian float32 metres, row-major, ``width_px`` x
+    ``height_px``; 0, NaN or inf = no depth.
+    """
+
+    encoding: Literal["png_uint16_mm", "float32_m"]
+    data: WireBytes = Field(min_length=1)
+    width_px: int | None = Field(default=None, gt=0, le=20000)
+    height_px: int | None = Field(default=None, gt=0, le=20000)
+
+    @model_validator(mode="after")
+    def _raw_shape(self) -> DepthImage:
+        if self.encoding == "float32_m":
+            if self.width_px is None or self.height_px is None:
+                raise ValueError("float32_m depth needs width_px and height_px")
+            if len(self.data) != 4 * self.width_px * self.height_px:
+                raise ValueError(f"float32_m depth of {self.width_px}x{self.height_px} needs "
+                                 f"{4 * self.width_px * self.height_px} bytes, got "
+                                 f"{len(self.data)}")
+        return self
+
+
+class FrameImages(_Model):
+    """What the cameras saw in one frame (rectification follows ``camera``)."""
+
+    left: EncodedImage | None = None
+    right: EncodedImage | None = None
+    depth: DepthImage | None = None
+
+
+class LidarScan(_Model):
+    """A LiDAR point cloud: little-endian float32 (x, y, z) triples in metres.
+
+    Points are in the body frame unless ``body_from_lidar`` maps them there.
+    """
+
+    points_xyz_f32: WireBytes = Field(min_length=12)
+    body_from_lidar: RigidTransform | None = None
+
+    @field_validator("points_xyz_f32")
+    @classmethod
+    def _triples(cls, value: bytes) -> bytes:
+        if len(value) % 12:
+            raise ValueError(f"{len(value)} bytes is not a whole number of float32 "
+                             "(x, y, z) points (12 bytes each)")
+        return value
+
+
 class Frame(_Model):
     """One camera frame with the robot's pose at its timestamp."""
 
     t_s: FiniteFloat
     pose: Pose
     detections: list[Detection] = Field(default_factory=list, max_length=1000)
+    images: FrameImages | None = None
+    lidar: LidarScan | None = None
 
 
 class Window(_Model):
@@ -154,6 +250,27 @@ class Fact(_Model):
     speed_sigma_kmh: float | None = None
     n_observations: int = 0
     evidence: list[CandidateEvidence] = Field(default_factory=list)
+    distance_m: float | None = None
+    """Horizontal distance from the robot to the object's latest estimate."""
+    bearing_deg: float | None = None
+    """Direction of the object from the robot's heading, counter-clockwise (left)
+    positive, in (-180, 180]."""
+
+
+class AugmentationReport(_Model):
+    """How the description was produced.
+
+    ``path``: ``llm`` (the first answer passed the check), ``llm_repaired`` (it
+    passed after ``repairs`` re-prompts) or ``template`` (no LLM configured, or
+    the fallback; ``reason`` says why). ``baseline``: where the description that
+    was rewritten came from (``robot``, ``vlm`` or ``none``).
+    """
+
+    path: Literal["llm", "llm_repaired", "template"] = "template"
+    repairs: int = 0
+    repaired: list[str] = Field(default_factory=list)
+    reason: str | None = None
+    baseline: Literal["robot", "vlm", "none"] = "none"
 
 
 class GroundedResult(_Model):
@@ -165,6 +282,7 @@ class GroundedResult(_Model):
     counts: dict[str, int] = Field(default_factory=dict)
     skipped: dict[str, int] = Field(default_factory=dict)
     timings_ms: dict[str, float] = Field(default_factory=dict)
+    augmentation: AugmentationReport = Field(default_factory=AugmentationReport)
 
 
 def _field_path(loc: tuple[int | str, ...]) -> str:

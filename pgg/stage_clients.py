@@ -91,10 +91,10 @@ class RemoteAugmentation(RemoteStage):
     def __init__(self, url: str, **kw: Any) -> None:
         super().__init__("augmentation", url, **kw)
 
-    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int]) -> str:
+    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
+                      ) -> AugmentResponse:
         req = AugmentRequest(window=window, facts=facts, counts=counts)
-        out = await self.call("POST", "/v1/augment", req)
-        return AugmentResponse.model_validate_json(out).description
+        return AugmentResponse.model_validate_json(await self.call("POST", "/v1/augment", req))
 
 
 class RemoteGrounding(RemoteStage):

@@ -32,7 +32,7 @@ from pgg.grounding.window import (
 )
 from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
-from pgg.schemas import Fact, Window
+from pgg.schemas import AugmentationReport, Fact, Window
 
 MAP_FORMATS: dict[str, str] = {
     "osm": ".osm", "osm.gz": ".osm.gz", "osm.bz2": ".osm.bz2", "pbf": ".osm.pbf",
@@ -130,7 +130,10 @@ class AugmentRequest(_Wire):
 
 
 class AugmentResponse(_Wire):
+    """The grounded description and how it was produced."""
+
     description: str
+    report: AugmentationReport = AugmentationReport()
 
 
 class FinalizeResult(_Wire):
@@ -199,7 +202,8 @@ class GroundingStage(Protocol):
 class AugmentationStage(Protocol):
     """The grounded description (template until the LLM issue lands)."""
 
-    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int]) -> str: ...
+    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
+                      ) -> AugmentResponse: ...
     async def health(self) -> None: ...
     async def close(self) -> None: ...
 
@@ -240,11 +244,16 @@ class LocalAugmentation:
         self._client = ChatClient(llm) if llm is not None else None
         self._settings = settings
 
-    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int]) -> str:
+    async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
+                      ) -> AugmentResponse:
+        baseline = "robot" if window.description else "none"
         if self._client is None:
-            return template_description(facts, counts)
+            return AugmentResponse(description=template_description(facts, counts),
+                                   report=AugmentationReport(baseline=baseline))
         done = await augment(window.description, facts, counts, self._client, self._settings)
-        return done.text
+        return AugmentResponse(description=done.text, report=AugmentationReport(
+            path=done.path, repairs=done.repairs, repaired=list(done.repaired),
+            reason=done.reason, baseline=baseline))
 
     async def health(self) -> None:
         return None

@@ -23,7 +23,6 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
               responses=problem_responses(413, 422))
     async def augment(req: AugmentRequest) -> AugmentResponse:
-        text = await stage.augment(req.window, req.facts, req.counts)
-        return AugmentResponse(description=text)
+        return await stage.augment(req.window, req.facts, req.counts)
 
     return app

@@ -117,7 +117,9 @@ def result_to_proto(result: GroundedResult) -> result_pb2.GroundedResult:
     return result_pb2.GroundedResult(
         window_id=result.window_id, description=result.description,
         facts=[fact_to_proto(f) for f in result.facts], counts=result.counts,
-        skipped=result.skipped, timings_ms=result.timings_ms)
+        skipped=result.skipped, timings_ms=result.timings_ms,
+        augmentation=result_pb2.AugmentationReport(**result.augmentation.model_dump(
+            exclude_none=True)))
 
 
 def result_from_proto(message: result_pb2.GroundedResult) -> GroundedResult:

@@ -35,7 +35,7 @@ class CandidateEvidence(_message.Message):
     def __init__(self, osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ...) -> None: ...
 
 class Fact(_message.Message):
-    __slots__ = ("kind", "track_id", "osm_id", "name", "probability", "usage", "surface", "speed_kmh", "speed_sigma_kmh", "n_observations", "evidence")
+    __slots__ = ("kind", "track_id", "osm_id", "name", "probability", "usage", "surface", "speed_kmh", "speed_sigma_kmh", "n_observations", "evidence", "distance_m", "bearing_deg")
     KIND_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     OSM_ID_FIELD_NUMBER: _ClassVar[int]
@@ -47,6 +47,8 @@ class Fact(_message.Message):
     SPEED_SIGMA_KMH_FIELD_NUMBER: _ClassVar[int]
     N_OBSERVATIONS_FIELD_NUMBER: _ClassVar[int]
     EVIDENCE_FIELD_NUMBER: _ClassVar[int]
+    DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
+    BEARING_DEG_FIELD_NUMBER: _ClassVar[int]
     kind: FactKind
     track_id: str
     osm_id: str
@@ -58,10 +60,26 @@ class Fact(_message.Message):
     speed_sigma_kmh: float
     n_observations: int
     evidence: _containers.RepeatedCompositeFieldContainer[CandidateEvidence]
-    def __init__(self, kind: _Optional[_Union[FactKind, str]] = ..., track_id: _Optional[str] = ..., osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., usage: _Optional[str] = ..., surface: _Optional[str] = ..., speed_kmh: _Optional[float] = ..., speed_sigma_kmh: _Optional[float] = ..., n_observations: _Optional[int] = ..., evidence: _Optional[_Iterable[_Union[CandidateEvidence, _Mapping]]] = ...) -> None: ...
+    distance_m: float
+    bearing_deg: float
+    def __init__(self, kind: _Optional[_Union[FactKind, str]] = ..., track_id: _Optional[str] = ..., osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., usage: _Optional[str] = ..., surface: _Optional[str] = ..., speed_kmh: _Optional[float] = ..., speed_sigma_kmh: _Optional[float] = ..., n_observations: _Optional[int] = ..., evidence: _Optional[_Iterable[_Union[CandidateEvidence, _Mapping]]] = ..., distance_m: _Optional[float] = ..., bearing_deg: _Optional[float] = ...) -> None: ...
+
+class AugmentationReport(_message.Message):
+    __slots__ = ("path", "repairs", "repaired", "reason", "baseline")
+    PATH_FIELD_NUMBER: _ClassVar[int]
+    REPAIRS_FIELD_NUMBER: _ClassVar[int]
+    REPAIRED_FIELD_NUMBER: _ClassVar[int]
+    REASON_FIELD_NUMBER: _ClassVar[int]
+    BASELINE_FIELD_NUMBER: _ClassVar[int]
+    path: str
+    repairs: int
+    repaired: _containers.RepeatedScalarFieldContainer[str]
+    reason: str
+    baseline: str
+    def __init__(self, path: _Optional[str] = ..., repairs: _Optional[int] = ..., repaired: _Optional[_Iterable[str]] = ..., reason: _Optional[str] = ..., baseline: _Optional[str] = ...) -> None: ...
 
 class GroundedResult(_message.Message):
-    __slots__ = ("window_id", "description", "facts", "counts", "skipped", "timings_ms")
+    __slots__ = ("window_id", "description", "facts", "counts", "skipped", "timings_ms", "augmentation")
     class CountsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -89,10 +107,12 @@ class GroundedResult(_message.Message):
     COUNTS_FIELD_NUMBER: _ClassVar[int]
     SKIPPED_FIELD_NUMBER: _ClassVar[int]
     TIMINGS_MS_FIELD_NUMBER: _ClassVar[int]
+    AUGMENTATION_FIELD_NUMBER: _ClassVar[int]
     window_id: str
     description: str
     facts: _containers.RepeatedCompositeFieldContainer[Fact]
     counts: _containers.ScalarMap[str, int]
     skipped: _containers.ScalarMap[str, int]
     timings_ms: _containers.ScalarMap[str, float]
-    def __init__(self, window_id: _Optional[str] = ..., description: _Optional[str] = ..., facts: _Optional[_Iterable[_Union[Fact, _Mapping]]] = ..., counts: _Optional[_Mapping[str, int]] = ..., skipped: _Optional[_Mapping[str, int]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    augmentation: AugmentationReport
+    def __init__(self, window_id: _Optional[str] = ..., description: _Optional[str] = ..., facts: _Optional[_Iterable[_Union[Fact, _Mapping]]] = ..., counts: _Optional[_Mapping[str, int]] = ..., skipped: _Optional[_Mapping[str, int]] = ..., timings_ms: _Optional[_Mapping[str, float]] = ..., augmentation: _Optional[_Union[AugmentationReport, _Mapping]] = ...) -> None: ...

@@ -59,28 +59,72 @@ class Pose(_message.Message):
     def __init__(self, lat_deg: _Optional[float] = ..., lon_deg: _Optional[float] = ..., alt_m: _Optional[float] = ..., roll_rad: _Optional[float] = ..., pitch_rad: _Optional[float] = ..., yaw_rad: _Optional[float] = ..., sigma_pos_m: _Optional[float] = ..., sigma_yaw_rad: _Optional[float] = ...) -> None: ...
 
 class Detection(_message.Message):
-    __slots__ = ("label", "score", "bbox_xyxy_px", "depth_m", "track_id")
+    __slots__ = ("label", "score", "bbox_xyxy_px", "depth_m", "track_id", "depth_sigma_m", "embedding")
     LABEL_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     BBOX_XYXY_PX_FIELD_NUMBER: _ClassVar[int]
     DEPTH_M_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_SIGMA_M_FIELD_NUMBER: _ClassVar[int]
+    EMBEDDING_FIELD_NUMBER: _ClassVar[int]
     label: str
     score: float
     bbox_xyxy_px: _containers.RepeatedScalarFieldContainer[float]
     depth_m: float
     track_id: str
-    def __init__(self, label: _Optional[str] = ..., score: _Optional[float] = ..., bbox_xyxy_px: _Optional[_Iterable[float]] = ..., depth_m: _Optional[float] = ..., track_id: _Optional[str] = ...) -> None: ...
+    depth_sigma_m: float
+    embedding: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, label: _Optional[str] = ..., score: _Optional[float] = ..., bbox_xyxy_px: _Optional[_Iterable[float]] = ..., depth_m: _Optional[float] = ..., track_id: _Optional[str] = ..., depth_sigma_m: _Optional[float] = ..., embedding: _Optional[_Iterable[float]] = ...) -> None: ...
+
+class EncodedImage(_message.Message):
+    __slots__ = ("data",)
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    data: bytes
+    def __init__(self, data: _Optional[bytes] = ...) -> None: ...
+
+class DepthImage(_message.Message):
+    __slots__ = ("encoding", "data", "width_px", "height_px")
+    ENCODING_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_PX_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_PX_FIELD_NUMBER: _ClassVar[int]
+    encoding: str
+    data: bytes
+    width_px: int
+    height_px: int
+    def __init__(self, encoding: _Optional[str] = ..., data: _Optional[bytes] = ..., width_px: _Optional[int] = ..., height_px: _Optional[int] = ...) -> None: ...
+
+class FrameImages(_message.Message):
+    __slots__ = ("left", "right", "depth")
+    LEFT_FIELD_NUMBER: _ClassVar[int]
+    RIGHT_FIELD_NUMBER: _ClassVar[int]
+    DEPTH_FIELD_NUMBER: _ClassVar[int]
+    left: EncodedImage
+    right: EncodedImage
+    depth: DepthImage
+    def __init__(self, left: _Optional[_Union[EncodedImage, _Mapping]] = ..., right: _Optional[_Union[EncodedImage, _Mapping]] = ..., depth: _Optional[_Union[DepthImage, _Mapping]] = ...) -> None: ...
+
+class LidarScan(_message.Message):
+    __slots__ = ("points_xyz_f32", "body_from_lidar")
+    POINTS_XYZ_F32_FIELD_NUMBER: _ClassVar[int]
+    BODY_FROM_LIDAR_FIELD_NUMBER: _ClassVar[int]
+    points_xyz_f32: bytes
+    body_from_lidar: RigidTransform
+    def __init__(self, points_xyz_f32: _Optional[bytes] = ..., body_from_lidar: _Optional[_Union[RigidTransform, _Mapping]] = ...) -> None: ...
 
 class Frame(_message.Message):
-    __slots__ = ("t_s", "pose", "detections")
+    __slots__ = ("t_s", "pose", "detections", "images", "lidar")
     T_S_FIELD_NUMBER: _ClassVar[int]
     POSE_FIELD_NUMBER: _ClassVar[int]
     DETECTIONS_FIELD_NUMBER: _ClassVar[int]
+    IMAGES_FIELD_NUMBER: _ClassVar[int]
+    LIDAR_FIELD_NUMBER: _ClassVar[int]
     t_s: float
     pose: Pose
     detections: _containers.RepeatedCompositeFieldContainer[Detection]
-    def __init__(self, t_s: _Optional[float] = ..., pose: _Optional[_Union[Pose, _Mapping]] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ...) -> None: ...
+    images: FrameImages
+    lidar: LidarScan
+    def __init__(self, t_s: _Optional[float] = ..., pose: _Optional[_Union[Pose, _Mapping]] = ..., detections: _Optional[_Iterable[_Union[Detection, _Mapping]]] = ..., images: _Optional[_Union[FrameImages, _Mapping]] = ..., lidar: _Optional[_Union[LidarScan, _Mapping]] = ...) -> None: ...
 
 class Window(_message.Message):
     __slots__ = ("robot_id", "recording_id", "window_id", "seq", "t_start_s", "t_end_s", "camera", "frames", "description")

@@ -10,7 +10,7 @@ from llm_server import ScriptedLlm
 
 from pgg.augment.template import template_description
 from pgg.schemas import Window
-from pgg.stages import LocalAugmentation
+from pgg.stages import AugmentResponse, LocalAugmentation
 from services.augmentation.settings import AugmentationSettings
 from services.gateway.settings import GatewaySettings
 
@@ -26,7 +26,11 @@ def _window() -> Window:
 
 
 def _run(stage: LocalAugmentation) -> str:
-    async def go() -> str:
+    return _report(stage).description
+
+
+def _report(stage: LocalAugmentation) -> AugmentResponse:
+    async def go() -> AugmentResponse:
         try:
             return await stage.augment(_window(), list(FACTS), dict(COUNTS))
         finally:
@@ -48,8 +52,11 @@ def test_llm_answer_is_used_and_checked(llm: ScriptedLlm, server: str,
     monkeypatch.setenv("PGG_LLM_SERVER", server)
     monkeypatch.setenv("PGG_LLM_API_KEY", "k")
     llm.push(answer(INVENTED), answer(GOOD))  # a foreign building, then repaired
-    text = _run(LocalAugmentation(AugmentationSettings().llm_settings()))
-    assert text == GOOD
+    done = _report(LocalAugmentation(AugmentationSettings().llm_settings()))
+    assert done.description == GOOD
+    assert (done.report.path, done.report.repairs, done.report.baseline) == (
+        "llm_repaired", 1, "robot")
+    assert done.report.repaired, "the repaired items are reported"
     paths = {seen.path for seen in llm.seen}
     assert paths == {"/api/chat/completions" if server == "openwebui"
                      else "/v1/chat/completions"}

@@ -15,12 +15,17 @@ from pydantic import BaseModel
 from pgg.errors import ERROR_TABLE, Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
 from pgg.pipeline import FinalizeResult
 from pgg.schemas import (
+    AugmentationReport,
     CameraInfo,
     CandidateEvidence,
+    DepthImage,
     Detection,
+    EncodedImage,
     Fact,
     Frame,
+    FrameImages,
     GroundedResult,
+    LidarScan,
     Pose,
     RigidTransform,
     Window,
@@ -82,6 +87,11 @@ MIRRORS: list[tuple[type[BaseModel], Descriptor]] = [
     (Fact, result_pb2.Fact.DESCRIPTOR),
     (CandidateEvidence, result_pb2.CandidateEvidence.DESCRIPTOR),
     (GroundedResult, result_pb2.GroundedResult.DESCRIPTOR),
+    (AugmentationReport, result_pb2.AugmentationReport.DESCRIPTOR),
+    (EncodedImage, window_pb2.EncodedImage.DESCRIPTOR),
+    (DepthImage, window_pb2.DepthImage.DESCRIPTOR),
+    (FrameImages, window_pb2.FrameImages.DESCRIPTOR),
+    (LidarScan, window_pb2.LidarScan.DESCRIPTOR),
     (FinalizeResult, grounding_pb2.FinalizeResponse.DESCRIPTOR),
 ]
 

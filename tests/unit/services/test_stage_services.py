@@ -46,7 +46,9 @@ def test_augmentation_writes_the_template(make_client: Make, walk: list[Window])
     api = make_client(augmentation_app())
     body = {"window": json.loads(walk[0].model_dump_json()), "facts": [], "counts": {"car": 2}}
     resp = api.post("/v1/augment", json=body)
-    assert resp.json() == {"description": "The robot moves. In view: 2 cars."}
+    assert resp.json() == {"description": "The robot moves. In view: 2 cars.",
+                           "report": {"path": "template", "repairs": 0, "repaired": [],
+                                      "reason": None, "baseline": "robot"}}
 
 
 def test_grounding_is_stateless_and_names_bad_fields(make_client: Make,
