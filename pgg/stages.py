@@ -14,7 +14,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Literal, Protocol
 
 from pydantic import BaseModel, ConfigDict
 
@@ -246,7 +246,7 @@ class LocalAugmentation:
 
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
                       ) -> AugmentResponse:
-        baseline = "robot" if window.description else "none"
+        baseline: Literal["robot", "none"] = "robot" if window.description else "none"
         if self._client is None:
             return AugmentResponse(description=template_description(facts, counts),
                                    report=AugmentationReport(baseline=baseline))
