@@ -27,6 +27,7 @@ from pgg.grounding.window import (
     GroundingConfig,
     RecordingState,
     touched_tracks,
+    tracker_tracks,
 )
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.schemas import GroundedResult, Window
@@ -131,8 +132,9 @@ class Pipeline:
                                       timings_ms={k: round(v, 3) for k, v in timings.items()})
             return grounded.model_dump_json().encode(), new_state
 
-        body, duplicate = await apply_window(self.store, key, seen, compute,
-                                             touched_tracks(seen, self.config))
+        body, duplicate = await apply_window(
+            self.store, key, seen, compute, touched_tracks(seen, self.config),
+            more=lambda state: tracker_tracks(seen, state, self.config))
         return Submitted(body, duplicate)
 
     async def process(self, window: Window) -> GroundedResult:

@@ -107,7 +107,8 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
                    pixels: npt.ArrayLike, depth_m: npt.ArrayLike, *,
                    depth_source: DepthSource, sigma_pos_m: npt.ArrayLike,
                    sigma_yaw_rad: npt.ArrayLike, sigma_disp_px: float = 0.5,
-                   sigma_px: float = 1.0, sigma_depth_rel: float = 0.02) -> ProjectedPoints:
+                   sigma_px: float = 1.0, sigma_depth_rel: float = 0.02,
+                   sigma_depth_m: npt.ArrayLike | None = None) -> ProjectedPoints:
     """Back-project N detections to ENU points with covariances.
 
     Args:
@@ -124,6 +125,9 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
         sigma_disp_px: stereo disparity 1-sigma, pixels; larger trusts far points less.
         sigma_px: pixel 1-sigma on u and v (detection centre jitter).
         sigma_depth_rel: relative depth 1-sigma for LiDAR or given depth.
+        sigma_depth_m: (N,) per-detection depth 1-sigma in metres that overrides
+            the depth model where finite (NaN: use the model); e.g. LiDAR points
+            or a ground-plane intersection whose sigma the perception stage knows.
 
     Raises:
         InvalidInput: naming the field (and index) of a bad shape, NaN/inf,
@@ -152,6 +156,13 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
         if np.any(arr < 0.0):
             raise InvalidInput(name, f"must be >= 0 at index {first_bad(arr < 0.0)}")
     sigma_z = depth_sigma_m(camera, z, depth_source, s_disp, s_rel)
+    if sigma_depth_m is not None:
+        given = as_vector(np.where(np.isnan(np.asarray(sigma_depth_m, np.float64)), 1.0,
+                                   sigma_depth_m), "sigma_depth_m", n)
+        if np.any(given <= 0.0):
+            raise InvalidInput("sigma_depth_m", f"must be > 0 metres at index "
+                                                f"{first_bad(given <= 0.0)}")
+        sigma_z = np.where(np.isnan(np.asarray(sigma_depth_m, np.float64)), sigma_z, given)
 
     xy = camera.undistort(uv)
     # d(x, y)/d(u, v) = inv(d distorted / d undistorted) @ diag(1/fx, 1/fy)

@@ -18,7 +18,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from pgg.errors import InvalidInput
+from pgg.errors import Conflict, InvalidInput
 from pgg.geo import CameraModel, Rigid, bearing_interval, check_bboxes, project_pixels
 from pgg.geo.rotations import rpy_to_matrix
 from pgg.grounding.association import summarize
@@ -38,12 +38,20 @@ from pgg.grounding.observations import Observations
 from pgg.grounding.osm_link import associate, own_path_update
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
-from pgg.schemas import LABELS, CandidateEvidence, Fact, Window
+from pgg.schemas import LABELS, CandidateEvidence, Detection, Fact, Frame, Window
+from pgg.tracking import ByteTrackConfig, TrackerState
+from pgg.tracking import update as bytetrack_update
 
 FloatArray = npt.NDArray[np.float64]
 ROBOT_PATH_TRACK = "robot"
 """Track id of the path under the robot (updated from poses, no detection needed)."""
 EVIDENCE_TOP = 3
+TRACKER_PREFIX = "_tracker:"
+"""Record name prefix of a label's ByteTrack state (``"_tracker:person"``)."""
+TRACK_PREFIX = "pgg-"
+"""Track ids that pgg's tracker assigns (``"pgg-7"``) start with this."""
+STATEFUL = ("building", "path", "person")
+"""Labels whose tracks keep state between windows (the rest are only counted)."""
 
 
 @dataclass(frozen=True)
@@ -55,10 +63,16 @@ class GroundingConfig:
         kalman: the speed filter.
         sigma_disp_px: stereo disparity 1-sigma (px) for the depth model.
         sigma_px: detection-centre pixel 1-sigma.
+        tracking: ByteTrack for detections that arrive without ``track_id`` (one
+            tracker per label, its state kept with the recording); None makes each
+            such detection its own one-frame track instead. Frames elapsed are
+            counted at ``frame_rate`` (20 Hz, the robots' pose rate).
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
+    tracking: ByteTrackConfig | None = field(
+        default_factory=lambda: ByteTrackConfig(frame_rate=20.0))
     sigma_disp_px: float = 0.5
     sigma_px: float = 2.0
 
@@ -87,10 +101,12 @@ class RecordingState:
         persons: Kalman state and history per person track, ``"person:<track_id>"``.
         n_persons: persons seen so far in the recording (pseudonyms Person_01...).
         windows_applied: windows folded in so far.
+        trackers: ByteTrack state per label, for detections without track ids.
     """
 
     beliefs: dict[str, TrackBelief] = field(default_factory=dict)
     persons: dict[str, PersonTrack] = field(default_factory=dict)
+    trackers: dict[str, TrackerState] = field(default_factory=dict)
     n_persons: int = 0
     windows_applied: int = 0
 
@@ -114,10 +130,11 @@ class _Flat:
     frame: npt.NDArray[np.int64]
     bbox: FloatArray
     depth: FloatArray  # NaN where the detection has no depth
+    depth_sigma: FloatArray  # NaN where the depth model applies
 
 
 def _flatten(window: Window) -> _Flat:
-    label, track, frame, bbox, depth = [], [], [], [], []
+    label, track, frame, bbox, depth, sigma = [], [], [], [], [], []
     for f, fr in enumerate(window.frames):
         for d, det in enumerate(fr.detections):
             label.append(det.label)
@@ -125,8 +142,10 @@ def _flatten(window: Window) -> _Flat:
             frame.append(f)
             bbox.append(det.bbox_xyxy_px)
             depth.append(np.nan if det.depth_m is None else det.depth_m)
+            sigma.append(np.nan if det.depth_sigma_m is None else det.depth_sigma_m)
     return _Flat(label, track, np.asarray(frame, np.int64),
-                 np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64))
+                 np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64),
+                 np.asarray(sigma, np.float64))
 
 
 def _camera(window: Window) -> tuple[CameraModel, Rigid]:
@@ -143,13 +162,16 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     """Fold one window into the recording's state and return its facts.
 
     Detections without depth are skipped and counted (``skipped['no_depth']``);
-    a detection without ``track_id`` is its own one-window track.
+    detections without ``track_id`` are tracked first (:func:`track_window`;
+    with ``config.tracking`` None each is its own one-frame track).
 
     Raises:
         InvalidInput: a bbox entirely outside the image (naming
             ``frames[i].detections[j].bbox_xyxy_px``) or other bad geometry.
     """
     cfg = config or GroundingConfig()
+    window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
+    state = replace(state, trackers=trackers)
     camera, mount = _camera(window)
     frames = window.frames
     t_f = np.array([f.t_s for f in frames])
@@ -162,6 +184,8 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     sig_yaw_f = np.array([f.pose.sigma_yaw_rad for f in frames])
     flat = _flatten(window)
     skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
+    if unconfirmed:
+        skipped["unconfirmed_track"] = unconfirmed
     beliefs = dict(state.beliefs)
     persons = dict(state.persons)
     touched: dict[str, str] = {}
@@ -177,7 +201,9 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
         proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
                               flat.depth[keep], depth_source=source,
                               sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
-                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px)
+                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
+                              sigma_depth_m=(flat.depth_sigma[keep]
+                                             if np.isfinite(flat.depth_sigma).any() else None))
         az = bearing_interval(camera, mount, rot_f[fi], bbox)
         labels = [flat.label[i] for i in keep]
         tracks = [flat.track[i] for i in keep]
@@ -212,16 +238,108 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     return WindowResult(window.window_id, facts, counts, skipped), new_state
 
 
+def untracked_labels(window: Window) -> list[str]:
+    """Labels with at least one detection that arrived without a ``track_id``."""
+    return sorted({d.label for f in window.frames for d in f.detections if d.track_id is None})
+
+
+def track_window(window: Window, trackers: dict[str, TrackerState],
+                 config: ByteTrackConfig | None) -> tuple[Window, dict[str, TrackerState], int]:
+    """Give detections without ``track_id`` the ids of pgg's ByteTrack (one per label).
+
+    Each label's tracker folds in the window's frames in time order; a detection
+    gets ``"pgg-<id>"`` of the confirmed track it joined. Detections the tracker
+    does not report (a track's first frame before confirmation, low-score
+    background) are dropped and counted. Detections that came with ids pass
+    unchanged. With ``config`` None nothing changes.
+
+    Returns:
+        ``(window, trackers, dropped)``: the window with ids filled in, the new
+        tracker states (only labels that were tracked change) and the count of
+        dropped detections.
+
+    Raises:
+        InvalidInput: a frame time not after the tracker's last one (naming
+            ``frames[i].t_s``): the recording's clock went backwards.
+    """
+    labels = untracked_labels(window)
+    if config is None or not labels:
+        return window, trackers, 0
+    out = dict(trackers)
+    ids: dict[tuple[int, int], str | None] = {}
+    for label in labels:
+        state = out.get(label, TrackerState.empty())
+        for f, frame in enumerate(window.frames):
+            rows = [d for d, det in enumerate(frame.detections)
+                    if det.label == label and det.track_id is None]
+            if not rows:
+                continue
+            if state.last_t_s is not None and frame.t_s <= state.last_t_s:
+                if f > 0 and frame.t_s == window.frames[f - 1].t_s:
+                    ids.update(dict.fromkeys(((f, d) for d in rows), None))
+                    continue  # a second image at the same instant: nothing to track
+                raise InvalidInput(f"frames[{f}].t_s", f"{frame.t_s} s is not after the "
+                                   f"tracker's last frame at {state.last_t_s} s "
+                                   "(the recording's clock must not go backwards)")
+            boxes = [frame.detections[d].bbox_xyxy_px for d in rows]
+            scores = [frame.detections[d].score for d in rows]
+            try:
+                state, assigned = bytetrack_update(state, boxes, scores, frame.t_s, config)
+            except Conflict as exc:  # defensive: the time check above runs first
+                raise InvalidInput(f"frames[{f}].t_s", exc.message) from exc
+            for d, tid in zip(rows, assigned.tolist(), strict=True):
+                ids[(f, d)] = f"{TRACK_PREFIX}{tid}" if tid >= 0 else None
+        out[label] = state
+    frames: list[Frame] = []
+    dropped = 0
+    for f, frame in enumerate(window.frames):
+        dets: list[Detection] = []
+        for d, det in enumerate(frame.detections):
+            if det.track_id is not None:
+                dets.append(det)
+                continue
+            tid = ids.get((f, d))
+            if tid is None:
+                dropped += 1
+            else:
+                dets.append(det.model_copy(update={"track_id": tid}))
+        frames.append(frame.model_copy(update={"detections": dets}))
+    return window.model_copy(update={"frames": frames}), out, dropped
+
+
 def touched_tracks(window: Window, config: GroundingConfig | None = None) -> list[str]:
     """State keys (``"<label>:<track_id>"``) that grounding ``window`` reads and writes.
 
-    Detections without ``track_id`` are one-window tracks and need no stored state.
+    With tracking on, the trackers of labels with id-less detections are read
+    too; the tracks they may continue are known only from those trackers
+    (:func:`tracker_tracks`). With tracking off, id-less detections are
+    one-window tracks and need no stored state.
     """
     cfg = config or GroundingConfig()
     names = {f"{d.label}:{d.track_id}" for f in window.frames for d in f.detections
-             if d.track_id is not None and d.label in ("building", "path", "person")}
+             if d.track_id is not None and d.label in STATEFUL}
+    if cfg.tracking is not None:
+        names.update(f"{TRACKER_PREFIX}{label}" for label in untracked_labels(window))
     if cfg.association.own_path:
         names.add(f"path:{ROBOT_PATH_TRACK}")
+    return sorted(names)
+
+
+def tracker_tracks(window: Window, state: RecordingState,
+                   config: GroundingConfig | None = None) -> list[str]:
+    """State keys of the tracks that the stored trackers may assign in ``window``.
+
+    Once the trackers of :func:`touched_tracks` are read, these are the other
+    records to read: every live track of a label the window tracks.
+    """
+    cfg = config or GroundingConfig()
+    if cfg.tracking is None:
+        return []
+    names: list[str] = []
+    for label in untracked_labels(window):
+        tracker = state.trackers.get(label)
+        if tracker is not None and label in STATEFUL:
+            names.extend(f"{label}:{TRACK_PREFIX}{i}" for i in tracker.ids.tolist())
     return sorted(names)
 
 

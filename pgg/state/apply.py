@@ -45,7 +45,9 @@ def _late(seq: int, hwm: int) -> Conflict:
 
 
 async def apply_window(store: StateStore, key: RecordingKey, window: Window, ground: GroundFn,
-                       names: Sequence[str], max_retries: int = 8) -> tuple[bytes, bool]:
+                       names: Sequence[str], max_retries: int = 8,
+                       more: Callable[[RecordingState], Sequence[str]] | None = None,
+                       ) -> tuple[bytes, bool]:
     """Fold ``window`` into the stored recording ``key`` once and return its result.
 
     Args:
@@ -57,6 +59,9 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
             ``"_meta"`` is added. Records that ``ground`` creates beyond these are
             written too (as new, version 0 expected).
         max_retries: re-reads after a version conflict before giving up.
+        more: records to read as well, known only from the records read
+            (:func:`pgg.grounding.window.tracker_tracks`: the live tracks of the
+            stored trackers); the read is repeated with them before computing.
 
     Returns:
         ``(result bytes, duplicate)``: ``duplicate`` is True when the window had been
@@ -79,7 +84,19 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
             return snap.cached_result, True
         if window.seq <= snap.hwm_seq:
             raise _late(window.seq, snap.hwm_seq)
-        result, new_state = await ground(decode_state(snap.tracks))
+        state = decode_state(snap.tracks)
+        extra = sorted(set(more(state)) - set(wanted)) if more is not None else []
+        if extra:
+            wanted = sorted({*wanted, *extra})
+            snap = await store.read(key, window.window_id, wanted)
+            if snap.cached_result is not None:
+                return snap.cached_result, True
+            if window.seq <= snap.hwm_seq:
+                raise _late(window.seq, snap.hwm_seq)
+            state = decode_state(snap.tracks)
+            # Trackers that changed in between name other tracks: the commit's
+            # version check catches that, and the next attempt reads them.
+        result, new_state = await ground(state)
         records = encode_state(new_state)
         versions = {n: snap.versions.get(n, 0) for n in {*wanted, *records}}
         changed = {n: b for n, b in records.items() if snap.tracks.get(n) != b}

@@ -17,6 +17,7 @@ record name             bytes
                         (T, 3) when every matrix is bit-exactly symmetric (flag bit 0), else
                         whole (T, 4): 8 + 128 (+ 48) + P + 48 T bytes
 ``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
+``"_tracker:<label>"``  :meth:`pgg.tracking.TrackerState.to_bytes` (ByteTrack per label)
 ======================  ===================================================================
 """
 
@@ -30,7 +31,8 @@ import numpy as np
 from pgg.errors import InvalidInput, PggError
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import PersonTrack, RecordingState
+from pgg.grounding.window import TRACKER_PREFIX, PersonTrack, RecordingState
+from pgg.tracking import TrackerState
 
 META = "_meta"
 """Record name of the recording's counters (no track name starts with ``_``)."""
@@ -110,6 +112,8 @@ def encode_state(state: RecordingState) -> dict[str, bytes]:
         if not name.startswith(PERSON_PREFIX):
             raise ValueError(f"person track names start with {PERSON_PREFIX!r}, got {name!r}")
         out[name] = encode_person(track)
+    for label, tracker in state.trackers.items():
+        out[f"{TRACKER_PREFIX}{label}"] = tracker.to_bytes()
     out[META] = _META.pack(_FORMAT, state.n_persons, state.windows_applied)
     return out
 
@@ -127,6 +131,8 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
                 if len(data) != _META.size or data[0] != _FORMAT:
                     raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
                 _, state.n_persons, state.windows_applied = _META.unpack(data)
+            elif name.startswith(TRACKER_PREFIX):
+                state.trackers[name[len(TRACKER_PREFIX):]] = TrackerState.from_bytes(data)
             elif name.startswith(PERSON_PREFIX):
                 state.persons[name] = decode_person(data)
             else:

@@ -84,6 +84,16 @@ def test_relative_depth_sigma_and_pixel_noise(source: str, z: float) -> None:
     assert np.sqrt(cov[2, 2]) == pytest.approx(2.0 * z / 2200.0)
 
 
+def test_per_detection_depth_sigma_overrides_the_model_where_given() -> None:
+    got = project([(1224.0, 1024.0)] * 2, [40.0, 40.0], sigma_px=0.0, sigma_disp_px=0.5,
+                  sigma_depth_m=[0.3, np.nan])
+    assert np.sqrt(got.cov_enu[0, 0, 0]) == pytest.approx(0.3)  # e.g. a LiDAR return
+    assert np.sqrt(got.cov_enu[1, 0, 0]) == pytest.approx(40.0**2 * 0.5 / (2200.0 * 0.46))
+    with pytest.raises(InvalidInput) as err:
+        project([(1224.0, 1024.0)], [40.0], sigma_depth_m=[-1.0])
+    assert err.value.field == "sigma_depth_m"
+
+
 def test_pose_terms_hand_worked() -> None:
     got = project([(1224.0, 1024.0)], [10.0], sigma_px=0.0, sigma_disp_px=0.0,
                   sigma_pos_m=[1.5], sigma_yaw_rad=[0.01])
