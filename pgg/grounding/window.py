@@ -11,6 +11,7 @@ record between windows and is what a state store keeps.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -215,8 +216,16 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
         n_persons = _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu,
                              persons, state.n_persons, cfg, touched, skipped)
+        seen_at = _mean_points(labels, tracks, proj.point_enu[:, :2])
     else:
         n_persons = state.n_persons
+        seen_at = {}
+    for name in touched:
+        if name.startswith("person:"):
+            seen_at[name] = persons[name].state.x[[0, 2]].copy()  # [e, ve, n, vn]
+    yaw_end = float(np.arctan2(rot_f[-1][1, 0], rot_f[-1][0, 0]))
+    relative = {name: _relative(point, pos_f[-1, :2], yaw_end)
+                for name, point in seen_at.items()}
 
     robot_key = f"path:{ROBOT_PATH_TRACK}"
     if cfg.association.own_path:
@@ -232,7 +241,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
-    facts = facts_for(osm_map, touched, beliefs, persons)
+    facts = facts_for(osm_map, touched, beliefs, persons, relative)
     new_state = replace(state, beliefs=beliefs, persons=persons, n_persons=n_persons,
                         windows_applied=state.windows_applied + 1)
     return WindowResult(window.window_id, facts, counts, skipped), new_state
@@ -425,6 +434,24 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     return n_persons
 
 
+def _mean_points(labels: Sequence[str], tracks: Sequence[str],
+                 points: FloatArray) -> dict[str, FloatArray]:
+    """Mean ENU (east, north) of each building and path track's points in the window."""
+    rows: dict[str, list[int]] = {}
+    for i, (label, track) in enumerate(zip(labels, tracks, strict=True)):
+        if label in ("building", "path"):
+            rows.setdefault(f"{label}:{track}", []).append(i)
+    return {name: points[idx].mean(axis=0) for name, idx in rows.items()}
+
+
+def _relative(point: FloatArray, robot: FloatArray, yaw_rad: float) -> tuple[float, float]:
+    """Horizontal distance (m) and bearing from the heading (deg, CCW positive, (-180, 180])."""
+    d = point - robot
+    bearing = math.degrees(math.atan2(float(d[1]), float(d[0])) - yaw_rad)
+    bearing = (bearing + 180.0) % 360.0 - 180.0
+    return float(np.hypot(d[0], d[1])), 180.0 if bearing == -180.0 else bearing
+
+
 def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,
                       belief: TrackBelief) -> Fact:
     result = summarize(belief)
@@ -450,18 +477,29 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
 
 
 def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
-              persons: dict[str, PersonTrack]) -> list[Fact]:
-    """Facts of the named tracks (``touched``: state key -> kind), sorted by key."""
+              persons: dict[str, PersonTrack],
+              relative: dict[str, tuple[float, float]] | None = None) -> list[Fact]:
+    """Facts of the named tracks (``touched``: state key -> kind), sorted by key.
+
+    ``relative`` gives, per state key, the object's distance (m) and bearing (deg)
+    from the robot at the window's end; rounded into the facts where present.
+    """
     facts: list[Fact] = []
+    where = relative or {}
     for name, kind in sorted(touched.items()):
         if kind in ("building", "path"):
-            facts.append(_association_fact(osm_map, kind, name, beliefs[name]))  # type: ignore[arg-type]
+            fact = _association_fact(osm_map, kind, name, beliefs[name])  # type: ignore[arg-type]
         else:
             track = persons[name]
             speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
-            facts.append(Fact(kind="person", track_id=track.pseudonym,
-                              speed_kmh=float(speed[0]), speed_sigma_kmh=float(sigma[0]),
-                              n_observations=track.state.n))
+            fact = Fact(kind="person", track_id=track.pseudonym,
+                        speed_kmh=float(speed[0]), speed_sigma_kmh=float(sigma[0]),
+                        n_observations=track.state.n)
+        if name in where:
+            distance, bearing = where[name]
+            fact = fact.model_copy(update={"distance_m": round(distance, 1),
+                                           "bearing_deg": round(bearing, 1)})
+        facts.append(fact)
     return facts
 
 

@@ -189,3 +189,23 @@ def test_innovation_chi2_by_hand() -> None:
     z = np.array([2.0, 4.0])
     # S = diag(4, 8): 2^2 / 4 + 4^2 / 8 = 1 + 2 = 3
     assert innovation_chi2(x, P, 1e-9, z, R, KalmanConfig()) == pytest.approx(3.0, rel=1e-6)
+
+
+def test_facts_carry_distance_and_bearing_from_the_robot() -> None:
+    """Robot at the origin heading North: the 'North' facade 20 m ahead is at bearing 0;
+    a person 10 m ahead and 2.5 m to the left (u = 500 - FX * 2.5 / 10) at +14.0 deg."""
+    dets = [{"label": "building", "bbox_xyxy_px": _facade_box(20.0), "depth_m": 20.0,
+             "track_id": "b1"},
+            {"label": "person", "bbox_xyxy_px": [225.0, 300.0, 275.0, 500.0], "depth_m": 10.0,
+             "track_id": "p1"}]
+    result, _ = ground_window(_map(), parse_window(_window(math.pi / 2, dets)),
+                              RecordingState())
+    by_kind = {f.kind: f for f in result.facts}
+    assert by_kind["building"].name == "North"
+    assert by_kind["building"].distance_m == pytest.approx(20.0, abs=0.05)
+    assert by_kind["building"].bearing_deg == pytest.approx(0.0, abs=0.05)
+    person = by_kind["person"]
+    assert person.distance_m == pytest.approx(math.hypot(10.0, 2.5), abs=0.15)
+    assert person.bearing_deg == pytest.approx(math.degrees(math.atan2(2.5, 10.0)), abs=0.5)
+    robot_path = next(f for f in result.facts if f.track_id == "robot")
+    assert robot_path.distance_m is None and robot_path.bearing_deg is None
