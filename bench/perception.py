@@ -5,12 +5,21 @@ full 1282x1110 and resized (INTER_AREA) to 640x480, with the search range
 scaled by the width (224 -> 112 px), with and without the left-right check,
 in the single-threaded ``sgbm`` and the multi-threaded ``sgbm_3way`` modes;
 the Aloe accuracy (median |error|, > 2 px fraction, coverage vs the ground
-truth) is printed beside each full-resolution row. OpenCV's default HOG people
-detector runs on vtest.avi frames at 640x480 and native 768x576 (falls back to
-the Aloe left image if the video is absent). Prints JSON, then a markdown
-table (unless ``--json``). ``--threads N`` sets OpenCV's thread count (default:
-OpenCV's own choice, all cores). CPU only: OpenCV's SGBM / HOG have no CUDA
-path in opencv-python-headless.
+truth) is printed beside each full-resolution row.
+
+``pgg.perception.hog.HogPeopleDetector`` (OpenCV's default HOG people detector
+plus pgg's score map and NMS) runs on a vtest.avi frame (the repo's
+``tests/data/video/vtest`` clip; the Aloe left image if that is absent) at
+640x480, at its native 768x576 and upscaled (INTER_CUBIC) to the rig's
+2448x2048, each with the default ``max_width_px=640`` downscale and at full
+resolution (``max_width_px=None``). ``colour_embedding`` (the weight-free re-ID
+fallback) is timed per 10 person boxes at 768x576 and 2448x2048. An ONNX
+section from ``bench/onnx_runner.py`` (``onnx_rows()``) is included when that
+module is importable.
+
+Prints JSON, then a markdown table (unless ``--json``). ``--threads N`` sets
+OpenCV's thread count (default: OpenCV's own choice, all cores). CPU only:
+OpenCV's SGBM / HOG have no CUDA path in opencv-python-headless.
 
 Usage: ``python bench/perception.py [--quick] [--json] [--threads N]``.
 """
@@ -18,6 +27,7 @@ Usage: ``python bench/perception.py [--quick] [--json] [--threads N]``.
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import sys
 import time
@@ -30,10 +40,23 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.perception import StereoConfig, compute_disparity
+from pgg.perception.hog import HogConfig, HogPeopleDetector
+from pgg.perception.reid import colour_embedding
+
+# --- ONNX section ---------------------------------------------------------------
+# bench/onnx_runner.py (written separately) provides onnx_rows() -> list of row
+# dicts ("what", "size", "fps", "ms", ...). Included when it imports; this script
+# runs with bench/ on sys.path, so it is imported by module name.
+try:
+    from onnx_runner import onnx_rows
+except ImportError:
+    onnx_rows = None
+# ---------------------------------------------------------------------------------
 
 REPO = Path(__file__).resolve().parents[1]
 ALOE = REPO / "tests" / "data" / "stereo" / "aloe"
-VIDEO = REPO.parent / "shared" / "data" / "video" / "vtest.avi"
+VTEST_FRAME = REPO / "tests" / "data" / "video" / "vtest" / "frame_0020.jpg"
+RIG_SIZE = (2448, 2048)  # the robot rig's full camera resolution (w, h)
 FULL_DISPARITIES = 224  # covers Aloe's largest ground-truth disparity (211 px)
 
 UInt8Array = npt.NDArray[np.uint8]
@@ -103,49 +126,74 @@ def bench_sgbm(repeats: int, min_s: float) -> list[dict[str, Any]]:
 
 
 def hog_frame() -> tuple[UInt8Array, str]:
-    if VIDEO.exists():
-        cap = cv2.VideoCapture(str(VIDEO))
-        try:
-            cap.set(cv2.CAP_PROP_POS_FRAMES, 100)
-            ok, frame = cap.read()
-        finally:
-            cap.release()
-        if ok:
-            return np.asarray(frame, dtype=np.uint8), "vtest.avi frame 100"
-    return imread(ALOE / "aloeL.jpg"), "aloeL.jpg (vtest.avi absent)"
+    if VTEST_FRAME.exists():
+        return imread(VTEST_FRAME), "vtest frame_0020.jpg"
+    return imread(ALOE / "aloeL.jpg"), "aloeL.jpg (vtest clip absent)"
+
+
+def _sizes(frame: UInt8Array) -> dict[str, UInt8Array]:
+    def resized(size: tuple[int, int], interp: int) -> UInt8Array:
+        return np.asarray(cv2.resize(frame, size, interpolation=interp), dtype=np.uint8)
+    native = f"{frame.shape[1]}x{frame.shape[0]} (native)"
+    return {"640x480": resized((640, 480), cv2.INTER_AREA), native: frame,
+            f"{RIG_SIZE[0]}x{RIG_SIZE[1]} (rig, upscaled)": resized(RIG_SIZE, cv2.INTER_CUBIC)}
 
 
 def bench_hog(repeats: int, min_s: float) -> list[dict[str, Any]]:
-    hog = cv2.HOGDescriptor()
-    hog.setSVMDetector(np.asarray(cv2.HOGDescriptor.getDefaultPeopleDetector(),
-                                 dtype=np.float32))
     frame, source = hog_frame()
-    native = f"{frame.shape[1]}x{frame.shape[0]} (full)"
+    detectors = {"max_width_px=640": HogPeopleDetector(),
+                 "full-res": HogPeopleDetector(HogConfig(max_width_px=None))}
     rows = []
-    small = np.asarray(cv2.resize(frame, (640, 480), interpolation=cv2.INTER_AREA),
-                       dtype=np.uint8)
-    for label, img in (("640x480", small), (native, frame)):
-        def run(image: UInt8Array = img) -> int:
-            boxes, _weights = hog.detectMultiScale(image, winStride=(8, 8), padding=(8, 8),
-                                                   scale=1.05)
-            return len(boxes)
-        sec = timed(run, repeats, min_s)
-        detections = run()
-        rows.append({"what": "hog_people", "size": label, "source": source,
-                     "detections": detections, "fps": round(1.0 / sec, 2),
-                     "ms": round(1e3 * sec, 1)})
+    for label, img in _sizes(frame).items():
+        for mode, det in detectors.items():
+            if mode == "full-res" and img.shape[1] <= 640:
+                continue  # identical to the default: nothing is downscaled
+            sec = timed(lambda d=det, i=img: d.detect(i), repeats, min_s)  # type: ignore[misc]
+            rows.append({"what": "hog_people", "size": label, "mode": mode, "source": source,
+                         "detections": len(det.detect(img)[0]), "fps": round(1.0 / sec, 2),
+                         "ms": round(1e3 * sec, 1)})
+    return rows
+
+
+def bench_colour_embedding(repeats: int, min_s: float) -> list[dict[str, Any]]:
+    """Colour re-ID embedding of 10 person-sized boxes (35 x 100 px at 768 wide, scaled)."""
+    frame, source = hog_frame()
+    rows = []
+    for label, img in _sizes(frame).items():
+        if label == "640x480":
+            continue
+        k = img.shape[1] / frame.shape[1]
+        x0 = np.linspace(40.0, frame.shape[1] - 80.0, 10)
+        boxes = np.column_stack([x0, np.full(10, 150.0), x0 + 35.0, np.full(10, 250.0)]) * k
+        sec = timed(lambda i=img, b=boxes: colour_embedding(i, b), repeats, min_s)  # type: ignore[misc]
+        rows.append({"what": "colour_embedding", "size": label, "mode": "10 boxes",
+                     "source": source, "box_px": f"{35 * k:.0f}x{100 * k:.0f}",
+                     "fps": round(1.0 / sec, 2), "ms": round(1e3 * sec, 2)})
+    return rows
+
+
+def bench_onnx(repeats: int, min_s: float, quick: bool) -> list[dict[str, Any]]:
+    """Rows of bench/onnx_runner.py's onnx_rows(), passing the options it accepts."""
+    if onnx_rows is None:
+        return []
+    offered = {"repeats": repeats, "min_s": min_s, "min_seconds": min_s, "quick": quick}
+    accepted = inspect.signature(onnx_rows).parameters
+    rows: list[dict[str, Any]] = list(onnx_rows(**{k: v for k, v in offered.items()
+                                                    if k in accepted}))
     return rows
 
 
 def table(res: dict[str, Any]) -> str:
-    lines = ["| what | size | mode | LR check | frames/s | ms | median err px | >2 px | coverage |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| what | size | mode | LR check | frames/s | ms | median err px | >2 px | coverage "
+             "| detections |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         lines.append(
-            f"| {r['what']} | {r['size']} | {r.get('mode', '-')} | "
+            f"| {r.get('what', '-')} | {r.get('size', '-')} | {r.get('mode', '-')} | "
             f"{'yes' if r.get('lr_check') else ('no' if 'lr_check' in r else '-')} | "
-            f"{r['fps']} | {r['ms']} | {r.get('median_abs_err_px', '-')} | "
-            f"{r.get('frac_gt_2px', '-')} | {r.get('coverage', '-')} |")
+            f"{r.get('fps', '-')} | {r.get('ms', '-')} | {r.get('median_abs_err_px', '-')} | "
+            f"{r.get('frac_gt_2px', '-')} | {r.get('coverage', '-')} | "
+            f"{r.get('detections', '-')} |")
     return "\n".join(lines)
 
 
@@ -165,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         cv2.setNumThreads(args.threads)
     repeats, min_s = (1, 0.2) if args.quick else (args.repeats, args.min_seconds)
     res: dict[str, Any] = {"opencv": cv2.__version__, "cv2_threads": cv2.getNumThreads(),
-                           "rows": bench_sgbm(repeats, min_s) + bench_hog(repeats, min_s)}
+                           "rows": (bench_sgbm(repeats, min_s) + bench_hog(repeats, min_s)
+                                    + bench_colour_embedding(repeats, min_s)
+                                    + bench_onnx(repeats, min_s, args.quick))}
     print(json.dumps(res, indent=2))
     if not args.json:
         print()
