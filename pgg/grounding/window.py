@@ -37,6 +37,7 @@ from pgg.grounding.kalman import (
 )
 from pgg.grounding.observations import Observations
 from pgg.grounding.osm_link import associate, own_path_update
+from pgg.grounding.reid import Gallery, ReidConfig, assign_many
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import LABELS, CandidateEvidence, Detection, Fact, Frame, Window
@@ -53,6 +54,8 @@ TRACK_PREFIX = "pgg-"
 """Track ids that pgg's tracker assigns (``"pgg-7"``) start with this."""
 STATEFUL = ("building", "path", "person")
 """Labels whose tracks keep state between windows (the rest are only counted)."""
+GALLERY = "_gallery"
+"""Record name of the recording's re-ID gallery (person pseudonyms)."""
 
 
 @dataclass(frozen=True)
@@ -68,12 +71,20 @@ class GroundingConfig:
             tracker per label, its state kept with the recording); None makes each
             such detection its own one-frame track instead. Frames elapsed are
             counted at ``frame_rate`` (20 Hz, the robots' pose rate).
+        reid: re-ID matching of new person tracks against the recording's
+            gallery (a person who comes back under a new track id keeps their
+            pseudonym when the detections carry embeddings).
+        reid_memory_s: an identity unseen for longer than this (s) forgets its
+            appearance and is no longer matched, which bounds the gallery's
+            size on long recordings (the pseudonym bindings stay).
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
     kalman: KalmanConfig = field(default_factory=KalmanConfig)
     tracking: ByteTrackConfig | None = field(
         default_factory=lambda: ByteTrackConfig(frame_rate=20.0))
+    reid: ReidConfig = field(default_factory=ReidConfig)
+    reid_memory_s: float = 600.0
     sigma_disp_px: float = 0.5
     sigma_px: float = 2.0
 
@@ -103,11 +114,14 @@ class RecordingState:
         n_persons: persons seen so far in the recording (pseudonyms Person_01...).
         windows_applied: windows folded in so far.
         trackers: ByteTrack state per label, for detections without track ids.
+        gallery: the re-ID gallery (None until a window with persons); with it,
+            ``n_persons`` is its number of identities.
     """
 
     beliefs: dict[str, TrackBelief] = field(default_factory=dict)
     persons: dict[str, PersonTrack] = field(default_factory=dict)
     trackers: dict[str, TrackerState] = field(default_factory=dict)
+    gallery: Gallery | None = None
     n_persons: int = 0
     windows_applied: int = 0
 
@@ -132,10 +146,12 @@ class _Flat:
     bbox: FloatArray
     depth: FloatArray  # NaN where the detection has no depth
     depth_sigma: FloatArray  # NaN where the depth model applies
+    embedding: list[list[float] | None]
 
 
 def _flatten(window: Window) -> _Flat:
     label, track, frame, bbox, depth, sigma = [], [], [], [], [], []
+    embedding: list[list[float] | None] = []
     for f, fr in enumerate(window.frames):
         for d, det in enumerate(fr.detections):
             label.append(det.label)
@@ -144,9 +160,10 @@ def _flatten(window: Window) -> _Flat:
             bbox.append(det.bbox_xyxy_px)
             depth.append(np.nan if det.depth_m is None else det.depth_m)
             sigma.append(np.nan if det.depth_sigma_m is None else det.depth_sigma_m)
+            embedding.append(det.embedding)
     return _Flat(label, track, np.asarray(frame, np.int64),
                  np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64),
-                 np.asarray(sigma, np.float64))
+                 np.asarray(sigma, np.float64), embedding)
 
 
 def _camera(window: Window) -> tuple[CameraModel, Rigid]:
@@ -214,11 +231,23 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                 _associate(osm_map, kind, rows, tracks, t_f[fi], proj.point_enu,
                            proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched)
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
+        gallery = state.gallery
+        if person_rows:
+            gallery, names = _pseudonyms(state, [tracks[i] for i in person_rows],
+                                         [flat.embedding[i] for i in keep[person_rows]],
+                                         t_f[fi][person_rows], cfg)
+            pseudonyms = dict(zip([f"person:{tracks[i]}" for i in person_rows], names,
+                                  strict=True))
+        else:
+            pseudonyms = {}
         n_persons = _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu,
-                             persons, state.n_persons, cfg, touched, skipped)
+                             persons, state.n_persons, cfg, touched, skipped, pseudonyms)
+        if gallery is not None:
+            n_persons = gallery.next_index - 1
         seen_at = _mean_points(labels, tracks, proj.point_enu[:, :2])
     else:
         n_persons = state.n_persons
+        gallery = state.gallery
         seen_at = {}
     for name in touched:
         if name.startswith("person:"):
@@ -243,6 +272,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                           valid_labels=LABELS).as_dict() if counted else {}
     facts = facts_for(osm_map, touched, beliefs, persons, relative)
     new_state = replace(state, beliefs=beliefs, persons=persons, n_persons=n_persons,
+                        gallery=gallery,
                         windows_applied=state.windows_applied + 1)
     return WindowResult(window.window_id, facts, counts, skipped), new_state
 
@@ -329,6 +359,8 @@ def touched_tracks(window: Window, config: GroundingConfig | None = None) -> lis
              if d.track_id is not None and d.label in STATEFUL}
     if cfg.tracking is not None:
         names.update(f"{TRACKER_PREFIX}{label}" for label in untracked_labels(window))
+    if any(d.label == "person" for f in window.frames for d in f.detections):
+        names.add(GALLERY)
     if cfg.association.own_path:
         names.add(f"path:{ROBOT_PATH_TRACK}")
     return sorted(names)
@@ -380,10 +412,35 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDA
         touched[str(name)] = kind
 
 
+def _pseudonyms(state: RecordingState, tracks: Sequence[str],
+                embeddings: Sequence[list[float] | None], t_s: FloatArray,
+                cfg: GroundingConfig) -> tuple[Gallery, list[str]]:
+    """Pseudonyms of a window's person observations from the recording's gallery.
+
+    Every observation is folded in, in time order, so an identity is busy for
+    as long as its track is seen and a second, simultaneous track cannot take
+    it over. A recording stored before the gallery existed continues its
+    numbering from ``n_persons``.
+    """
+    gallery = state.gallery or Gallery(next_index=state.n_persons + 1)
+    horizon = float(np.min(t_s)) - cfg.reid_memory_s
+    if any(i.embedding and i.last_t_s < horizon for i in gallery.identities):
+        gallery = replace(gallery, identities=tuple(
+            replace(i, embedding=()) if i.embedding and i.last_t_s < horizon else i
+            for i in gallery.identities))
+    rows = [(f"person:{track}", emb, float(t))
+            for track, emb, t in zip(tracks, embeddings, t_s.tolist(), strict=True)]
+    names, gallery = assign_many(gallery, rows, cfg.reid)
+    return gallery, names
+
+
 def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
              cov: FloatArray, persons: dict[str, PersonTrack], n_persons: int,
-             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int]) -> int:
+             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int],
+             pseudonyms: dict[str, str] | None = None) -> int:
     """Kalman-update person tracks in time order; returns the new person count.
+
+    A new track is named from ``pseudonyms`` (the gallery's), else numbered on.
 
     Observations the innovation gate rejects are counted in
     ``skipped["person_outliers"]``.
@@ -409,8 +466,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         track = persons.get(name)
         if track is None:
             n_persons += 1
-            track = PersonTrack(kalman_init(t, z, r, cfg.kalman),
-                                pseudonym=f"Person_{n_persons:02d}")
+            name_of = (pseudonyms or {}).get(name, f"Person_{n_persons:02d}")
+            track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=name_of)
         elif t <= track.state.t_s:
             continue  # a second box of the same track in one frame
         elif valid[i]:
@@ -486,7 +543,17 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
     """
     facts: list[Fact] = []
     where = relative or {}
+    # Two tracks of one re-identified person in a window: the later one speaks for it.
+    latest: dict[str, str] = {}
     for name, kind in sorted(touched.items()):
+        if kind == "person":
+            track = persons[name]
+            other = latest.get(track.pseudonym)
+            if other is None or persons[other].state.t_s < track.state.t_s:
+                latest[track.pseudonym] = name
+    for name, kind in sorted(touched.items()):
+        if kind == "person" and latest[persons[name].pseudonym] != name:
+            continue
         if kind in ("building", "path"):
             fact = _association_fact(osm_map, kind, name, beliefs[name])  # type: ignore[arg-type]
         else:
@@ -504,15 +571,28 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
 
 
 def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
-    """RTS-smoothed speeds of every person track with at least two observations."""
+    """RTS-smoothed speeds of every person with at least two observations.
+
+    The tracks of one re-identified person (one pseudonym) are smoothed as one
+    history, in time order.
+    """
     cfg = config or GroundingConfig()
-    facts = []
+    by_person: dict[str, list[PersonTrack]] = {}
     for track in state.persons.values():
-        if len(track.t_s) < 2:
+        by_person.setdefault(track.pseudonym, []).append(track)
+    facts = []
+    for pseudonym, tracks in by_person.items():
+        merged = sorted((row for track in tracks
+                         for row in zip(track.t_s, track.z_enu, track.r_enu, strict=True)),
+                        key=lambda row: row[0])
+        # One observation per instant (two tracks of one person can't both be right).
+        rows = [row for k, row in enumerate(merged) if k == 0 or row[0] > merged[k - 1][0]]
+        if len(rows) < 2:
             continue
-        smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman)
-        facts.append(Fact(kind="person", track_id=track.pseudonym,
+        smooth = smooth_track([row[0] for row in rows], [row[1] for row in rows],
+                              np.asarray([row[2] for row in rows]), cfg.kalman)
+        facts.append(Fact(kind="person", track_id=pseudonym,
                           speed_kmh=smooth.mean_speed_kmh,
                           speed_sigma_kmh=float(np.mean(smooth.speed_sigma_kmh)),
-                          n_observations=len(track.t_s)))
+                          n_observations=len(rows)))
     return facts

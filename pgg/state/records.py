@@ -18,6 +18,7 @@ record name             bytes
                         whole (T, 4): 8 + 128 (+ 48) + P + 48 T bytes
 ``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
 ``"_tracker:<label>"``  :meth:`pgg.tracking.TrackerState.to_bytes` (ByteTrack per label)
+``"_gallery"``          :meth:`pgg.grounding.reid.Gallery.to_bytes` (re-ID identities)
 ======================  ===================================================================
 """
 
@@ -31,7 +32,8 @@ import numpy as np
 from pgg.errors import InvalidInput, PggError
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import TRACKER_PREFIX, PersonTrack, RecordingState
+from pgg.grounding.reid import Gallery
+from pgg.grounding.window import GALLERY, TRACKER_PREFIX, PersonTrack, RecordingState
 from pgg.tracking import TrackerState
 
 META = "_meta"
@@ -114,6 +116,8 @@ def encode_state(state: RecordingState) -> dict[str, bytes]:
         out[name] = encode_person(track)
     for label, tracker in state.trackers.items():
         out[f"{TRACKER_PREFIX}{label}"] = tracker.to_bytes()
+    if state.gallery is not None:
+        out[GALLERY] = state.gallery.to_bytes()
     out[META] = _META.pack(_FORMAT, state.n_persons, state.windows_applied)
     return out
 
@@ -131,6 +135,8 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
                 if len(data) != _META.size or data[0] != _FORMAT:
                     raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
                 _, state.n_persons, state.windows_applied = _META.unpack(data)
+            elif name == GALLERY:
+                state.gallery = Gallery.from_bytes(data, GALLERY)
             elif name.startswith(TRACKER_PREFIX):
                 state.trackers[name[len(TRACKER_PREFIX):]] = TrackerState.from_bytes(data)
             elif name.startswith(PERSON_PREFIX):
