@@ -20,6 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
     from pgg.demo import add_demo_command
     from pgg.eval.cli import add_eval_command
     from pgg.osm.cli import add_map_commands
+    from pgg.perception.models_cli import add_models_command
     from pgg.serve import add_serve_commands
     from pgg.sim.cli import add_simulate_command
 
@@ -31,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_simulate_command(sub)
     add_serve_commands(sub)
     add_eval_command(sub)
+    add_models_command(sub)
     return parser
 
 
