@@ -23,8 +23,11 @@ may fail too and end in the template.
 For each path, Table II's automatic categories (:func:`pgg.eval.report.error_table`:
 Not Included All Buildings / Paths / Persons / Objects) plus "Foreign Entities"
 (:func:`pgg.augment.validate.check`'s ``foreign``) and "Baseline Dropped", with
-Wilson 95 % CIs, and "Any Error"; for the checked path the result paths
-(llm / llm_repaired / template) and repairs. Prints JSON, then markdown.
+Wilson 95 % CIs, and "Any Error"; for the checked path the count and share of
+each result path (llm / llm_repaired / template) and the repairs. The prompt is
+the default version (``prompt`` in the output); ``facts_with_place`` counts the
+stated facts that carry a distance (which that prompt's JSON then shows).
+Prints JSON, then markdown.
 
 Usage: ``python bench/augmentation.py [--quick] [--json] [--minutes M] [--seed S]``.
 """
@@ -50,7 +53,7 @@ from fastapi import FastAPI, Request, Response
 
 from pgg.augment.facts import FactSheet, PathFact, fact_sheet
 from pgg.augment.llm import ChatClient, LlmSettings
-from pgg.augment.prompt import ANSWER_SCHEMA, load_prompt, parse_answer
+from pgg.augment.prompt import ANSWER_SCHEMA, DEFAULT_PROMPT, load_prompt, parse_answer
 from pgg.augment.rewrite import AugmentSettings, augment
 from pgg.augment.template import MIN_PROBABILITY, complete_description
 from pgg.augment.validate import check
@@ -373,13 +376,17 @@ def run(seed: int, minutes: float) -> dict[str, Any]:
             for m in ("template", "checked_llm")}
     return {
         "map": Path(BUNDLED_MAP).name, "seed": seed, "minutes": minutes, "n_windows": n,
-        "model": "default", "correct_text_passes_check": sum(
+        "model": "default", "prompt": DEFAULT_PROMPT,
+        "facts_with_place": _share(sum(f.distance_m is not None for c in cases for f in c.stated),
+                                   max(1, sum(len(c.stated) for c in cases))),
+        "correct_text_passes_check": sum(
             check(c.correct, c.sheet, baseline=c.baseline).ok for c in cases),
         "injection": injection,
         "any_error_injected_first_answers": _share(sum(bool(o.first_injected)
                                                        for o in outcomes), n),
         "methods": methods,
         "checked_llm": {
+            "path_counts": {p: paths[p] for p in RESULT_PATHS},
             "paths": {p: _share(paths[p], n) for p in RESULT_PATHS},
             "repairs": {str(r): c for r, c in sorted(Counter(o.repairs for o in outcomes).items())},
             "mean_repairs": round(sum(o.repairs for o in outcomes) / n, 3),
@@ -419,8 +426,10 @@ def report(res: dict[str, Any]) -> str:
         ["error", "paper rate", "windows allowing it", "p if allowed", "first answers",
          "in all calls"], inj)]
     chk = res["checked_llm"]
-    prow = [[p, _cell(chk["paths"][p])] for p in RESULT_PATHS]
-    parts += ["\n### checked LLM: result paths\n", markdown_table(["path", "share"], prow),
+    prow = [[p, str(chk["path_counts"][p]), _cell(chk["paths"][p])] for p in RESULT_PATHS]
+    parts += [f"\n### checked LLM: result paths (prompt {res['prompt']}, stated facts with a "
+              f"place: {_cell(res['facts_with_place'])})\n",
+              markdown_table(["path", "windows", "share"], prow),
               f"\nrepairs per window {chk['repairs']} (mean {chk['mean_repairs']}), "
               f"{chk['llm_calls']} LLM calls by the checked path; fallbacks: "
               f"{chk['fallback_reasons'] or 'none'}",

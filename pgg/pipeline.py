@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from pgg.augment.llm import LlmSettings
+from pgg.augment.vlm import VlmSettings
 from pgg.errors import NotFound
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import (
@@ -30,6 +31,8 @@ from pgg.grounding.window import (
     tracker_tracks,
 )
 from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.perception.models import MODEL_NAMES, ModelSet
+from pgg.perception.stage import PerceptionConfig
 from pgg.schemas import GroundedResult, Window
 from pgg.stage_clients import (
     RemoteAugmentation,
@@ -231,6 +234,10 @@ class PipelineConfig:
     finished_ttl_s: float = 86400.0
     stage_timeout_s: float = 10.0
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
+    model_dir: str | Path | None = None  # None: the weight-free perception defaults
+    vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    model_names: tuple[str, ...] = MODEL_NAMES  # loaded from model_dir
 
 
 def build_pipeline(cfg: PipelineConfig) -> Pipeline:
@@ -246,10 +253,14 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     grounding: GroundingStage = (
         RemoteGrounding(cfg.grounding_url, cfg.model, timeout_s=t) if cfg.grounding_url
         else LocalGrounding(load_map(cfg.map_path), config))
-    perception: PerceptionStage = (RemotePerception(cfg.perception_url, timeout_s=t)
-                                   if cfg.perception_url else LocalPerception())
+    perception: PerceptionStage = (
+        RemotePerception(cfg.perception_url, timeout_s=t) if cfg.perception_url
+        else LocalPerception(cfg.perception,
+                             models=(ModelSet.load(cfg.model_dir, names=cfg.model_names)
+                                     if cfg.model_dir else None)))
     augmentation: AugmentationStage = (RemoteAugmentation(cfg.augmentation_url, timeout_s=t)
-                                       if cfg.augmentation_url else LocalAugmentation(cfg.llm))
+                                       if cfg.augmentation_url
+                                       else LocalAugmentation(cfg.llm, vlm=cfg.vlm))
     return Pipeline(store, grounding, perception=perception, augmentation=augmentation,
                     config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s)
 

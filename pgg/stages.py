@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict
 from pgg.augment.llm import ChatClient, LlmSettings
 from pgg.augment.rewrite import AugmentSettings, augment
 from pgg.augment.template import template_description
+from pgg.augment.vlm import VlmClient, VlmSettings
 from pgg.errors import InvalidInput
 from pgg.grounding.window import (
     GroundingConfig,
@@ -32,6 +33,7 @@ from pgg.grounding.window import (
 )
 from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
+from pgg.perception.stage import ImagePerception
 from pgg.schemas import AugmentationReport, Fact, Window
 
 MAP_FORMATS: dict[str, str] = {
@@ -50,6 +52,33 @@ class WindowLimits:
     max_frames: int = 2000
     max_detections_per_frame: int = 1000
     max_image_px: int = 50_000_000
+    max_image_bytes: int = 16 * 1024 * 1024
+    max_images_per_window: int = 200
+    max_lidar_points: int = 500_000
+
+
+def _check_media(window: Window, limits: WindowLimits) -> None:
+    n_images = 0
+    for i, frame in enumerate(window.frames):
+        if frame.images is not None:
+            for cam in ("left", "right", "depth"):
+                image = getattr(frame.images, cam)
+                if image is None:
+                    continue
+                n_images += 1
+                if len(image.data) > limits.max_image_bytes:
+                    raise InvalidInput(f"frames[{i}].images.{cam}",
+                                       f"{len(image.data)} bytes exceed the limit "
+                                       f"PGG_MAX_IMAGE_BYTES={limits.max_image_bytes}")
+        if frame.lidar is not None:
+            n_points = len(frame.lidar.points_xyz_f32) // 12
+            if n_points > limits.max_lidar_points:
+                raise InvalidInput(f"frames[{i}].lidar.points_xyz_f32",
+                                   f"{n_points} points exceed the limit "
+                                   f"PGG_MAX_LIDAR_POINTS={limits.max_lidar_points}")
+    if n_images > limits.max_images_per_window:
+        raise InvalidInput("frames", f"{n_images} images exceed the limit "
+                                     f"PGG_MAX_IMAGES_PER_WINDOW={limits.max_images_per_window}")
 
 
 def check_limits(window: Window, limits: WindowLimits) -> None:
@@ -57,7 +86,8 @@ def check_limits(window: Window, limits: WindowLimits) -> None:
 
     Raises:
         InvalidInput: naming the field (``frames``, ``frames[i].detections``,
-            ``camera``) and the setting that bounds it.
+            ``camera``, ``frames[i].images.<camera>``, ``frames[i].lidar...``)
+            and the setting that bounds it.
     """
     if len(window.frames) > limits.max_frames:
         raise InvalidInput("frames", f"{len(window.frames)} frames exceed the limit "
@@ -72,6 +102,7 @@ def check_limits(window: Window, limits: WindowLimits) -> None:
         raise InvalidInput("camera", f"image of {window.camera.width_px}x"
                                      f"{window.camera.height_px} = {px} px exceeds the limit "
                                      f"PGG_MAX_IMAGE_PX={limits.max_image_px}")
+    _check_media(window, limits)
 
 
 # --------------------------------------------------------------------------- wire models
@@ -180,7 +211,7 @@ def records_from_wire(records: Mapping[str, str]) -> dict[str, bytes]:
 
 
 class PerceptionStage(Protocol):
-    """Detections from images (pass-through until the perception issue lands)."""
+    """Detections, depth and re-ID embeddings from the window's images and LiDAR."""
 
     async def perceive(self, window: Window) -> Window: ...
     async def health(self) -> None: ...
@@ -223,37 +254,53 @@ def state_facts(osm_map: OsmMap, state: RecordingState, config: GroundingConfig,
     return matches + sorted(persons, key=lambda f: f.track_id)
 
 
-class LocalPerception:
-    async def perceive(self, window: Window) -> Window:
-        return window
-
-    async def health(self) -> None:
-        return None
-
-    async def close(self) -> None:
-        return None
+LocalPerception = ImagePerception
+"""The in-process perception stage (:class:`pgg.perception.stage.ImagePerception`):
+images and LiDAR to detections with depth; detections-only windows pass through."""
 
 
 class LocalAugmentation:
-    """Rewrite the description in process: the checked LLM path when a chat client
-    is configured (repaired, else the complete template rewrite), else the template.
+    """Rewrite the description in process.
+
+    The baseline is the robot's description; where it sent none and a VLM is
+    configured, the VLM's sentence about the window's frames (``baseline="vlm"``;
+    a VLM failure leaves ``"none"``). The rewrite is the checked LLM path when a
+    chat client is configured (repaired, else the complete template rewrite).
+    Without an LLM: a VLM baseline is kept and completed with every fact
+    (:func:`~pgg.augment.template.complete_description`); otherwise the template.
+
+    Args:
+        llm: the rewrite LLM; None for the template rewrite.
+        settings: repair, deadline and prompt policy of the rewrite.
+        vlm: the describing VLM; None to leave bare windows without a baseline.
     """
 
     def __init__(self, llm: LlmSettings | None = None,
-                 settings: AugmentSettings | None = None) -> None:
+                 settings: AugmentSettings | None = None,
+                 vlm: VlmSettings | None = None) -> None:
         self._client = ChatClient(llm) if llm is not None else None
+        self._vlm = VlmClient(vlm) if vlm is not None else None
         self._settings = settings
 
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
                       ) -> AugmentResponse:
-        baseline: Literal["robot", "none"] = "robot" if window.description else "none"
-        if self._client is None:
+        baseline, source = await self._baseline(window)
+        if self._client is None and source != "vlm":
             return AugmentResponse(description=template_description(facts, counts),
-                                   report=AugmentationReport(baseline=baseline))
-        done = await augment(window.description, facts, counts, self._client, self._settings)
+                                   report=AugmentationReport(baseline=source))
+        done = await augment(baseline, facts, counts, self._client, self._settings)
         return AugmentResponse(description=done.text, report=AugmentationReport(
             path=done.path, repairs=done.repairs, repaired=list(done.repaired),
-            reason=done.reason, baseline=baseline))
+            reason=done.reason, baseline=source))
+
+    async def _baseline(self, window: Window,
+                        ) -> tuple[str | None, Literal["robot", "vlm", "none"]]:
+        if window.description and window.description.strip():
+            return window.description, "robot"
+        if self._vlm is None:
+            return None, "none"
+        described = await self._vlm.describe(window)
+        return (described.text, "vlm") if described.text is not None else (None, "none")
 
     async def health(self) -> None:
         return None
@@ -261,6 +308,8 @@ class LocalAugmentation:
     async def close(self) -> None:
         if self._client is not None:
             await self._client.aclose()
+        if self._vlm is not None:
+            await self._vlm.aclose()
 
 
 class LocalGrounding:

@@ -1,10 +1,26 @@
 """Versioned prompt files (``pgg/augment/prompts/<version>.txt``) and the messages built from them.
 
-A prompt file has three sections, ``### system``, ``### user`` and ``### repair``;
-placeholders ``{baseline}``, ``{facts_json}`` and ``{problems}`` are replaced
-literally (no ``str.format``, so JSON braces in the text need no escaping).
+A rewrite prompt file has three sections, ``### system``, ``### user`` and
+``### repair``; placeholders ``{baseline}``, ``{facts_json}`` and ``{problems}``
+are replaced literally (no ``str.format``, so JSON braces in the text need no
+escaping). An optional ``### options`` section holds ``key: value`` lines; the
+one key so far is ``places: yes`` (the facts JSON then carries each object's
+``distance_m`` and ``direction``, see :meth:`FactSheet.to_json`), so an older
+version keeps receiving exactly the JSON it was written for.
+
 A new wording is a new file (``augment_v2.txt``); a version once shipped is not
 edited, so a description can always be traced to the prompt that produced it.
+The VLM's describe prompts (``describe_v1.txt``) live in the same folder and are
+read by :func:`read_sections`.
+
+==============  ==========================================================
+version         what changed
+==============  ==========================================================
+``augment_v1``  the paper's rules: keep the baseline, state every fact
+``augment_v2``  (default) adds ``distance_m`` / ``direction`` per object and
+                how to use them to attach facts; a stated distance must be
+                the given number
+==============  ==========================================================
 """
 
 from __future__ import annotations
@@ -19,7 +35,7 @@ from pgg.augment.facts import FactSheet
 from pgg.augment.validate import Verdict
 from pgg.errors import NotFound
 
-DEFAULT_PROMPT = "augment_v1"
+DEFAULT_PROMPT = "augment_v2"
 ANSWER_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {"description": {"type": "string"}},
@@ -28,21 +44,27 @@ ANSWER_SCHEMA: dict[str, Any] = {
 }
 """The JSON schema of the structured answer (sent as ``response_format``)."""
 _SECTIONS = ("system", "user", "repair")
+_OPTIONS = {"places": ("yes", "no")}
 
 
 @dataclass(frozen=True)
 class Prompt:
-    """One prompt version: its three section templates."""
+    """One prompt version: its three section templates and its options.
+
+    Attributes:
+        places: send each object's distance and direction in the facts JSON.
+    """
 
     version: str
     system: str
     user: str
     repair: str
+    places: bool = False
 
     def messages(self, baseline: str | None, sheet: FactSheet) -> list[dict[str, str]]:
         """The first request: system rules, then the baseline and the facts as JSON."""
         user = (self.user.replace("{baseline}", (baseline or "").strip() or "(none)")
-                .replace("{facts_json}", sheet.to_json()))
+                .replace("{facts_json}", sheet.to_json(places=self.places)))
         return [{"role": "system", "content": self.system}, {"role": "user", "content": user}]
 
     def repair_message(self, verdict: Verdict, baseline: str | None) -> dict[str, str]:
@@ -60,17 +82,19 @@ def problems(verdict: Verdict, baseline: str | None) -> str:
     return "\n".join(lines) or "- the answer was not the requested JSON object"
 
 
-@cache
-def load_prompt(version: str = DEFAULT_PROMPT) -> Prompt:
-    """Read ``prompts/<version>.txt`` shipped with the package.
+def read_sections(version: str, required: tuple[str, ...]) -> dict[str, str]:
+    """The ``### <name>`` sections of ``prompts/<version>.txt``, each stripped.
+
+    Lines before the first section are comments.
 
     Raises:
-        NotFound: no such version, or the file lacks one of the sections.
+        NotFound: no such version (the message lists the shipped ones), or the
+            file lacks one of ``required``.
     """
-    path = resources.files("pgg.augment").joinpath("prompts", f"{version}.txt")
+    folder = resources.files("pgg.augment").joinpath("prompts")
+    path = folder.joinpath(f"{version}.txt")
     if not path.is_file():
-        shipped = sorted(p.name.removesuffix(".txt") for p in
-                         resources.files("pgg.augment").joinpath("prompts").iterdir()
+        shipped = sorted(p.name.removesuffix(".txt") for p in folder.iterdir()
                          if p.name.endswith(".txt"))
         raise NotFound(f"prompt {version!r} not found; shipped: {', '.join(shipped)}")
     sections: dict[str, list[str]] = {}
@@ -80,11 +104,38 @@ def load_prompt(version: str = DEFAULT_PROMPT) -> Prompt:
             current = sections.setdefault(line[4:].strip(), [])
         elif current is not None:
             current.append(line)
-    absent = [s for s in _SECTIONS if s not in sections]
+    absent = [s for s in required if s not in sections]
     if absent:
         raise NotFound(f"prompt {version!r} lacks section(s): {', '.join(absent)}")
-    text = {s: "\n".join(sections[s]).strip() for s in _SECTIONS}
-    return Prompt(version=version, **text)
+    return {name: "\n".join(lines).strip() for name, lines in sections.items()}
+
+
+def _options(version: str, text: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            continue
+        key, _, value = (part.strip() for part in line.partition(":"))
+        if value not in _OPTIONS.get(key, ()):
+            valid = "; ".join(f"{k}: {'|'.join(v)}" for k, v in _OPTIONS.items())
+            raise NotFound(f"prompt {version!r} has an unknown option line {line.strip()!r}; "
+                           f"valid: {valid}")
+        out[key] = value
+    return out
+
+
+@cache
+def load_prompt(version: str = DEFAULT_PROMPT) -> Prompt:
+    """Read the rewrite prompt ``prompts/<version>.txt`` shipped with the package.
+
+    Raises:
+        NotFound: no such version, the file lacks one of the sections, or it
+            has an option line that is not known.
+    """
+    sections = read_sections(version, _SECTIONS)
+    options = _options(version, sections.get("options", ""))
+    return Prompt(version=version, **{s: sections[s] for s in _SECTIONS},
+                  places=options.get("places") == "yes")
 
 
 def parse_answer(content: str) -> str | None:

@@ -7,7 +7,9 @@ Three rules, each a cheap lexical test (no model):
   km/h within :data:`SPEED_TOLERANCE_KMH`), counts (digits or number words
   followed, within two words, by the class noun).
 * **foreign** -- no name or number appears that is neither in the facts nor in
-  the baseline: ``Person_NN`` pseudonyms, numbers (plain and with km/h), and
+  the baseline: ``Person_NN`` pseudonyms, numbers (plain, with km/h, and with a
+  length unit: ``40 m``, ``40m``, ``40 metres``; a distance is backed only by a
+  fact's distance rounded to whole metres, as the prompt carries it), and
   capitalised tokens that are not sentence-initial (a capitalised run such as
   "The Kunsthaus" is checked word by word; a lone sentence-initial word is not,
   since "Pedestrians" and "Nearby" start sentences too -- a known blind spot).
@@ -58,6 +60,7 @@ _WORD = re.compile(r"[^\W\d_][\w'\u2019-]*")
 _NUMBER = re.compile(r"(?<![\w.,])(\d+(?:[.,]\d+)?)(?![\w]|[.,]\d)")
 _SPEED_UNIT = re.compile(
     r"\s*(?:km/h|kmh|kph|km per hour|kilomet(?:er|re)s? (?:per|an) hour)", re.IGNORECASE)
+_LENGTH_UNIT = re.compile(r"\s*(?:m|metres?|meters?)(?!\w|/)", re.IGNORECASE)
 _PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
 _SENTENCE_START = re.compile(r"(?:^|[.!?:;]\s+|\n\s*|[\"“(]\s*)$")
 
@@ -70,7 +73,7 @@ class Verdict:
         ok: no fact missing, nothing foreign, baseline kept.
         missing: facts not found, e.g. ``"building: Rathaus Vaduz"``.
         foreign: names or numbers backed by neither facts nor baseline,
-            e.g. ``"name: Kunsthaus"``, ``"speed: 30 km/h"``.
+            e.g. ``"name: Kunsthaus"``, ``"speed: 30 km/h"``, ``"distance: 120 m"``.
         dropped_baseline: the text keeps under :data:`BASELINE_KEEP` of the
             baseline's content words.
         baseline_overlap: the share it keeps (1.0 for an empty baseline).
@@ -175,17 +178,23 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
     base_numbers |= {float(NUMBER_WORDS[w.lower()]) for w in _WORD.findall(baseline)
                      if w.lower() in NUMBER_WORDS}
     speeds = [p.speed_kmh for p in sheet.persons if p.speed_kmh is not None]
+    distances = {float(d) for d in sheet.distances_m()}
     allowed = base_numbers | {float(v) for v in sheet.counts.values()} | {
-        float(len(sheet.persons))} | {float(round(s)) for s in speeds}
-    speed_spans: set[int] = set()
-    for m in re.finditer(rf"(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})(?={_SPEED_UNIT.pattern})",
-                         scrubbed, re.IGNORECASE):
+        float(len(sheet.persons))} | {float(round(s)) for s in speeds} | distances
+    speed_spans: set[int] = set()  # numbers read with a unit, not again as plain numbers
+    number = rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})"
+    for m in re.finditer(rf"{number}(?={_SPEED_UNIT.pattern})", scrubbed, re.IGNORECASE):
         speed_spans.add(m.start(1))
         value = _number_value(m.group(1))
         if value is None or value in base_numbers:
             continue
         if not any(abs(value - s) <= SPEED_TOLERANCE_KMH for s in speeds):
             out.append(f"speed: {m.group(1)} km/h")
+    for m in re.finditer(rf"{number}(?={_LENGTH_UNIT.pattern})", scrubbed, re.IGNORECASE):
+        speed_spans.add(m.start(1))
+        value = _number_value(m.group(1))
+        if value is not None and value not in base_numbers and value not in distances:
+            out.append(f"distance: {m.group(1)} m")
     for m in _NUMBER.finditer(scrubbed):
         value = _number_value(m.group(1))
         if m.start(1) not in speed_spans and value is not None and value not in allowed:

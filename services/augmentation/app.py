@@ -1,7 +1,8 @@
 """The augmentation stage service: ``uvicorn services.augmentation.app:create_app --factory``.
 
 With ``PGG_LLM_URL`` set it rewrites through the checked LLM path (repair, then
-the complete template as fallback); without, with the template.
+the complete template as fallback); without, with the template. With
+``PGG_VLM_URL`` set, a window without a description gets a VLM baseline first.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     """The augmentation service."""
     cfg = settings or AugmentationSettings()
     app = base_app("augmentation", "pgg augmentation stage", cfg)
-    stage = LocalAugmentation(cfg.llm_settings())
+    stage = LocalAugmentation(cfg.llm_settings(), vlm=cfg.vlm_settings())
 
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
               responses=problem_responses(413, 422))

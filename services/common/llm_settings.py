@@ -1,4 +1,7 @@
-"""LLM settings shared by the gateway and the augmentation service (``PGG_LLM_*``)."""
+"""LLM and VLM settings shared by the gateway and the augmentation service.
+
+Environment: ``PGG_LLM_*`` (the rewrite) and ``PGG_VLM_*`` (the describing VLM).
+"""
 
 from __future__ import annotations
 
@@ -7,12 +10,19 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from pgg.augment.llm import LlmSettings
+from pgg.augment.vlm import DEFAULT_VLM_MODEL, VlmSettings
 
 LlmServer = Literal["openai", "openwebui", "ollama", "vllm", "llamacpp"]
 
 
+def chat_path(server: LlmServer) -> str:
+    """The chat completions route of a server kind (Open WebUI has its own)."""
+    return "/api/chat/completions" if server == "openwebui" else "/v1/chat/completions"
+
+
 class LlmFields(BaseModel):
-    """Mixin fields: with ``llm_url`` empty no LLM is used (template rewrite).
+    """Mixin fields: with ``llm_url`` empty no LLM is used (template rewrite); with
+    ``vlm_url`` empty windows without a description get no VLM baseline.
 
     Attributes:
         llm_url: base URL of an OpenAI-compatible server (``PGG_LLM_URL``).
@@ -21,6 +31,14 @@ class LlmFields(BaseModel):
         llm_server: ``openwebui`` uses ``/api/chat/completions``; the others
             (``openai``, ``ollama``, ``vllm``, ``llamacpp``) ``/v1/chat/completions``.
         llm_read_timeout_s: per-request read timeout (``PGG_LLM_READ_TIMEOUT_S``).
+        vlm_url: base URL of the describing VLM's server (``PGG_VLM_URL``).
+        vlm_model: its model name (``PGG_VLM_MODEL``, default Cosmos-Reason2-8B).
+        vlm_api_key: bearer key (``PGG_VLM_API_KEY``).
+        vlm_server: server kind, the same path presets as ``llm_server``
+            (``PGG_VLM_SERVER``, default ``vllm``).
+        vlm_max_frames: most frames per request, one per second of the window
+            (``PGG_VLM_MAX_FRAMES``).
+        vlm_read_timeout_s: per-request read timeout (``PGG_VLM_READ_TIMEOUT_S``).
     """
 
     llm_url: str = ""
@@ -28,13 +46,26 @@ class LlmFields(BaseModel):
     llm_api_key: str = ""
     llm_server: LlmServer = "openai"
     llm_read_timeout_s: float = Field(default=30.0, gt=0.0)
+    vlm_url: str = ""
+    vlm_model: str = DEFAULT_VLM_MODEL
+    vlm_api_key: str = ""
+    vlm_server: LlmServer = "vllm"
+    vlm_max_frames: int = Field(default=4, ge=1, le=32)
+    vlm_read_timeout_s: float = Field(default=10.0, gt=0.0)
 
     def llm_settings(self) -> LlmSettings | None:
         """The chat client's settings, or None when no LLM is configured."""
         if not self.llm_url:
             return None
-        path = "/api/chat/completions" if self.llm_server == "openwebui" \
-            else "/v1/chat/completions"
         return LlmSettings(base_url=self.llm_url, model=self.llm_model,
-                           api_key=self.llm_api_key or None, chat_path=path,
+                           api_key=self.llm_api_key or None, chat_path=chat_path(self.llm_server),
                            read_timeout_s=self.llm_read_timeout_s)
+
+    def vlm_settings(self) -> VlmSettings | None:
+        """The VLM client's settings, or None when no VLM is configured."""
+        if not self.vlm_url:
+            return None
+        return VlmSettings(base_url=self.vlm_url, model=self.vlm_model,
+                           api_key=self.vlm_api_key or None, chat_path=chat_path(self.vlm_server),
+                           max_frames=self.vlm_max_frames,
+                           read_timeout_s=self.vlm_read_timeout_s)

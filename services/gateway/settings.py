@@ -5,6 +5,8 @@ from __future__ import annotations
 from pydantic import Field
 
 from pgg.osm.load import BUNDLED_MAP
+from pgg.perception.hog import HogConfig
+from pgg.perception.stage import PerceptionConfig
 from pgg.pipeline import PipelineConfig, WindowLimits
 from services.common.llm_settings import LlmFields
 from services.common.settings import ServiceSettings
@@ -22,7 +24,17 @@ class GatewaySettings(ServiceSettings, LlmFields):
         model: association model name, ``default`` or ``paper`` (``PGG_MODEL``).
         grounding_url, perception_url, augmentation_url: a stage service's base URL;
             unset = that stage runs in-process (``PGG_GROUNDING_URL`` ...).
-        max_frames, max_detections_per_frame, max_image_px: window limits (422 over them).
+        max_frames, max_detections_per_frame, max_image_px, max_image_bytes,
+            max_images_per_window, max_lidar_points: window limits (422 over them).
+        model_dir: directory of the ONNX / TorchScript models (``PGG_MODEL_DIR``);
+            unset = the weight-free defaults (HOG, SGBM, colour re-ID).
+        models: which of them to load from ``model_dir`` (``PGG_MODELS``, comma
+            separated; each one listed must be there, the others use the defaults).
+        hog_max_width_px, hog_upscale: the HOG people detector's image size (see
+            :class:`pgg.perception.hog.HogConfig`; raise ``hog_upscale`` for cameras
+            whose people are under ~96 px tall).
+        body_height_m: height of the robot's body origin above the ground, for
+            the ground-plane depth of boxes without any depth.
         max_map_bytes: largest ``PUT /v1/maps`` upload (413 over it).
         result_ttl_s: how long a window's result answers duplicates (s).
         recording_ttl_s: an idle recording expires after this (s).
@@ -41,11 +53,25 @@ class GatewaySettings(ServiceSettings, LlmFields):
     max_frames: int = Field(default=2000, gt=0)
     max_detections_per_frame: int = Field(default=1000, gt=0)
     max_image_px: int = Field(default=50_000_000, gt=0)
+    max_image_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
+    max_images_per_window: int = Field(default=200, gt=0)
+    max_lidar_points: int = Field(default=500_000, gt=0)
+    model_dir: str | None = None
+    models: str = "detector,segmenter,stereo,reid"
+    hog_max_width_px: int = Field(default=1280, ge=64)
+    hog_upscale: float = Field(default=1.0, ge=1.0, le=4.0)
+    body_height_m: float = Field(default=0.0, ge=-10.0, le=100.0)
     max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
     result_ttl_s: float = Field(default=3600.0, gt=0)
     recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
     finished_ttl_s: float = Field(default=86400.0, gt=0)
     stage_timeout_s: float = Field(default=10.0, gt=0)
+
+    def perception_config(self) -> PerceptionConfig:
+        """The in-process perception stage's parameters."""
+        return PerceptionConfig(hog=HogConfig(max_width_px=self.hog_max_width_px,
+                                              upscale=self.hog_upscale),
+                                body_height_m=self.body_height_m)
 
     def pipeline_config(self) -> PipelineConfig:
         """The plain arguments :func:`pgg.pipeline.build_pipeline` takes."""
@@ -55,7 +81,11 @@ class GatewaySettings(ServiceSettings, LlmFields):
             grounding_url=self.grounding_url or None,
             augmentation_url=self.augmentation_url or None,
             limits=WindowLimits(self.max_frames, self.max_detections_per_frame,
-                                self.max_image_px),
+                                self.max_image_px, self.max_image_bytes,
+                                self.max_images_per_window, self.max_lidar_points),
+            model_dir=self.model_dir or None,
+            model_names=tuple(n.strip() for n in self.models.split(",") if n.strip()),
+            perception=self.perception_config(),
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
-            llm=self.llm_settings())
+            llm=self.llm_settings(), vlm=self.vlm_settings())

@@ -1,13 +1,14 @@
 """The perception stage service: ``uvicorn services.perception.app:create_app --factory``.
 
-Until the perception issue lands it passes the window's detections through.
+Images, depth maps and LiDAR in, detections with depth and re-ID embeddings out
+(:mod:`pgg.perception.stage`); detections-only windows pass through.
 """
 
 from __future__ import annotations
 
 from fastapi import FastAPI, Response
 
-from pgg.pipeline import LocalPerception
+from pgg.perception.stage import ImagePerception
 from pgg.schemas import Window
 from services.common.app import base_app
 from services.common.problems import problem_responses
@@ -18,7 +19,7 @@ def create_app(settings: PerceptionSettings | None = None) -> FastAPI:
     """The perception service."""
     cfg = settings or PerceptionSettings()
     app = base_app("perception", "pgg perception stage", cfg)
-    stage = LocalPerception()
+    stage = ImagePerception(cfg.perception_config(), models=cfg.model_set())
 
     @app.post("/v1/perceive", response_model=Window, tags=["perception"],
               responses=problem_responses(413, 422))

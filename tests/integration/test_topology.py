@@ -55,7 +55,7 @@ from rest_procs import Proc, free_port, start_services
 SEED = 3
 FAIL_FAST_S = 3.0
 JSON = {"content-type": "application/json"}
-RESULT_FIELDS = ("window_id", "description", "facts", "counts", "skipped")
+RESULT_FIELDS = ("window_id", "description", "facts", "counts", "skipped", "augmentation")
 
 Doc = dict[str, Any]
 

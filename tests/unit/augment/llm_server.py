@@ -2,7 +2,8 @@
 
 Each test queues the answers it wants (:meth:`ScriptedLlm.push`); the server
 pops one per request, on ``/v1/chat/completions`` and ``/api/chat/completions``
-alike, and records what it was sent. An empty script answers 500.
+alike, and records what it was sent (VLM requests with their image parts:
+:meth:`Seen.image_urls`). An empty script answers 500.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ class Seen:
     path: str
     headers: dict[str, str]
     body: dict[str, Any]
+
+    def image_urls(self) -> list[str]:
+        """The ``image_url`` parts of the request's messages, in order (a VLM request has some)."""
+        return [part["image_url"]["url"] for m in self.body.get("messages", [])
+                if isinstance(m.get("content"), list)
+                for part in m["content"] if part.get("type") == "image_url"]
 
 
 class ScriptedLlm:

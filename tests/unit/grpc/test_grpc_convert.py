@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import math
 import typing
 from typing import Any
@@ -128,6 +129,23 @@ def test_window_round_trip() -> None:
     assert grpc_convert.window_from_proto(message) == window
     again = window_pb2.Window.FromString(message.SerializeToString())
     assert grpc_convert.window_from_proto(again) == window
+
+
+def test_images_lidar_and_embeddings_travel_as_raw_bytes() -> None:
+    data = json.loads(json.dumps(WINDOW))
+    raw = bytes(range(256))  # not UTF-8, not base64: raw bytes end to end
+    data["frames"][0]["images"] = {"left": {"data": raw}, "depth": {
+        "encoding": "float32_m", "data": b"\0" * 16, "width_px": 2, "height_px": 2}}
+    data["frames"][0]["lidar"] = {"points_xyz_f32": b"\1" * 24}
+    data["frames"][0]["detections"][0]["embedding"] = [0.5, -0.25]
+    window = parse_window(data)
+    message = grpc_convert.window_to_proto(window)
+    assert message.frames[0].images.left.data == raw
+    again = window_pb2.Window.FromString(message.SerializeToString())
+    back = grpc_convert.window_from_proto(again)
+    assert back == window
+    assert back.frames[0].images is not None and back.frames[0].images.left is not None
+    assert back.frames[0].images.left.data == raw
 
 
 def test_unset_optionals_take_the_model_defaults_not_zero() -> None:

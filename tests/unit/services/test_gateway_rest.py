@@ -216,3 +216,33 @@ def test_remote_stage_down_fails_window_with_503(make_client: Make,
     # Nothing was committed: a retry once the stage is back is a first application.
     assert api.get(f"/v1/recordings/{walk[0].robot_id}/{walk[0].recording_id}/tracks"
                    ).status_code == 404
+
+
+def _with_left_image(window: Window, data: str) -> dict[str, Any]:
+    body = _body(window)
+    body["frames"][1]["images"] = {"left": {"data": data}}
+    return body
+
+
+def test_a_corrupt_image_is_422_naming_frame_and_camera(api: AppClient,
+                                                       walk: list[Window]) -> None:
+    import base64
+    body = _problem(api.post("/v1/windows", json=_with_left_image(
+        walk[0], base64.b64encode(b"\xff\xd8\xff\xe0 truncated").decode())), 422,
+        "frames[1].images.left")
+    assert "decodable" in body["detail"]
+    # Not base64 at all: the schema says so, naming the data field.
+    _problem(api.post("/v1/windows", json=_with_left_image(walk[0], "%%%")), 422,
+             "frames[1].images.left.data")
+    # Nothing was stored: the same window id without the image is applied normally.
+    ok = api.post("/v1/windows", json=_body(walk[0]))
+    assert ok.status_code == 200 and ok.headers.get("x-pgg-duplicate") != "true"
+
+
+def test_image_bytes_over_the_limit_are_422_naming_the_limit(make_client: Make,
+                                                            walk: list[Window]) -> None:
+    import base64
+    api = make_client(create_app(GatewaySettings(max_image_bytes=100)))
+    body = _problem(api.post("/v1/windows", json=_with_left_image(
+        walk[0], base64.b64encode(b"x" * 101).decode())), 422, "frames[1].images.left")
+    assert "PGG_MAX_IMAGE_BYTES=100" in body["detail"]

@@ -1,0 +1,341 @@
+"""The perception stage: images, depth maps and LiDAR in, detections with depth out.
+
+For every frame that carries images or a point cloud, :func:`perceive_window`
+fills in what the robot did not send:
+
+1. **Detections.** A frame with a left image and no detections is detected:
+   with the zero-shot detector when one is configured (:class:`ModelSet`, the
+   prompt is the default classes plus the noun phrases of the window's
+   description), else OpenCV's HOG people detector (persons only).
+2. **Depth**, per detection without ``depth_m``, from the best source present:
+   LiDAR points in the box (projected into the image; they win where there are
+   enough), else the depth map the robot sent, else stereo (the ONNX stereo
+   net when configured, else SGBM on the rectified pair), else, for objects
+   that stand on the ground, the ground plane through the box's bottom centre
+   (the camera's height and attitude; paths use the box centre, which lies on
+   the ground). Each source sets ``depth_sigma_m`` except stereo, whose z^2
+   model the projection applies itself.
+3. **Re-ID embeddings** for person boxes without one (the ONNX re-ID net when
+   configured, else a colour-histogram embedding).
+
+Frames without images or LiDAR pass through unchanged unless a detection
+without depth stands on the ground (a mono camera or tripod that sends boxes
+only: the ground plane places it), so detections-only windows with depth cost
+nothing here. Images are dropped from the output unless the
+window has no description (then the augmentation stage's VLM may describe the
+frames). Pairs are taken as rectified (the camera model describes the
+rectified left camera; its distortion should then be zero).
+
+Bad images are named by frame and camera: ``frames[3].images.left`` "is not a
+decodable JPEG or PNG image", or its size differs from ``camera``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from pgg.errors import InvalidInput
+from pgg.geo import CameraModel, Rigid
+from pgg.perception.depth import (
+    box_depth,
+    decode_depth_png,
+    depth_from_float32,
+    disparity_to_depth,
+)
+from pgg.perception.ground_plane import ground_depth
+from pgg.perception.hog import HogConfig, HogPeopleDetector
+from pgg.perception.lidar import lidar_depth_map, sparse_box_depth
+from pgg.perception.models import ModelSet, prompt_phrases
+from pgg.perception.reid import colour_embedding
+from pgg.perception.stereo import StereoConfig, compute_disparity
+from pgg.schemas import LABELS, DepthImage, Detection, Frame, Window
+
+FloatArray = npt.NDArray[np.float64]
+UInt8Array = npt.NDArray[np.uint8]
+
+ON_THE_GROUND = ("person", "car", "bicycle", "bus", "truck", "motorcycle", "scooter",
+                 "wheelchair", "dog", "bench")
+"""Labels whose box bottom touches the ground (the ground-plane fallback)."""
+DEFAULT_PHRASES = ("building", "path", "person", "car")
+"""The zero-shot detector's default classes (plus the description's noun phrases)."""
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """What the perception stage does with images.
+
+    Attributes:
+        detect: detect on frames that carry a left image but no detections.
+        hog: the HOG people detector's parameters (no detector model configured);
+            detecting at up to 1280 px wide finds people from ~190 px tall in a
+            2448 px rig image (within ~20 m) at ~0.2 s a frame.
+        stereo: SGBM parameters (no stereo model configured).
+        body_height_m: height of the body origin above the ground, for the
+            ground plane (0: the body frame sits on the ground, as REP-103
+            suggests for ground robots).
+        ground_sigma_px: pixel-row 1-sigma of a box's bottom edge.
+        ground_sigma_attitude_rad: 1-sigma of roll and pitch.
+        depth_map_sigma_rel: relative 1-sigma of depths taken from a depth map
+            the robot sent (its sensor is unknown here; 2 % suits most RGB-D
+            and LiDAR-densified maps).
+        embed: compute re-ID embeddings for person boxes.
+    """
+
+    detect: bool = True
+    hog: HogConfig = field(default_factory=lambda: HogConfig(max_width_px=1280))
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    body_height_m: float = 0.0
+    ground_sigma_px: float = 2.0
+    ground_sigma_attitude_rad: float = 0.01
+    depth_map_sigma_rel: float = 0.02
+    embed: bool = True
+
+
+def _frame_needs(frame: Frame) -> bool:
+    return (frame.images is not None or frame.lidar is not None
+            or any(d.depth_m is None and (d.label in ON_THE_GROUND or d.label == "path")
+                   for d in frame.detections))
+
+
+def needs_perception(window: Window) -> bool:
+    """Whether any frame carries images or LiDAR, or a detection the ground plane can
+    place (one that stands on the ground, without depth); else the stage passes through."""
+    return any(_frame_needs(f) for f in window.frames)
+
+
+def decode_image(data: bytes, field: str, camera: CameraModel) -> UInt8Array:
+    """A JPEG/PNG as (H, W, 3) uint8 BGR, checked against the camera's size.
+
+    Raises:
+        InvalidInput: naming ``field`` when the bytes do not decode or the size
+            is not the camera's.
+    """
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise InvalidInput(field, f"is not a decodable JPEG or PNG image ({len(data)} bytes)")
+    h, w = image.shape[:2]
+    if (w, h) != (camera.width_px, camera.height_px):
+        raise InvalidInput(field, f"is {w}x{h} px but camera says "
+                                  f"{camera.width_px}x{camera.height_px}")
+    return np.ascontiguousarray(image, dtype=np.uint8)
+
+
+def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDArray[np.float32]:
+    """A depth map as (H, W) float32 metres (NaN = none), checked against the camera.
+
+    Raises:
+        InvalidInput: naming ``field`` for undecodable data or the wrong size.
+    """
+    try:
+        if depth.encoding == "png_uint16_mm":
+            dmap = decode_depth_png(depth.data)
+        else:
+            raw = np.frombuffer(depth.data, "<f4").reshape(depth.height_px or 0,
+                                                            depth.width_px or 0)
+            dmap = depth_from_float32(raw)
+    except InvalidInput as exc:
+        raise InvalidInput(field, exc.reason) from exc
+    except ValueError as exc:
+        raise InvalidInput(field, f"does not decode: {exc}") from exc
+    h, w = dmap.shape
+    if (w, h) != (camera.width_px, camera.height_px):
+        raise InvalidInput(field, f"is {w}x{h} px but camera says "
+                                  f"{camera.width_px}x{camera.height_px}")
+    return dmap
+
+
+def _camera(window: Window) -> tuple[CameraModel, Rigid]:
+    cam = window.camera
+    model = CameraModel(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px,
+                        cam.cy_px, cam.distortion, cam.stereo_baseline_m)
+    mount = Rigid.from_quaternion(cam.body_from_camera.translation_m,
+                                  cam.body_from_camera.rotation_xyzw)
+    return model, mount
+
+
+def _boxes(dets: list[Detection]) -> FloatArray:
+    return np.asarray([d.bbox_xyxy_px for d in dets], np.float64).reshape(-1, 4)
+
+
+class _Perceiver:
+    """One window's perception: the decoded inputs of a frame and the configured models."""
+
+    def __init__(self, window: Window, config: PerceptionConfig, models: ModelSet | None,
+                 hog: HogPeopleDetector) -> None:
+        self.window = window
+        self.cfg = config
+        self.models = models
+        self.hog = hog
+        self.camera, self.mount = _camera(window)
+        defaults = list(DEFAULT_PHRASES)
+        self.phrases = prompt_phrases(window.description or "", defaults)
+
+    def frame(self, i: int, frame: Frame) -> Frame:
+        images = frame.images
+        prefix = f"frames[{i}]"
+        left = right = None
+        if images is not None and images.left is not None:
+            left = decode_image(images.left.data, f"{prefix}.images.left", self.camera)
+        if images is not None and images.right is not None:
+            right = decode_image(images.right.data, f"{prefix}.images.right", self.camera)
+        dets = list(frame.detections)
+        if not dets and left is not None and self.cfg.detect:
+            dets = self._detect(left)
+        dets = self._depth(i, frame, dets, left, right)
+        if self.cfg.embed and left is not None:
+            dets = self._embed(left, dets)
+        keep_images = self.window.description is None
+        return frame.model_copy(update={"detections": dets,
+                                        "images": frame.images if keep_images else None,
+                                        "lidar": None})
+
+    def _detect(self, left: UInt8Array) -> list[Detection]:
+        if self.models is not None and self.models.detector is not None:
+            rgb = cv2.cvtColor(left, cv2.COLOR_BGR2RGB)
+            found = self.models.detector.detect(rgb, self.phrases)
+            return [Detection(label=b.label, score=float(b.score), bbox_xyxy_px=b.bbox_xyxy)
+                    for b in found if b.label in LABELS]
+        boxes, scores = self.hog.detect(left)
+        return [Detection(label="person", score=float(s),
+                          bbox_xyxy_px=(float(b[0]), float(b[1]), float(b[2]), float(b[3])))
+                for b, s in zip(boxes, scores, strict=True)]
+
+    def _depth(self, i: int, frame: Frame, dets: list[Detection], left: UInt8Array | None,
+               right: UInt8Array | None) -> list[Detection]:
+        todo = [k for k, d in enumerate(dets) if d.depth_m is None]
+        if not todo:
+            return dets
+        boxes = _boxes([dets[k] for k in todo])
+        depth = np.full(len(todo), np.nan)
+        sigma = np.full(len(todo), np.nan)
+        if frame.lidar is not None:
+            field = f"frames[{i}].lidar.points_xyz_f32"
+            body_from_lidar = None
+            if frame.lidar.body_from_lidar is not None:
+                t = frame.lidar.body_from_lidar
+                body_from_lidar = Rigid.from_quaternion(t.translation_m, t.rotation_xyzw)
+            sparse = lidar_depth_map(frame.lidar.points_xyz_f32, self.camera, self.mount,
+                                     body_from_lidar, field=field)
+            depth, sigma = sparse_box_depth(sparse, boxes)
+        images = frame.images
+        missing = np.isnan(depth)
+        if missing.any() and images is not None and images.depth is not None:
+            dmap = decode_depth(images.depth, f"frames[{i}].images.depth", self.camera)
+            got = box_depth(dmap, boxes[missing])
+            idx = np.flatnonzero(missing)
+            depth[idx] = got
+            sigma[idx] = self.cfg.depth_map_sigma_rel * got
+            missing = np.isnan(depth)
+        stereo = (left is not None and right is not None
+                  and self.camera.stereo_baseline_m is not None)
+        if missing.any() and stereo:
+            assert left is not None and right is not None  # for the type checker
+            dmap = self._stereo_depth(left, right)
+            idx = np.flatnonzero(missing)
+            depth[idx] = box_depth(dmap, boxes[idx])  # sigma stays NaN: the z^2 model
+            missing = np.isnan(depth)
+        if missing.any():
+            self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, missing)
+        out = list(dets)
+        for j, k in enumerate(todo):
+            if np.isfinite(depth[j]) and depth[j] > 0.0:
+                update: dict[str, float | None] = {"depth_m": float(depth[j])}
+                if np.isfinite(sigma[j]) and sigma[j] > 0.0:
+                    update["depth_sigma_m"] = float(sigma[j])
+                out[k] = dets[k].model_copy(update=update)
+        return out
+
+    def _stereo_depth(self, left: UInt8Array, right: UInt8Array) -> npt.NDArray[np.float32]:
+        baseline = self.camera.stereo_baseline_m
+        assert baseline is not None
+        if self.models is not None and self.models.stereo is not None:
+            disp = self.models.stereo.disparity(cv2.cvtColor(left, cv2.COLOR_BGR2RGB),
+                                                cv2.cvtColor(right, cv2.COLOR_BGR2RGB))
+        else:
+            grey_l = np.asarray(cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), np.uint8)
+            grey_r = np.asarray(cv2.cvtColor(right, cv2.COLOR_BGR2GRAY), np.uint8)
+            disp = compute_disparity(grey_l, grey_r, self.cfg.stereo).disparity_px
+        return disparity_to_depth(disp, self.camera.fx_px, baseline)
+
+    def _ground(self, frame: Frame, dets: list[Detection], boxes: FloatArray,
+                depth: FloatArray, sigma: FloatArray, missing: npt.NDArray[np.bool_]) -> None:
+        """Fill ``depth`` / ``sigma`` in place from the ground plane where it applies."""
+        rows = [j for j in np.flatnonzero(missing).tolist()
+                if dets[j].label in ON_THE_GROUND or dets[j].label == "path"]
+        if not rows:
+            return
+        b = boxes[rows]
+        on_ground = np.array([dets[j].label != "path" for j in rows])
+        v = np.where(on_ground, b[:, 3], (b[:, 1] + b[:, 3]) / 2.0)
+        pixels = np.column_stack([(b[:, 0] + b[:, 2]) / 2.0, v])
+        z, s = ground_depth(self.camera, self.mount, frame.pose.roll_rad, frame.pose.pitch_rad,
+                            pixels, body_height_m=self.cfg.body_height_m,
+                            sigma_px=self.cfg.ground_sigma_px,
+                            sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
+        depth[rows] = z
+        sigma[rows] = s
+
+    def _embed(self, left: UInt8Array, dets: list[Detection]) -> list[Detection]:
+        rows = [k for k, d in enumerate(dets) if d.label == "person" and d.embedding is None]
+        if not rows:
+            return dets
+        boxes = _boxes([dets[k] for k in rows])
+        if self.models is not None and self.models.reid is not None:
+            emb = self.models.reid.embed(cv2.cvtColor(left, cv2.COLOR_BGR2RGB), boxes)
+        else:
+            emb = colour_embedding(left, boxes)
+        out = list(dets)
+        for j, k in enumerate(rows):
+            vec = np.asarray(emb[j], np.float64)
+            if np.all(np.isfinite(vec)) and np.any(vec != 0.0):
+                out[k] = dets[k].model_copy(update={"embedding": vec.tolist()})
+        return out
+
+
+def perceive_window(window: Window, config: PerceptionConfig | None = None,
+                    models: ModelSet | None = None,
+                    hog: HogPeopleDetector | None = None) -> Window:
+    """Fill in detections, depth and embeddings from the window's images and LiDAR.
+
+    Raises:
+        InvalidInput: an undecodable or wrongly sized image or depth map, or a
+            malformed point cloud, naming ``frames[i].images.<camera>`` /
+            ``frames[i].lidar.points_xyz_f32``.
+    """
+    if not needs_perception(window):
+        return window
+    cfg = config or PerceptionConfig()
+    perceiver = _Perceiver(window, cfg, models, hog or HogPeopleDetector(cfg.hog))
+    frames = [perceiver.frame(i, f) if _frame_needs(f) else f
+              for i, f in enumerate(window.frames)]
+    return window.model_copy(update={"frames": frames})
+
+
+class ImagePerception:
+    """The in-process perception stage (a :class:`pgg.stages.PerceptionStage`).
+
+    CPU-bound work runs in a worker thread so the event loop keeps serving.
+    """
+
+    def __init__(self, config: PerceptionConfig | None = None,
+                 models: ModelSet | None = None) -> None:
+        self._config = config or PerceptionConfig()
+        self._models = models
+        self._hog = HogPeopleDetector(self._config.hog)
+
+    async def perceive(self, window: Window) -> Window:
+        if not needs_perception(window):
+            return window
+        return await asyncio.to_thread(perceive_window, window, self._config, self._models,
+                                       self._hog)
+
+    async def health(self) -> None:
+        return None
+
+    async def close(self) -> None:
+        return None
