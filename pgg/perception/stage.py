@@ -14,7 +14,9 @@ fills in what the robot did not send:
    that stand on the ground, the ground plane through the box's bottom centre
    (the camera's height and attitude; paths use the box centre, which lies on
    the ground). Each source sets ``depth_sigma_m`` except stereo, whose z^2
-   model the projection applies itself.
+   model the projection applies itself. With a segmenter configured, depth
+   from a map or stereo is the median over the object's mask (SAM prompted
+   with the box) rather than over the box core.
 3. **Re-ID embeddings** for person boxes without one (the ONNX re-ID net when
    configured, else a colour-histogram embedding).
 
@@ -46,6 +48,7 @@ from pgg.perception.depth import (
     decode_depth_png,
     depth_from_float32,
     disparity_to_depth,
+    mask_depth,
 )
 from pgg.perception.ground_plane import ground_depth
 from pgg.perception.hog import HogConfig, HogPeopleDetector
@@ -226,8 +229,8 @@ class _Perceiver:
         missing = np.isnan(depth)
         if missing.any() and images is not None and images.depth is not None:
             dmap = decode_depth(images.depth, f"frames[{i}].images.depth", self.camera)
-            got = box_depth(dmap, boxes[missing])
             idx = np.flatnonzero(missing)
+            got = self._sample(dmap, boxes[idx], left)
             depth[idx] = got
             sigma[idx] = self.cfg.depth_map_sigma_rel * got
             missing = np.isnan(depth)
@@ -237,7 +240,7 @@ class _Perceiver:
             assert left is not None and right is not None  # for the type checker
             dmap = self._stereo_depth(left, right)
             idx = np.flatnonzero(missing)
-            depth[idx] = box_depth(dmap, boxes[idx])  # sigma stays NaN: the z^2 model
+            depth[idx] = self._sample(dmap, boxes[idx], left)  # sigma NaN: the z^2 model
             missing = np.isnan(depth)
         if missing.any():
             self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, missing)
@@ -249,6 +252,17 @@ class _Perceiver:
                     update["depth_sigma_m"] = float(sigma[j])
                 out[k] = dets[k].model_copy(update=update)
         return out
+
+    def _sample(self, dmap: npt.NDArray[np.float32], boxes: FloatArray,
+                left: UInt8Array | None) -> FloatArray:
+        """Depth of each box: the median over its segmentation mask when a segmenter is
+        configured (and the mask holds depth), else over the box core."""
+        core = box_depth(dmap, boxes)
+        if self.models is None or self.models.segmenter is None or left is None or not len(boxes):
+            return core
+        masks = self.models.segmenter.masks(cv2.cvtColor(left, cv2.COLOR_BGR2RGB), boxes)
+        masked = mask_depth(dmap, masks)
+        return np.where(np.isfinite(masked), masked, core)
 
     def _stereo_depth(self, left: UInt8Array, right: UInt8Array) -> npt.NDArray[np.float32]:
         baseline = self.camera.stereo_baseline_m
