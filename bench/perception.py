@@ -188,6 +188,13 @@ def table(res: dict[str, Any]) -> str:
              "| detections |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
+        if "net" in r:  # an ONNX runner row
+            lines.append(
+                f"| onnx {r['net']} ({r['stage']}) | {r.get('input', '-')} | "
+                f"{'+'.join(p.replace('ExecutionProvider', '') for p in r.get('providers', []))}"
+                f"{' io-binding' if r.get('io_binding') else ''} | - | {r.get('per_s', '-')} | "
+                f"{r.get('ms', '-')} | - | - | - | - |")
+            continue
         lines.append(
             f"| {r.get('what', '-')} | {r.get('size', '-')} | {r.get('mode', '-')} | "
             f"{'yes' if r.get('lr_check') else ('no' if 'lr_check' in r else '-')} | "
