@@ -30,7 +30,8 @@ from pgg.eval.tables import grounding_table, markdown_table
 from pgg.grounding.config import IMPROVEMENTS, AssociationConfig
 from pgg.grounding.window import GroundingConfig
 from pgg.osm import BUNDLED_MAP, load_map
-from pgg.sim import ScenarioConfig, simulate
+from pgg.sim import simulate
+from pgg.sim.config import config_from_json
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_MAPS = (BUNDLED_MAP, REPO / "tests" / "data" / "osm" / "krems_centre.osm.gz",
@@ -56,11 +57,12 @@ def model_configs() -> dict[str, AssociationConfig]:
     return configs
 
 
-def run_one(job: tuple[str, int, float, tuple[str, ...]]) -> dict[str, RecordingScore]:
+def run_one(job: tuple[str, int, float, tuple[str, ...], str | None],
+            ) -> dict[str, RecordingScore]:
     """Simulate one (map, seed) recording and score it with every named model."""
-    map_path, seed, minutes, names = job
+    map_path, seed, minutes, names, overrides = job
     osm_map = load_map(map_path)
-    rec = simulate(osm_map, ScenarioConfig(), seed=seed, minutes=minutes)
+    rec = simulate(osm_map, config_from_json(overrides), seed=seed, minutes=minutes)
     configs = model_configs()
     return {name: score_recording(osm_map, rec.windows, rec.truth,
                                   GroundingConfig(association=configs[name]))
@@ -118,6 +120,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="1 minute, 2 maps, fewer resamples")
     p.add_argument("--no-ablation", action="store_true", help="paper and default only")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--config-json", default=None,
+                   help="scenario overrides, a JSON object of ScenarioConfig fields "
+                        "(calibration experiments; the default scenario is the calibrated one)")
     args = p.parse_args(argv)
     args.maps = args.map or list(DEFAULT_MAPS[:2] if args.quick else DEFAULT_MAPS)
     args.seed_list = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -131,7 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print its results."""
     args = parse_args(argv)
     names = ("paper", "default") if args.no_ablation else tuple(model_configs())
-    jobs = [(str(m), s, args.minutes, names) for m in args.maps for s in args.seed_list]
+    config_from_json(args.config_json)  # fail before starting the workers
+    jobs = [(str(m), s, args.minutes, names, args.config_json) for m in args.maps
+            for s in args.seed_list]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         results = list(pool.map(run_one, jobs))
@@ -152,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
                     for m, tables in per_map.items()},
         "calibration": cal, "targets": targets(per_map, pooled),
         "maps": map_names, "seeds": args.seed_list, "minutes": args.minutes,
+        "scenario_overrides": json.loads(args.config_json) if args.config_json else {},
         "elapsed_s": round(elapsed, 1),
     }
     print(json.dumps(res, indent=2))

@@ -52,6 +52,10 @@ class KalmanConfig:
             paper's filter).
         gate_max_gap_s: an observation arriving this long (s) after the last one
             the track accepted is always accepted, so a track cannot lock out.
+            1 s: long enough that a person missed for a few frames (occlusion,
+            a far, hard-to-see person) is still gated when seen again, so one
+            bled depth after a gap cannot throw the track; short enough that a
+            track that went wrong recovers within a second.
         gate_after_n: the gate applies only once a track has folded in this many
             observations (before that its prediction is no reference).
     """
@@ -60,7 +64,7 @@ class KalmanConfig:
     accel_sigma_mps2: float = 1.0
     init_speed_sigma_mps: float = 2.0
     gate_chi2: float | None = 13.8
-    gate_max_gap_s: float = 0.3
+    gate_max_gap_s: float = 1.0
     gate_after_n: int = 3
 
     def __post_init__(self) -> None:

@@ -24,6 +24,8 @@ from pgg.geo.rotations import quat_to_matrix
 from pgg.schemas import CameraInfo, RigidTransform
 
 FloatArray = npt.NDArray[np.float64]
+PATH_BOXES = ("mask", "centroid")
+"""Valid values of :attr:`ScenarioConfig.path_box`."""
 
 
 @dataclass(frozen=True)
@@ -62,12 +64,18 @@ class ScenarioConfig:
     # -- scene -------------------------------------------------------------------
     building_range_m: float = 200.0
     """Farthest visible facade, metres along the horizontal ray."""
+    clutter_free_path_m: float = 35.0
+    """Mean range at which a ray meets unmapped clutter (trees, vans, shelters) that
+    hides the facades behind it (exponential), metres; inf = none
+    (see :meth:`pgg.sim.render.Renderer.clutter`)."""
     default_building_height_m: float = 8.0
     """Height of a building whose height/levels are not tagged, metres."""
     min_facade_rays: int = 2
     """Rays that must reach a facade first for it to count as visible (slivers are not)."""
-    path_range_m: float = 40.0
-    """Farthest ground point of a path that counts as in view, metres."""
+    path_range_m: float = 50.0
+    """Farthest ground point of a path that counts as in view, metres. An annotator
+    (and Grounded-SAM) marks a street 50 m down the view; its mask is a thin sliver
+    whose stereo depth is poor (z^2 law, ``path_sigma_disp_px``)."""
     path_ahead_m: float = 5.0
     """Nearest forward distance (optical z) of the point a path detection is placed on, m."""
     own_path_ahead_m: float = 3.0
@@ -80,9 +88,24 @@ class ScenarioConfig:
     segmentation of a few metres of side street at a junction is not a path), m."""
     area_inset_m: tuple[float, float] = (1.0, 5.0)
     """How far inside an area way (a plaza polygon) its detection's point lies, metres."""
+    path_box: str = "mask"
+    """How a path detection's box and depth are made. ``"mask"`` (default, what a
+    segmenter plus stereo reports): the box of the way's whole visible ground and
+    the median depth under the mask, so pgg grounds the box centre, which for an
+    oblique, curved or image-edge-cut way lies off the way, towards the image
+    centre (see :meth:`pgg.sim.render.Renderer._mask_boxes`). ``"centroid"``: a
+    small box centred on a point of the way's surface (``path_lateral_frac``,
+    ``path_ahead_m``, ``area_inset_m``): exact geometry for tests."""
+    path_spill_prob: float = 0.2
+    """``path_box="mask"`` only: probability that the masks of two ways in view whose
+    surfaces touch (within ``path_spill_gap_m``) leak into each other for a window, so
+    each way's detection covers both (0-1); see
+    :meth:`pgg.sim.render.Renderer._spill_masks`."""
+    path_spill_gap_m: float = 1.5
+    """Largest gap between two ways' surfaces (kerb, verge) that a mask spans, metres."""
     path_lateral_frac: float = 0.9
-    """Where across its width a path detection's point lands: uniform within this
-    fraction of the half width either side of the centre line (0 = on the line)."""
+    """``path_box="centroid"`` only: where across its width the detection's point lands:
+    uniform within this fraction of the half width either side of the centre line."""
     person_spacing_m: float = 60.0
     """Mean spacing of pedestrians spawned along the route, metres."""
     person_speed_kmh: tuple[float, float] = (3.0, 6.0)
@@ -129,8 +152,13 @@ class ScenarioConfig:
     """Extra miss probability at the label's maximum range, growing with (r / r_max)^2."""
     miss_occlusion: float = 0.5
     """Extra miss probability of a fully occluded/truncated object (times the fraction)."""
-    fp_per_frame: float = 0.03
-    """False-positive tracks born per frame (Poisson mean)."""
+    miss_correlation: float = 0.8
+    """Correlation (0-1) of one object's misses from frame to frame (Gaussian copula on
+    a fixed per-object appearance draw): 0 independent, near 1 persistent."""
+    fp_per_frame: float = 0.015
+    """False-positive tracks born per frame (Poisson mean). With the per-label weights
+    ~0.4 spurious building and ~0.25 spurious path tracks per 3 s window: what puts
+    the detector's per-window F1 at the paper's 0.92 / 0.90 beside its misses."""
     fp_label_weights: tuple[float, float, float, float] = (0.3, 0.2, 0.3, 0.2)
     """Relative frequency of false-positive labels: building, path, person, car."""
     fp_life_frames: tuple[int, int] = (5, 40)
@@ -164,14 +192,16 @@ class ScenarioConfig:
                 raise InvalidInput(f"config.{name}", f"must be a finite number > 0, got {value!r}")
         non_negative = ("gnss_bias_sigma_m", "gnss_white_sigma_m", "heading_sigma_deg",
                         "fp_per_frame", "bbox_jitter_px", "sigma_disp_px", "score_sigma",
-                        "path_ahead_m", "own_path_ahead_m", "person_lateral_m")
+                        "path_ahead_m", "own_path_ahead_m", "person_lateral_m",
+                        "path_spill_gap_m")
         for name in non_negative:
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
                 raise InvalidInput(f"config.{name}", f"must be a finite number >= 0, "
                                    f"got {value!r}")
         for name in ("miss_base", "miss_range", "miss_occlusion", "person_stop_fraction",
-                     "car_occupancy", "bleed_prob", "id_switch_prob"):
+                     "car_occupancy", "bleed_prob", "id_switch_prob", "path_spill_prob",
+                     "miss_correlation"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not 0.0 <= value <= 1.0:
                 raise InvalidInput(f"config.{name}", f"must be a probability in [0, 1], "
@@ -186,6 +216,14 @@ class ScenarioConfig:
             raise InvalidInput("config.width_px", "image size must be > 0 pixels")
         if not 0.0 < self.hfov_deg < 170.0:
             raise InvalidInput("config.hfov_deg", f"must lie in (0, 170), got {self.hfov_deg}")
+        if not isinstance(self.clutter_free_path_m, int | float) or \
+                math.isnan(self.clutter_free_path_m) or self.clutter_free_path_m <= 0:
+            raise InvalidInput("config.clutter_free_path_m",
+                               f"must be > 0 metres (inf: no clutter), got "
+                               f"{self.clutter_free_path_m!r}")
+        if self.path_box not in PATH_BOXES:
+            raise InvalidInput("config.path_box", f"must be one of {', '.join(PATH_BOXES)}, "
+                               f"got {self.path_box!r}")
         if self.min_facade_rays < 1:
             raise InvalidInput("config.min_facade_rays", "must be >= 1")
         if len(self.fp_label_weights) != 4 or min(self.fp_label_weights) < 0 or \

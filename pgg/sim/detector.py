@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
+from scipy.special import ndtr
 
 from pgg.sim.config import ScenarioConfig
 from pgg.sim.render import BUILDING, CAR, PATH, PERSON, Sightings
@@ -40,6 +41,8 @@ class TrackState:
     """Detector state carried from frame to frame across windows."""
 
     ids: dict[tuple[int, int], str] = field(default_factory=dict)
+    appearance: dict[tuple[int, int], float] = field(default_factory=dict)
+    """Each real object's standard-normal "how hard to detect" draw, fixed for life."""
     next_id: int = 1
     fps: list[FalsePositive] = field(default_factory=list)
 
@@ -77,6 +80,35 @@ def _jitter(cfg: ScenarioConfig, rng: np.random.Generator, box: FloatArray) -> F
     x1 = np.clip(np.maximum(x1, x0 + 1.0), 1.0, float(cfg.width_px))
     y1 = np.clip(np.maximum(y1, y0 + 1.0), 1.0, float(cfg.height_px))
     return np.column_stack([x0, y0, x1, y1])
+
+
+def _kept(cfg: ScenarioConfig, rng: np.random.Generator, seen: Sightings,
+          p_miss: FloatArray, state: TrackState) -> BoolArray:
+    """Which sightings the detector finds: each with probability ``1 - p_miss``, the
+    misses of one object correlated across frames (``miss_correlation``).
+
+    A detector fails on an object for reasons that persist from frame to frame at
+    20 Hz: its texture, contrast, lighting and size change little while the robot
+    moves a few centimetres. A Gaussian copula keeps each sighting's miss
+    probability and correlates the misses: the object's fixed appearance draw
+    ``a`` and a per-frame draw ``e`` (both standard normal) give
+    ``Phi(sqrt(rho) a + sqrt(1 - rho) e) >= p_miss``. With ``rho = 0`` misses are
+    independent per frame and an object seen in 60 frames is almost never missed
+    for a whole window; with ``rho`` near 1 a hard, far or half-hidden facade is
+    missed for as long as it stays hard, as real detectors do.
+    """
+    rho = cfg.miss_correlation
+    if rho <= 0.0:
+        kept: BoolArray = rng.random(len(seen)) >= p_miss
+        return kept
+    keys = list(zip(seen.kind.tolist(), seen.obj.tolist(), strict=True))
+    for key in dict.fromkeys(keys):
+        if key not in state.appearance:
+            state.appearance[key] = float(rng.normal())
+    a = np.fromiter((state.appearance[k] for k in keys), dtype=np.float64, count=len(keys))
+    e = rng.normal(0.0, 1.0, len(seen))
+    kept = ndtr(np.sqrt(rho) * a + np.sqrt(1.0 - rho) * e) >= p_miss
+    return kept
 
 
 def stereo_depth(cfg: ScenarioConfig, rng: np.random.Generator, z: FloatArray,
@@ -124,7 +156,7 @@ def detect(cfg: ScenarioConfig, rng: np.random.Generator, fp_rng: np.random.Gene
     """
     p_miss = np.clip(cfg.miss_base + cfg.miss_range * seen.range_frac ** 2
                      + cfg.miss_occlusion * seen.hidden_frac, 0.0, 0.95)
-    kept = rng.random(len(seen)) >= p_miss
+    kept = _kept(cfg, rng, seen, p_miss, state)
     box = _jitter(cfg, rng, seen.bbox)
     # Ground regions are low-texture: stereo matching on asphalt is noisier.
     disp = np.where(seen.kind == PATH, cfg.path_sigma_disp_px, cfg.sigma_disp_px)

@@ -12,6 +12,7 @@ camera (x right, y down, z forward); pixels (u right, v down).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,7 @@ KIND_LABELS = ("building", "path", "person", "car")
 CASCADE_M = (25.0, 75.0)
 """Stage ends of the ray cast (see :meth:`Renderer._cascade`), metres."""
 PATH_SAMPLE_M = 1.0
+"""Spacing of the ground points sampled along each path, metres."""
 #: Typical carriageway/way width by highway type (m), for ways without a width tag:
 #: two lanes of ~3-3.5 m for roads, less for minor ways (European street design).
 TYPICAL_WIDTH_M = {
@@ -39,7 +41,8 @@ TYPICAL_WIDTH_M = {
     "pedestrian": 6.0, "track": 3.0, "footway": 2.0, "cycleway": 2.0, "path": 1.5,
     "steps": 2.0, "bridleway": 2.0, "platform": 3.0,
 }
-"""Spacing of the ground points sampled along each path, metres."""
+PATH_BOX_PAD_PX = 4.0
+"""Vertical padding of a path mask's box beyond its extreme ground samples, pixels."""
 
 
 @dataclass(frozen=True)
@@ -178,6 +181,21 @@ class Renderer:
         typical = np.array([TYPICAL_WIDTH_M.get(u, cfg.default_path_width_m)
                             for u in osm_map.paths.usage])
         self.path_width = np.where(np.isfinite(w) & (w > 0), w, typical)
+        self.path_pairs = self._touching_paths()
+
+    def _touching_paths(self) -> IntArray:
+        """(K, 2) pairs i < j of ways whose surfaces (centre line buffered by half the
+        width; an area way's polygon) lie within ``path_spill_gap_m``: a sidewalk beside
+        its road, the next way of the same street at a junction."""
+        paths = self.map.paths
+        if len(paths) < 2 or self.cfg.path_spill_prob <= 0.0:
+            return np.zeros((0, 2), dtype=np.int64)
+        surface = np.where(paths.is_area, paths.geoms,
+                           shapely.buffer(paths.geoms, self.path_width / 2.0, cap_style="flat"))
+        a, b = shapely.STRtree(surface).query(surface, predicate="dwithin",
+                                              distance=self.cfg.path_spill_gap_m)
+        pairs: IntArray = np.column_stack([a, b])[a < b].astype(np.int64)
+        return pairs
 
     # -- buildings ---------------------------------------------------------------
 
@@ -192,6 +210,28 @@ class Renderer:
         for f, b in zip(inside.obs_index.tolist(), inside.feature_index.tolist(), strict=True):
             hit[f, hit[f] == b] = -1  # inside a passage: its own walls are not a facade
         return hit, rng
+
+    def clutter(self, hit: IntArray, rng_m: FloatArray, rng: np.random.Generator) -> IntArray:
+        """The building hits (F, R) left once unmapped clutter is in the way.
+
+        OSM maps footprints, not what stands between them: street trees, parked
+        vans, bus shelters, signs, hedges and the slope of the street hide most
+        facades farther than a few blocks, which the footprint ray cast alone
+        would show out to 200 m. Clutter is modelled as Beer-Lambert attenuation:
+        each ray of a window meets its first unmapped occluder at an
+        exponentially distributed range of mean ``clutter_free_path_m``, fixed
+        for the window (the scene barely changes in 3 s) and drawn afresh for
+        the next. A facade hit beyond it is not seen; the rays it loses count as
+        hidden (:meth:`buildings`), so a half-hidden facade is missed more often.
+        Clutter stands above the ground only at points: the ground behind it
+        (paths) is still seen.
+        """
+        if not math.isfinite(self.cfg.clutter_free_path_m):
+            return hit
+        block: FloatArray = np.asarray(rng.exponential(self.cfg.clutter_free_path_m,
+                                                       hit.shape[1]), dtype=np.float64)
+        out: IntArray = np.where(rng_m > block[None, :], -1, hit)
+        return out
 
     def _cascade(self, org: FloatArray, az: FloatArray) -> tuple[IntArray, FloatArray]:
         """``first_hit`` out to the building range, cast in stages of growing length.
@@ -312,25 +352,17 @@ class Renderer:
             visible[f].add(g)
         if not len(fi):
             return Sightings.empty(), visible
-        ahead = np.where(feat == cam.way[fi], cfg.own_path_ahead_m, cfg.path_ahead_m)
         z = p[:, 2]
+        group = fi * len(self.path_width) + feat
+        if cfg.path_box == "mask":
+            i, way, group = self._spill_masks(fi, feat, rng)
+            return self._mask_boxes(fi[i], way, group, self.path_width[feat[i]], u[i], v[i],
+                                    z[i], dist[i], p[i, 0]), visible
+        ahead = np.where(feat == cam.way[fi], cfg.own_path_ahead_m, cfg.path_ahead_m)
         # A mask's centroid: the pixel-area-weighted median (area ~ 1 / z^2) of the
         # way's visible ground samples beyond `ahead` (all samples if none is).
-        group = fi * len(self.path_width) + feat
-        order = np.lexsort((z, group))
-        g, zs = group[order], z[order]
-        start = np.ones(len(order), dtype=bool)
-        start[1:] = g[1:] != g[:-1]
-        gid = np.cumsum(start) - 1
-        w = np.where(zs >= ahead[order], 1.0 / np.maximum(zs, 0.5) ** 2, 0.0)
-        total = np.bincount(gid, weights=w)
-        w = np.where(total[gid] > 0.0, w, 1.0)
-        total = np.bincount(gid, weights=w)
-        cum = np.cumsum(w)
-        before = np.r_[0.0, cum][np.flatnonzero(start)][gid]
-        past_half = (cum - before) >= 0.5 * total[gid]
-        first_past = past_half & ~np.r_[False, past_half[:-1] & ~start[1:]]
-        row = order[first_past]
+        row = _weighted_median_rows(group, z, np.where(z >= ahead, 1.0 / np.maximum(z, 0.5) ** 2,
+                                                       0.0))
         if cfg.path_lateral_frac > 0.0 and len(row):
             offset = rng.uniform(-1.0, 1.0, len(row)) * cfg.path_lateral_frac * 0.5 \
                 * self.path_width[feat[row]]
@@ -364,6 +396,91 @@ class Renderer:
                          bbox=box[keep], depth_m=zc[keep],
                          range_frac=dist[row][keep] / cfg.path_range_m,
                          hidden_frac=np.zeros(n), side=p[row, 0][keep]), visible
+
+    def _spill_masks(self, fi: IntArray, feat: IntArray, rng: np.random.Generator,
+                     ) -> tuple[IntArray, IntArray, IntArray]:
+        """The ground samples under each way's mask: (sample index (M,), label (M,), group (M,)).
+
+        A segmenter prompted for "path" sees paved ground, not OSM ways: the mask of
+        a sidewalk leaks over the kerb onto the road beside it, and the road's mask
+        onto the sidewalk; the mask of the way ahead runs on into the next way of the
+        same street past a junction. Each touching pair (:meth:`_touching_paths`) with
+        both ways in view leaks for the whole window with probability
+        ``path_spill_prob`` (the scene's look, not a per-frame coin); leaking pairs
+        chain into components, and every way of a component, in each frame it is in
+        view, gets one detection whose mask is the whole component's visible ground.
+        Each way keeps its own detection (the detector finds it; the box is wrong),
+        so this costs association, not detection.
+
+        Args:
+            fi, feat: (N,) frame and way of each visible ground sample.
+        """
+        n = len(self.path_width)
+        label = np.arange(n, dtype=np.int64)
+        pairs = self.path_pairs
+        if len(pairs) and self.cfg.path_spill_prob > 0.0:
+            here = np.zeros(n, dtype=bool)
+            here[feat] = True
+            pairs = pairs[here[pairs[:, 0]] & here[pairs[:, 1]]]
+            pairs = pairs[rng.random(len(pairs)) < self.cfg.path_spill_prob]
+            for _ in range(len(pairs)):  # label propagation: components of leaking pairs
+                low = np.minimum(label[pairs[:, 0]], label[pairs[:, 1]])
+                if np.array_equal(low, label[pairs[:, 0]]) and \
+                        np.array_equal(low, label[pairs[:, 1]]):
+                    break
+                np.minimum.at(label, pairs[:, 0], low)
+                np.minimum.at(label, pairs[:, 1], low)
+        comp_key = fi * n + label[feat]  # (frame, component) of each sample
+        members = np.unique(fi * n + feat)  # (frame, way) pairs in view: one mask each
+        member_comp = (members // n) * n + label[members % n]
+        order = np.argsort(comp_key, kind="stable")
+        lo = np.searchsorted(comp_key[order], member_comp, side="left")
+        hi = np.searchsorted(comp_key[order], member_comp, side="right")
+        count = hi - lo
+        # for each member, the run order[lo:hi] of its component's samples
+        offset = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        sample = order[np.repeat(lo, count) + offset]
+        way = np.repeat(members % n, count)
+        group = np.repeat(members, count)
+        return sample, way, group
+
+    def _mask_boxes(self, fi: IntArray, feat: IntArray, group: IntArray, width: FloatArray,
+                    u: FloatArray, v: FloatArray, z: FloatArray, dist: FloatArray,
+                    side: FloatArray) -> Sightings:
+        """Path detections as a segmenter reports them: the box of the way's visible
+        ground and the median depth under its mask.
+
+        Each 1 m ground sample of the way (width ``w``) covers ~``f^2 w h / z^3``
+        pixels (h: camera height; foreshortening), so the mask's median depth is
+        the ``w / z^3``-weighted median of the samples' z: near ground dominates.
+        The box spans the samples' pixels widened by the way's half width
+        ``f w / 2z``. pgg (like the paper) grounds the box *centre* at that depth,
+        so a way seen obliquely, curving or cut off by the image edge is grounded
+        off its surface, towards the image centre: the systematic error of real
+        path masks, which no number of frames averages away.
+
+        Args: parallel (N,) arrays of the visible samples: frame, the mask's label
+        (feature index), the mask's group key (one per frame and mask), the sample's
+        way width (m), pixels u, v, optical z (m), horizontal range (m), optical x (m).
+        """
+        cfg, f = self.cfg, self.cfg.focal_px
+        row = _weighted_median_rows(group, z, width / np.maximum(z, 0.5) ** 3)
+        half = f * width / 2.0 / np.maximum(z, 0.5)
+        order = np.argsort(group, kind="stable")
+        g = group[order]
+        starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+        x0 = np.minimum.reduceat((u - half)[order], starts)
+        x1 = np.maximum.reduceat((u + half)[order], starts)
+        y0 = np.minimum.reduceat(v[order], starts) - PATH_BOX_PAD_PX
+        y1 = np.maximum.reduceat(v[order], starts) + PATH_BOX_PAD_PX
+        box = _clip(cfg, np.column_stack([x0, y0, x1, y1]))
+        # `row` and `starts` both follow the sorted group keys: one row per group.
+        keep = (box[:, 2] - box[:, 0] >= 1.0) & (box[:, 3] - box[:, 1] >= 1.0)
+        n = int(keep.sum())
+        row = row[keep]
+        return Sightings(frame=fi[row], kind=np.full(n, PATH), obj=feat[row], bbox=box[keep],
+                         depth_m=z[row], range_frac=dist[row] / cfg.path_range_m,
+                         hidden_frac=np.zeros(n), side=side[row])
 
     # -- persons and cars ----------------------------------------------------------
 
@@ -428,6 +545,26 @@ class Renderer:
                          bbox=box[keep], depth_m=mid[keep, 2], range_frac=range_frac[keep],
                          hidden_frac=np.clip(1.0 - inside / area, 0.0, 1.0)[keep],
                          side=mid[keep, 0])
+
+
+def _weighted_median_rows(group: IntArray, z: FloatArray, weight: FloatArray) -> IntArray:
+    """Per group, the row whose ``z`` is the ``weight``-weighted median (rows of all-zero
+    weight groups count equally); rows in order of the sorted group keys."""
+    order = np.lexsort((z, group))
+    g = group[order]
+    start = np.ones(len(order), dtype=bool)
+    start[1:] = g[1:] != g[:-1]
+    gid = np.cumsum(start) - 1
+    w = weight[order]
+    total = np.bincount(gid, weights=w)
+    w = np.where(total[gid] > 0.0, w, 1.0)
+    total = np.bincount(gid, weights=w)
+    cum = np.cumsum(w)
+    before = np.r_[0.0, cum][np.flatnonzero(start)][gid]
+    past_half = (cum - before) >= 0.5 * total[gid]
+    first_past = past_half & ~np.r_[False, past_half[:-1] & ~start[1:]]
+    rows: IntArray = order[first_past]
+    return rows
 
 
 def _clip(cfg: ScenarioConfig, box: FloatArray) -> FloatArray:

@@ -89,8 +89,8 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
     if len(osm_map.buildings) == 0:
         raise InvalidInput("map", "has no buildings")
     rec_id = recording_id or f"sim-{seed}"
-    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
-    r_route, r_people, r_cars, r_gnss, r_head, r_det, r_fp, r_path = streams
+    streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
+    r_route, r_people, r_cars, r_gnss, r_head, r_det, r_fp, r_path, r_clutter = streams
     graph = build_graph(osm_map, cfg.walkable_usages)
     n_win = max(round(minutes * 60.0 / cfg.window_s), 1)
     fpw = cfg.frames_per_window
@@ -126,7 +126,8 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
         cam = CameraTrack.from_body(cfg, xy[sl], yaw[sl], way[sl])
         hit, fan_rng = renderer.fan(cam)
         s_paths, path_vis = renderer.paths(cam, fan_rng, r_path)
-        seen = Sightings.concat([renderer.buildings(cam, hit, fan_rng), s_paths,
+        facades = renderer.clutter(hit, fan_rng, r_clutter)
+        seen = Sightings.concat([renderer.buildings(cam, facades, fan_rng), s_paths,
                                  renderer.persons(cam, peds, sl),
                                  renderer.cars(cam, cars, corners)])
         det = detect(cfg, r_det, r_fp, seen, fpw, state)

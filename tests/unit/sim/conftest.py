@@ -20,4 +20,4 @@ def noisy(vaduz: OsmMap) -> Recording:
 
 @pytest.fixture(scope="session")
 def exact(vaduz: OsmMap) -> Recording:
-    return simulate(vaduz, ScenarioConfig.noiseless(), seed=5, minutes=1.5)
+    return simulate(vaduz, ScenarioConfig.noiseless(path_box="centroid"), seed=5, minutes=1.5)
