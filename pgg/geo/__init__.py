@@ -28,7 +28,7 @@ from pgg.geo.rotations import (
     rpy_to_matrix,
     slerp,
 )
-from pgg.geo.transforms import OPTICAL_TO_BODY_XYZW, Rigid, RigidBatch
+from pgg.geo.transforms import OPTICAL_TO_BODY_XYZW, Rigid, RigidBatch, camera_rig
 
 __all__ = [
     "DEFAULT_TIME_TOLERANCE_S",
@@ -43,6 +43,7 @@ __all__ = [
     "Rigid",
     "RigidBatch",
     "bearing_interval",
+    "camera_rig",
     "check_bboxes",
     "check_geodetic",
     "depth_sigma_m",

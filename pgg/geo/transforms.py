@@ -8,6 +8,7 @@ is ``world_from_camera``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -15,6 +16,10 @@ import numpy.typing as npt
 from pgg.errors import InvalidInput
 from pgg.geo._checks import FloatArray, as_points, first_bad
 from pgg.geo.rotations import quat_to_matrix
+
+if TYPE_CHECKING:
+    from pgg.geo.camera import CameraModel
+    from pgg.schemas import CameraInfo
 
 _ORTHO_TOL = 1.0e-6
 
@@ -152,3 +157,15 @@ class RigidBatch:
             raise InvalidInput("vectors", f"expected shape ({len(self)}, 3), got {vec.shape}")
         result: FloatArray = np.einsum("nij,nj->ni", self.rotations, vec)
         return result
+
+
+def camera_rig(camera: CameraInfo) -> tuple[CameraModel, Rigid]:
+    """The camera model and its body mounting from a window's wire ``camera``."""
+    from pgg.geo.camera import CameraModel
+
+    model = CameraModel(camera.width_px, camera.height_px, camera.fx_px, camera.fy_px,
+                        camera.cx_px, camera.cy_px, camera.distortion,
+                        camera.stereo_baseline_m)
+    mount = Rigid.from_quaternion(camera.body_from_camera.translation_m,
+                                  camera.body_from_camera.rotation_xyzw)
+    return model, mount

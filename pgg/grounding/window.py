@@ -20,7 +20,13 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.errors import Conflict, InvalidInput
-from pgg.geo import CameraModel, Rigid, bearing_interval, check_bboxes, project_pixels
+from pgg.geo import (
+    CameraModel,
+    bearing_interval,
+    camera_rig,
+    check_bboxes,
+    project_pixels,
+)
 from pgg.geo.rotations import rpy_to_matrix
 from pgg.grounding.association import summarize
 from pgg.grounding.belief import TrackBelief
@@ -166,15 +172,6 @@ def _flatten(window: Window) -> _Flat:
                  np.asarray(sigma, np.float64), embedding)
 
 
-def _camera(window: Window) -> tuple[CameraModel, Rigid]:
-    cam = window.camera
-    model = CameraModel(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px,
-                        cam.cy_px, cam.distortion, cam.stereo_baseline_m)
-    mount = Rigid.from_quaternion(cam.body_from_camera.translation_m,
-                                  cam.body_from_camera.rotation_xyzw)
-    return model, mount
-
-
 def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                   config: GroundingConfig | None = None) -> tuple[WindowResult, RecordingState]:
     """Fold one window into the recording's state and return its facts.
@@ -190,7 +187,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     cfg = config or GroundingConfig()
     window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
     state = replace(state, trackers=trackers)
-    camera, mount = _camera(window)
+    camera, mount = camera_rig(window.camera)
     frames = window.frames
     t_f = np.array([f.t_s for f in frames])
     rot_f = rpy_to_matrix([f.pose.roll_rad for f in frames], [f.pose.pitch_rad for f in frames],

@@ -42,7 +42,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.errors import InvalidInput
-from pgg.geo import CameraModel, Rigid
+from pgg.geo import CameraModel, Rigid, camera_rig
 from pgg.perception.depth import (
     box_depth,
     decode_depth_png,
@@ -152,15 +152,6 @@ def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDAr
     return dmap
 
 
-def _camera(window: Window) -> tuple[CameraModel, Rigid]:
-    cam = window.camera
-    model = CameraModel(cam.width_px, cam.height_px, cam.fx_px, cam.fy_px, cam.cx_px,
-                        cam.cy_px, cam.distortion, cam.stereo_baseline_m)
-    mount = Rigid.from_quaternion(cam.body_from_camera.translation_m,
-                                  cam.body_from_camera.rotation_xyzw)
-    return model, mount
-
-
 def _boxes(dets: list[Detection]) -> FloatArray:
     return np.asarray([d.bbox_xyxy_px for d in dets], np.float64).reshape(-1, 4)
 
@@ -174,7 +165,7 @@ class _Perceiver:
         self.cfg = config
         self.models = models
         self.hog = hog
-        self.camera, self.mount = _camera(window)
+        self.camera, self.mount = camera_rig(window.camera)
         defaults = list(DEFAULT_PHRASES)
         self.phrases = prompt_phrases(window.description or "", defaults)
 

@@ -79,23 +79,20 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
                                            f"{key.recording_id!r}")
     wanted = sorted({*names, META})
     for attempt in range(max_retries + 1):
-        snap = await store.read(key, window.window_id, wanted)
-        if snap.cached_result is not None:
-            return snap.cached_result, True
-        if window.seq <= snap.hwm_seq:
-            raise _late(window.seq, snap.hwm_seq)
-        state = decode_state(snap.tracks)
-        extra = sorted(set(more(state)) - set(wanted)) if more is not None else []
-        if extra:
-            wanted = sorted({*wanted, *extra})
+        # A second read adds the records the first one names (``more``). Should
+        # those change again in between, the commit's version check catches it
+        # and the next attempt reads them.
+        for _ in range(2):
             snap = await store.read(key, window.window_id, wanted)
             if snap.cached_result is not None:
                 return snap.cached_result, True
             if window.seq <= snap.hwm_seq:
                 raise _late(window.seq, snap.hwm_seq)
             state = decode_state(snap.tracks)
-            # Trackers that changed in between name other tracks: the commit's
-            # version check catches that, and the next attempt reads them.
+            extra = set(more(state)) - set(wanted) if more is not None else set()
+            if not extra:
+                break
+            wanted = sorted({*wanted, *extra})
         result, new_state = await ground(state)
         records = encode_state(new_state)
         versions = {n: snap.versions.get(n, 0) for n in {*wanted, *records}}
