@@ -433,3 +433,44 @@ def test_redis_bytes_per_active_track(redis_server: Any, capsys: pytest.CaptureF
               f"person record {len(records['person:p0'])} B, building "
               f"{len(records['building:b0'])} B; usage {usage})")
     assert per_track <= 4096
+
+
+def test_pgg_tracks_continue_across_gateway_replicas(
+        backend: tuple[str, Factory], walk: tuple[OsmMap, list[Window]]) -> None:
+    """Windows without track ids (pgg's ByteTrack names them, its state a record of the
+    recording): two gateway replicas on one store take turns, and also race over the
+    whole recording; both end with the records of one clean in-memory pass."""
+    from pgg.pipeline import Pipeline
+    from pgg.stages import LocalGrounding
+
+    osm_map, windows = walk
+    bare = [w.model_copy(update={"frames": [f.model_copy(update={"detections": [
+        d.model_copy(update={"track_id": None}) for d in f.detections]}) for f in w.frames]})
+        for w in windows]
+    key = key_for(bare[0])
+
+    async def clean() -> dict[str, bytes]:
+        pipeline = Pipeline(MemoryStore(), LocalGrounding(osm_map))
+        for window in bare:
+            await pipeline.submit(window)
+        return await pipeline.store.tracks(key)
+
+    expected = asyncio.run(clean())
+    assert any(name.startswith("_tracker:") for name in expected)
+
+    async def replicas(race: bool) -> dict[str, bytes]:
+        async with _client(backend[1]) as a, _client(backend[1]) as b:
+            await a.erase(key)
+            one, two = (Pipeline(s, LocalGrounding(osm_map)) for s in (a, b))
+            if race:
+                async def replay(p: Pipeline) -> None:
+                    for window in bare:
+                        await p.submit(window)
+                await asyncio.gather(replay(one), replay(two))
+            else:
+                for i, window in enumerate(bare):
+                    await (one if i % 2 == 0 else two).submit(window)
+            return await a.tracks(key)
+
+    assert asyncio.run(replicas(race=False)) == expected
+    assert asyncio.run(replicas(race=True)) == expected
