@@ -3,20 +3,27 @@
 Runs every tracker on the same real detections (``tests/data/mot``: TUD-Campus and
 TUD-Stadtmitte, Faster R-CNN detections and MOTChallenge ground truth) and scores
 them with py-motmetrics (IoU 0.5): MOTA, IDF1, ID switches and the tracker's own
-time per frame (update calls only, one core). Peers (supervision 0.26.1,
+time per frame (update calls only, best of ``--repeat`` runs; the bench pins itself
+and the peer subprocesses to one CPU core and one BLAS/OpenMP thread). Peers (supervision 0.26.1,
 trackers, cjm-byte-track) depend on ``opencv-python``, which clashes with pgg's
 ``opencv-python-headless``, so they run in their own virtual environment
 (``--peer-python``) in a subprocess that prints its tracks as JSON; a peer that
 is not installed there is reported as unavailable.
 
+Rows are scored on the boxes each tracker reports: pgg, supervision and trackers
+report the detection boxes they gave ids; cjm-byte-track reports its Kalman
+boxes (``STrack.tlbr``), which smooths localisation and moves MOTA on its own
+(column ``boxes``).
+
 Usage: ``python bench/tracking.py [--json] [--peer-python /tmp/peer-venv/bin/python]
-[--frame-rate 25] [--repeat 5]``.
+[--frame-rate 25] [--repeat 10] [--cpu N]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -30,6 +37,13 @@ from pgg.tracking import ByteTrackConfig, TrackerState, read_mot, update
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data" / "mot"
 SEQUENCES = ("TUD-Campus", "TUD-Stadtmitte")
 PEERS = ("supervision", "trackers", "cjm-byte-track")
+#: What each tracker's output rows hold: the detection boxes it gave ids, or its
+#: own Kalman estimate.
+BOXES = {"pgg": "detection", "supervision": "detection", "trackers": "detection",
+         "cjm-byte-track": "kalman"}
+#: One thread for every numeric library, in the peer subprocess too.
+ONE_THREAD = {name: "1" for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS",
+                                     "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
 
 #: Runs in the peer venv: argv = peer, detection file, frame rate, repeats. Prints
 #: {"rows": [[frame, id, x1, y1, x2, y2], ...], "ms_per_frame": ..., "version": ...}.
@@ -143,7 +157,8 @@ def run_peer(peer: str, seq: str, python: str, frame_rate: float, repeat: int
     try:
         proc = subprocess.run(
             [python, "-c", PEER_SCRIPT, peer, str(DATA / f"{seq}-det.txt"), str(frame_rate),
-             str(repeat)], capture_output=True, text=True, timeout=600, check=False)
+             str(repeat)], capture_output=True, text=True, timeout=600, check=False,
+            env={**os.environ, **ONE_THREAD})
     except (OSError, subprocess.TimeoutExpired) as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
     if proc.returncode != 0:
@@ -160,8 +175,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--peer-python", default="/tmp/peer-venv/bin/python",
                     help="python of the venv holding the peer trackers")
     ap.add_argument("--frame-rate", type=float, default=25.0, help="MOT15 TUD: 25 fps")
-    ap.add_argument("--repeat", type=int, default=5, help="timing: best of this many runs")
+    ap.add_argument("--repeat", type=int, default=10, help="timing: best of this many runs")
+    ap.add_argument("--cpu", type=int, default=None,
+                    help="CPU core to pin to (default: the first this process may use)")
     args = ap.parse_args(argv)
+    # one core for pgg and the peers alike (the affinity is inherited by subprocesses)
+    cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})
 
     results: list[dict[str, Any]] = []
     for seq in SEQUENCES:
@@ -169,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         for peer in PEERS:
             runs[peer] = run_peer(peer, seq, args.peer_python, args.frame_rate, args.repeat)
         for name, r in runs.items():
-            row: dict[str, Any] = {"sequence": seq, "tracker": name}
+            row: dict[str, Any] = {"sequence": seq, "tracker": name, "boxes": BOXES[name]}
             if "error" in r:
                 row["unavailable"] = r["error"]
             else:
@@ -185,19 +205,19 @@ def main(argv: list[str] | None = None) -> int:
                                 "mota_ok": pgg["mota"] >= r["mota"],
                                 "idf1_ok": pgg["idf1"] >= r["idf1"],
                                 "not_slower": pgg["ms_per_frame"] <= r["ms_per_frame"]})
-    report = {"frame_rate": args.frame_rate, "iou": 0.5, "results": results,
+    report = {"frame_rate": args.frame_rate, "iou": 0.5, "cpu": cpu, "results": results,
               "pgg_vs_peers": verdict}
     print(json.dumps(report, indent=2))
     if not args.json:
-        print("\n| sequence | tracker | MOTA | IDF1 | ID sw. | ms/frame |")
-        print("|---|---|---|---|---|---|")
+        print("\n| sequence | tracker | boxes | MOTA | IDF1 | ID sw. | ms/frame |")
+        print("|---|---|---|---|---|---|---|")
         for r in results:
             if "mota" in r:
                 name = r["tracker"] if r["tracker"] == "pgg" else f"{r['tracker']} {r['version']}"
-                print(f"| {r['sequence']} | {name} | {r['mota']:.3f} | {r['idf1']:.3f} | "
-                      f"{r['id_switches']} | {r['ms_per_frame']:.3f} |")
+                print(f"| {r['sequence']} | {name} | {r['boxes']} | {r['mota']:.3f} | "
+                      f"{r['idf1']:.3f} | {r['id_switches']} | {r['ms_per_frame']:.3f} |")
             else:
-                print(f"| {r['sequence']} | {r['tracker']} | unavailable: {r['unavailable']} "
+                print(f"| {r['sequence']} | {r['tracker']} | | unavailable: {r['unavailable']} "
                       "| | | |")
     return 0
 

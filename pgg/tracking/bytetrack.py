@@ -6,16 +6,21 @@ One call of :func:`update` is one frame of the reference ``BYTETracker.update``:
    velocity on ``cx, cy, a, h``);
 2. high-score detections (``> track_thresh``) are matched to those tracks by IoU
    (fused with the score), optimal assignment under a cost limit;
-3. low-score detections (``(low_thresh, track_thresh)``) rescue the still
-   unmatched *tracked* tracks; tracked tracks left over become lost;
+3. low-score detections (``(low_thresh, track_thresh]``) rescue the still
+   unmatched tracks: the *tracked* ones in the reference, lost ones too with
+   ``rescue_lost`` (the default); tracked tracks left over become lost;
 4. tracks born on the previous frame (unconfirmed) take the remaining high
    detections or are removed;
 5. high detections still left (``>= det_thresh``) start tracks; lost tracks older
    than the buffer are removed; a tracked and a lost track that overlap are
    duplicates and the younger goes.
 
-Each stage is vectorized over tracks and detections (one IoU matrix, one
-:func:`scipy.optimize.linear_sum_assignment`, one batched Kalman update).
+Each stage is vectorized over tracks and detections: one IoU matrix (all tracks x
+all detections) serves the three associations, each one
+:func:`scipy.optimize.linear_sum_assignment` on its sub-matrix, and one Kalman
+update covers every matched track. With a handful of tracks per frame numpy's
+per-call overhead is the cost, so the frame's tracks are held as two tables (one
+row per track) and each selection or update is a single indexing operation.
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import numpy.typing as npt
 from pgg.errors import Conflict, InvalidInput
 from pgg.tracking import box_kalman as kf
 from pgg.tracking.config import ByteTrackConfig
-from pgg.tracking.matching import iou_matrix, linear_assignment
+from pgg.tracking.matching import assign, iou_matrix
 from pgg.tracking.state import LOST, TRACKED, TrackerState
 
 FloatArray = npt.NDArray[np.float64]
@@ -58,6 +63,11 @@ def check_detections(boxes: npt.ArrayLike, scores: npt.ArrayLike
         raise InvalidInput("boxes", f"expected shape (N, 4) as x1, y1, x2, y2, got {b.shape}")
     if s.shape != (len(b),):
         raise InvalidInput("scores", f"expected shape ({len(b)},), got {s.shape}")
+    # a few reductions for valid input (NaN or inf makes the sum non-finite, NaN
+    # fails every comparison); the bad row is looked up only when one fails
+    if len(b) == 0 or (math.isfinite(b.sum()) and (b[:, 2:] > b[:, :2]).all()
+                       and s.min() >= 0.0 and s.max() <= 1.0):
+        return b, s
     bad = ~np.isfinite(b).all(axis=1)
     if bad.any():
         raise InvalidInput(f"boxes[{_first_bad(bad)}]", "must be finite")
@@ -65,11 +75,11 @@ def check_detections(boxes: npt.ArrayLike, scores: npt.ArrayLike
     if bad.any():
         i = _first_bad(bad)
         raise InvalidInput(f"boxes[{i}]", f"need x2 > x1 and y2 > y1, got {b[i].tolist()}")
-    bad = ~(np.isfinite(s) & (s >= 0.0) & (s <= 1.0))
+    bad = ~((s >= 0.0) & (s <= 1.0))
     if bad.any():
         i = _first_bad(bad)
         raise InvalidInput(f"scores[{i}]", f"must be in [0, 1], got {s[i]!r}")
-    return b, s
+    return b, s  # the fast check was fooled by a float overflow of the sum
 
 
 def _frames_elapsed(state: TrackerState, frame_t: float, cfg: ByteTrackConfig) -> int:
@@ -84,23 +94,31 @@ def _frames_elapsed(state: TrackerState, frame_t: float, cfg: ByteTrackConfig) -
     return max(1, round((frame_t - state.last_t_s) * cfg.frame_rate))
 
 
-def _cost(track_boxes: FloatArray, det_boxes: FloatArray, det_scores: FloatArray,
-          fuse: bool) -> FloatArray:
-    """``1 - IoU``, or ``1 - IoU * score`` when ``fuse`` (the reference's ``fuse_score``)."""
-    iou = iou_matrix(track_boxes, det_boxes)
-    if fuse:
-        iou = iou * det_scores[None, :]
-    out: FloatArray = 1.0 - iou
-    return out
+_DEFAULT = ByteTrackConfig()
+_NONE = np.empty(0, np.int64)
+_NONE.flags.writeable = False
+#: Columns of the per-track integer table ``ints`` inside :func:`update`.
+_ID, _START, _END, _LEN, _STATUS, _ACTIVE = range(6)
+#: Column of the last matched score in the per-track float table (after the Kalman row).
+_SCORE = kf.PACKED
 
 
-def _predict(x: FloatArray, P: FloatArray, lost: BoolArray, steps: int
-             ) -> tuple[FloatArray, FloatArray]:
-    for _ in range(steps):  # steps is frames elapsed (1 when every frame is given)
-        x = x.copy()
-        x[lost, 7] = 0.0  # a lost box keeps its size (the reference zeroes vh)
-        x, P = kf.predict(x, P)
-    return x, P
+def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArray | None,
+           cost_limit: float) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """Assign tracks ``rows`` to detections ``cols`` on ``1 - IoU`` (``1 - IoU * score``
+    when ``det_scores`` is given: the reference's ``fuse_score``).
+
+    Returns:
+        ``(matched tracks, their detections, unmatched tracks, unmatched detections)``
+        as indices into the full track and detection arrays.
+    """
+    if len(rows) == 0 or len(cols) == 0:
+        return _NONE, _NONE, rows, cols
+    sim = iou.take(rows, 0).take(cols, 1)
+    if det_scores is not None:
+        sim *= det_scores.take(cols)
+    r, c, u_r, u_c = assign(1.0 - sim, cost_limit)
+    return rows.take(r), cols.take(c), rows.take(u_r), cols.take(u_c)
 
 
 def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
@@ -126,94 +144,117 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         InvalidInput: bad boxes, scores or frame time (naming the field).
         Conflict: ``frame_t`` is not after the state's last frame time.
     """
-    cfg = config or ByteTrackConfig()
+    cfg = config or _DEFAULT
     b, s = check_detections(boxes, scores)
     t = float(frame_t)
     steps = _frames_elapsed(state, t, cfg)
     frame = state.frame + steps
+    max_lost = cfg.max_time_lost
+    n_tracks, n_det = len(state.ids), len(b)
 
-    x, P = state.x.copy(), state.P.copy()
-    status, activated = state.status.copy(), state.activated.copy()
-    end, tl, score = state.end_frame.copy(), state.tracklet_len.copy(), state.score.copy()
-    n_tracks = len(state)
+    # Two tables, one row per track, so that selecting, updating and dropping tracks
+    # is one indexing operation each: floats = [packed Kalman row (20), score],
+    # ints = [id, start, end, tracklet_len, status, activated]. Fresh arrays: the
+    # input state stays untouched.
+    floats = np.empty((n_tracks, kf.PACKED + 1))
+    floats[:, :kf.PACKED] = kf.pack(state.x, state.P)
+    floats[:, _SCORE] = state.score
+    ints = np.empty((n_tracks, 6), np.int64)
+    ints[:, _ID], ints[:, _START], ints[:, _END] = state.ids, state.start_frame, state.end_frame
+    ints[:, _LEN], ints[:, _STATUS], ints[:, _ACTIVE] = (state.tracklet_len, state.status,
+                                                         state.activated)
 
     # a gap of several frames: a track unmatched for longer than the buffer would have
     # been removed on one of the frames in between (the reference removes after step 4)
-    alive = (frame - end) <= cfg.max_time_lost + 1
-    tracked = status == TRACKED
-    pool = np.flatnonzero(((tracked & activated) | (status == LOST)) & alive)
-    unconfirmed = np.flatnonzero(tracked & ~activated)
-    # the reference predicts only confirmed and lost tracks (unconfirmed: one frame old)
-    x[pool], P[pool] = _predict(x[pool], P[pool], status[pool] == LOST,
-                                min(steps, cfg.max_time_lost + 1))
-    track_boxes = kf.xyah_to_xyxy(x[:, :4])
+    alive = (frame - ints[:, _END]) <= max_lost + 1
+    lost = ints[:, _STATUS] == LOST
+    tracked = ~lost
+    activated = ints[:, _ACTIVE] == 1
+    pool = (((tracked & activated) | lost) & alive).nonzero()[0]
+    unconfirmed = (tracked & ~activated).nonzero()[0]
+    if len(pool):
+        # the reference predicts only confirmed and lost tracks (unconfirmed: one frame old)
+        rows = floats[pool, :kf.PACKED]
+        rows[lost[pool], 7] = 0.0  # a lost box keeps its size (the reference zeroes vh)
+        for _ in range(min(steps, max_lost + 1)):  # frames elapsed, 1 when none is skipped
+            rows = kf.predict_packed(rows)
+        floats[pool, :kf.PACKED] = rows
 
-    high = np.flatnonzero(s > cfg.track_thresh)
-    low = np.flatnonzero((s > cfg.low_thresh) & (s < cfg.track_thresh))
-
-    # 1. high detections vs confirmed + lost tracks
-    m1, u_pool, u_high = linear_assignment(
-        _cost(track_boxes[pool], b[high], s[high], cfg.fuse_score), cfg.match_thresh)
-    # 2. low detections rescue tracked tracks left unmatched
-    rest = pool[u_pool]
-    rest = rest[status[rest] == TRACKED]
-    m2, u_rest, _ = linear_assignment(
-        _cost(track_boxes[rest], b[low], s[low], False), cfg.second_match_thresh)
-    # 3. unconfirmed tracks vs the high detections left
-    high_left = high[u_high]
-    m3, u_unconf, u_new = linear_assignment(
-        _cost(track_boxes[unconfirmed], b[high_left], s[high_left], cfg.fuse_score),
-        cfg.unconfirmed_match_thresh)
-
-    ti = np.concatenate([pool[m1[:, 0]], rest[m2[:, 0]], unconfirmed[m3[:, 0]]])
-    di = np.concatenate([high[m1[:, 1]], low[m2[:, 1]], high_left[m3[:, 1]]])
-    x[ti], P[ti] = kf.update(x[ti], P[ti], kf.xyxy_to_xyah(b[di]))
-    tl[ti] = np.where(status[ti] == TRACKED, tl[ti] + 1, 0)  # re-activation restarts it
-    status[ti], activated[ti], end[ti], score[ti] = TRACKED, True, frame, s[di]
-    status[rest[u_rest]] = LOST
+    high = (s > cfg.track_thresh).nonzero()[0]
+    low = ((s > cfg.low_thresh) & (s <= cfg.track_thresh)).nonzero()[0]
+    fused = s if cfg.fuse_score else None
+    if n_tracks and n_det:
+        # one IoU matrix (every track x every detection) serves the three stages
+        iou = iou_matrix(kf.xyah_to_xyxy(floats), b)
+        # 1. high detections vs confirmed + lost tracks
+        t1, d1, u_pool, high_left = _match(iou, pool, high, fused, cfg.match_thresh)
+        # 2. low detections rescue the tracks left: tracked ones, and with
+        #    ``rescue_lost`` lost ones too
+        rest = u_pool if cfg.rescue_lost else u_pool[tracked[u_pool]]
+        t2, d2, u_rest, _ = _match(iou, rest, low, None, cfg.second_match_thresh)
+        # 3. unconfirmed tracks vs the high detections left
+        t3, d3, u_unconf, high_left = _match(iou, unconfirmed, high_left, fused,
+                                             cfg.unconfirmed_match_thresh)
+        ti, di = np.concatenate([t1, t2, t3]), np.concatenate([d1, d2, d3])
+    else:  # no tracks or no detections: nothing matches
+        ti = di = _NONE
+        u_rest, u_unconf, high_left = pool, unconfirmed, high
+    if len(ti):
+        floats[ti, :kf.PACKED] = kf.update_packed(floats[ti, :kf.PACKED],
+                                                  kf.xyxy_to_xyah(b[di]))
+        floats[ti, _SCORE] = s[di]
+        matched = ints[ti]
+        # a re-activated (lost) track restarts its tracklet length
+        matched[:, _LEN] = np.where(tracked[ti], matched[:, _LEN] + 1, 0)
+        matched[:, _END], matched[:, _STATUS], matched[:, _ACTIVE] = frame, TRACKED, 1
+        ints[ti] = matched
+    ints[u_rest[tracked[u_rest]], _STATUS] = LOST
 
     keep = alive | ~activated
-    keep[unconfirmed[u_unconf]] = False
-    keep &= ~((status == LOST) & (frame - end > cfg.max_time_lost))
+    keep[u_unconf] = False
+    keep &= ~((ints[:, _STATUS] == LOST) & (frame - ints[:, _END] > max_lost))
 
     # 4. births
-    born = high_left[u_new]
-    born = born[s[born] >= cfg.det_thresh]
-    bx, bP = kf.initiate(kf.xyxy_to_xyah(b[born]))
+    born = high_left[s[high_left] >= cfg.det_thresh]
     n_born = len(born)
-    ids = np.concatenate([state.ids, np.arange(state.next_id, state.next_id + n_born,
-                                               dtype=np.int64)])
-    x, P = np.concatenate([x, bx]), np.concatenate([P, bP])
-    status = np.concatenate([status, np.full(n_born, TRACKED, np.uint8)])
-    activated = np.concatenate([activated, np.full(n_born, frame == 1)])
-    start = np.concatenate([state.start_frame, np.full(n_born, frame, np.int64)])
-    end = np.concatenate([end, np.full(n_born, frame, np.int64)])
-    tl = np.concatenate([tl, np.zeros(n_born, np.int64)])
-    score = np.concatenate([score, s[born]])
-    keep = np.concatenate([keep, np.ones(n_born, np.bool_)])
+    if n_born:
+        new_f = np.empty((n_born, kf.PACKED + 1))
+        new_f[:, :kf.PACKED] = kf.initiate_packed(kf.xyxy_to_xyah(b[born]))
+        new_f[:, _SCORE] = s[born]
+        new_i = np.empty((n_born, 6), np.int64)
+        new_i[:, _ID] = np.arange(state.next_id, state.next_id + n_born)
+        new_i[:, _START:_LEN] = frame
+        new_i[:, _LEN], new_i[:, _STATUS], new_i[:, _ACTIVE] = 0, TRACKED, frame == 1
+        floats, ints = np.concatenate([floats, new_f]), np.concatenate([ints, new_i])
+        keep = np.concatenate([keep, np.ones(n_born, np.bool_)])
 
     # 5. duplicates: a tracked and a lost track on the same object; the younger goes
-    live_t = np.flatnonzero(keep & (status == TRACKED))
-    live_l = np.flatnonzero(keep & (status == LOST))
-    boxes_now = kf.xyah_to_xyxy(x[:, :4])
-    p, q = np.nonzero(iou_matrix(boxes_now[live_t], boxes_now[live_l]) > cfg.duplicate_iou)
-    p, q = live_t[p], live_l[q]
-    older_tracked = (frame - start[p]) > (frame - start[q])
-    keep[q[older_tracked]] = False
-    keep[p[~older_tracked]] = False
+    is_tracked = ints[:, _STATUS] == TRACKED
+    live_t = (keep & is_tracked).nonzero()[0]
+    live_l = (keep & ~is_tracked).nonzero()[0]
+    if len(live_t) and len(live_l):
+        p, q = np.nonzero(iou_matrix(kf.xyah_to_xyxy(floats[live_t]),
+                                     kf.xyah_to_xyxy(floats[live_l])) > cfg.duplicate_iou)
+        if len(p):
+            p, q = live_t[p], live_l[q]
+            older_tracked = ints[p, _START] < ints[q, _START]  # tracked for longer
+            keep[q[older_tracked]] = False
+            keep[p[~older_tracked]] = False
 
-    det_track = np.full(len(b), -1, np.int64)
-    det_track[di] = ti
-    det_track[born] = np.arange(n_tracks, n_tracks + n_born)
-    assigned = det_track >= 0
-    reported = keep & (status == TRACKED) & activated
-    ok = np.zeros(len(b), np.bool_)
-    ok[assigned] = reported[det_track[assigned]]
-    track_ids = np.where(ok, ids[np.where(assigned, det_track, 0)] if len(ids) else -1, -1)
+    track_ids = np.empty(n_det, np.int64)
+    track_ids.fill(-1)
+    if len(ti) or n_born:
+        det_track = np.concatenate([ti, np.arange(n_tracks, n_tracks + n_born)])
+        det_rows = np.concatenate([di, born])
+        reported = keep[det_track] & is_tracked[det_track] & (ints[det_track, _ACTIVE] == 1)
+        track_ids[det_rows[reported]] = ints[det_track[reported], _ID]
 
-    P = 0.5 * (P + P.transpose(0, 2, 1))  # exactly symmetric, so to_bytes keeps every bit
+    floats, ints = floats[keep], ints[keep]
+    x, P = kf.unpack(floats[:, :kf.PACKED])
     new_state = TrackerState.trusted(
-        ids=ids[keep], x=x[keep], P=P[keep], status=status[keep], activated=activated[keep],
-        start_frame=start[keep], end_frame=end[keep], tracklet_len=tl[keep],
-        score=score[keep], frame=frame, next_id=state.next_id + n_born, last_t_s=t)
-    return new_state, track_ids.astype(np.int64)
+        ids=ints[:, _ID].copy(), x=x, P=P, status=ints[:, _STATUS].astype(np.uint8),
+        activated=ints[:, _ACTIVE] == 1, start_frame=ints[:, _START].copy(),
+        end_frame=ints[:, _END].copy(), tracklet_len=ints[:, _LEN].copy(),
+        score=floats[:, _SCORE].copy(), frame=frame, next_id=state.next_id + n_born,
+        last_t_s=t)
+    return new_state, track_ids

@@ -1,7 +1,9 @@
 """Parameters of pgg's ByteTrack (:class:`ByteTrackConfig`).
 
-Defaults are those of the ByteTrack reference implementation (Zhang et al.,
-ECCV 2022, ``yolox/tracker/byte_tracker.py``) for non-MOT20 data.
+Defaults follow ByteTrack (Zhang et al., ECCV 2022, ``yolox/tracker/byte_tracker.py``)
+for non-MOT20 data, with the paper's MOT17 thresholds (high 0.6, new track 0.7; the
+reference demo's 0.5 / 0.6 suit YOLOX scores) and one change of algorithm,
+``rescue_lost``.
 """
 
 from __future__ import annotations
@@ -18,8 +20,12 @@ class ByteTrackConfig:
 
     Attributes:
         track_thresh: detections scoring above this are "high" and take part in the
-            first association; those in ``(low_thresh, track_thresh)`` only in the
+            first association; those in ``(low_thresh, track_thresh]`` only in the
             second. Higher: fewer false tracks, more reliance on the rescue stage.
+            0.6 (the paper's; also the ``trackers`` package's): with 0.5, detectors
+            whose output is already cut at 0.5 (MOT public detections, pgg's HOG
+            default at margin 0) leave the low-score stage empty and ByteTrack
+            degenerates to SORT.
         low_thresh: detections at or below this are ignored (background).
         new_track_thresh: a high detection left unmatched starts a track only when it
             scores at least this; None means ``track_thresh + 0.1`` (the reference).
@@ -28,6 +34,11 @@ class ByteTrackConfig:
             Higher: matches across larger jumps, more identity swaps.
         second_match_thresh: cost limit (``1 - IoU``) of the low-score stage.
         unconfirmed_match_thresh: cost limit for tracks born on the previous frame.
+        rescue_lost: let the low-score stage re-find lost tracks too, not only the
+            tracked ones (the reference's choice). An object coming back out of an
+            occlusion is often detected weakly first; matching that box (IoU >= 1 -
+            ``second_match_thresh``) to its lost track keeps the id, instead of a new
+            track being started a few frames later. Off: the reference behaviour.
         fuse_score: weight the first-stage and unconfirmed IoU by detection score.
         track_buffer: frames (at 30 fps) a lost track is kept for recovery.
         frame_rate: camera frame rate (Hz). Frame times are turned into frame counts
@@ -37,13 +48,14 @@ class ByteTrackConfig:
             duplicates; the younger is dropped.
     """
 
-    track_thresh: float = 0.5  # the reference ByteTrack default
+    track_thresh: float = 0.6
     low_thresh: float = 0.1
     new_track_thresh: float | None = None
     match_thresh: float = 0.8
     second_match_thresh: float = 0.5
     unconfirmed_match_thresh: float = 0.7
     fuse_score: bool = True
+    rescue_lost: bool = True
     track_buffer: int = 30
     frame_rate: float = 30.0
     duplicate_iou: float = 0.85

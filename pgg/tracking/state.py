@@ -106,8 +106,7 @@ class TrackerState:
         """Build without the checks of ``__post_init__`` (for :func:`update`, whose
         output is valid by construction; the checks cost more than a frame's tracking)."""
         obj = object.__new__(cls)
-        for name, value in fields.items():
-            object.__setattr__(obj, name, value)
+        obj.__dict__.update(fields)  # what the frozen dataclass's __init__ sets, unchecked
         return obj
 
     @classmethod

@@ -62,7 +62,8 @@ def test_low_score_box_never_starts_a_track() -> None:
 
 def test_lost_track_recovered_within_buffer_and_dropped_after() -> None:
     seen = [([box(100.0, 200.0)], [0.9])] * 5
-    gap = [([], [])] * 20  # 20 frames unseen < 30-frame buffer at 30 fps
+    # 20 frames unseen < 30-frame buffer at 30 fps
+    gap: list[tuple[list[list[float]], list[float]]] = [([], [])] * 20
     back = [([box(101.0, 200.0)], [0.9])] * 2
     state, out = run(seen + gap + back)
     assert out[-2:] == [[1], [1]] and state.ids.tolist() == [1]
@@ -192,3 +193,23 @@ def test_state_checks_its_arrays() -> None:
                      empty.activated, empty.start_frame, empty.end_frame,
                      empty.tracklet_len, empty.score, next_id=2)
     assert err.value.field == "tracker_state.x"
+
+
+def test_low_score_box_refinds_a_lost_track() -> None:
+    # seen, unseen for 3 frames (lost), back at a low score first: with rescue_lost
+    # (the default) the weak box re-finds track 1; in the reference it is ignored
+    # and the object is a new track once it scores high again
+    seen = [([box(100.0, 200.0)], [0.9])] * 5
+    gap: list[tuple[list[list[float]], list[float]]] = [([], [])] * 3
+    back = [([box(100.0, 200.0)], [0.4]), ([box(100.0, 200.0)], [0.9])]
+    _, out = run(seen + gap + back)
+    assert out[-2:] == [[1], [1]]
+    _, out = run(seen + gap + back, ByteTrackConfig(rescue_lost=False))
+    assert out[-2:] == [[-1], [1]]  # the 0.9 box re-finds it in stage 1 a frame later
+
+
+def test_a_score_equal_to_track_thresh_is_low() -> None:
+    # (low_thresh, track_thresh] is the low band: 0.6 exactly keeps the track alive
+    frames = [([box(100.0, 200.0)], [0.9])] * 3 + [([box(100.0, 200.0)], [0.6])]
+    _, out = run(frames)
+    assert out[-1] == [1]

@@ -2,6 +2,8 @@
 
 Pins pgg's own figures (so they cannot silently regress) and checks they reach
 the peer ByteTracks' figures quoted in the data README (MOTA >= 0.58, IDF1 >= 0.60).
+py-motmetrics is the oracle; the pinned numbers are what it gave for this
+implementation with the default config (track_thresh 0.6, rescue_lost on).
 """
 
 from __future__ import annotations
@@ -14,8 +16,11 @@ import numpy as np
 from pgg.tracking import ByteTrackConfig, TrackerState, read_mot, update
 
 MOT = Path(__file__).resolve().parents[2] / "data" / "mot"
-#: measured with this implementation (default config, 25 fps), IoU 0.5
-PINNED = {"mota": 0.6045, "idf1": 0.6994}  # measured with the default config (track_thresh 0.5)
+#: motmetrics on this implementation (default config, 25 fps), IoU 0.5: 359 ground
+#: truth boxes, so one box more or less moves MOTA by 0.0028
+PINNED = {"mota": 0.6267, "idf1": 0.7154}
+PINNED_SWITCHES = 3
+TOLERANCE = 0.001
 PEERS = {"mota": 0.58, "idf1": 0.60}
 
 
@@ -28,7 +33,8 @@ def _motmetrics() -> Any:
 
 
 def _tlwh(b: np.ndarray) -> np.ndarray:
-    return np.c_[b[:, :2], b[:, 2:] - b[:, :2]]
+    out: np.ndarray = np.c_[b[:, :2], b[:, 2:] - b[:, :2]]
+    return out
 
 
 def test_tud_campus_mota_idf1() -> None:
@@ -48,6 +54,7 @@ def test_tud_campus_mota_idf1() -> None:
     summary = mm.metrics.create().compute(acc, metrics=["mota", "idf1", "num_switches"])
     got = {name: float(summary[name].iloc[0]) for name in ("mota", "idf1")}
     for name in ("mota", "idf1"):
-        assert got[name] >= PINNED[name] - 0.01, (name, got)
+        # both ways: a change of figures, better or worse, is made on purpose
+        assert abs(got[name] - PINNED[name]) <= TOLERANCE, (name, got)
         assert got[name] >= PEERS[name], (name, got)
-    assert int(summary["num_switches"].iloc[0]) <= 6  # measured 6 (peers: 5-7)
+    assert int(summary["num_switches"].iloc[0]) == PINNED_SWITCHES  # peers: 5-7

@@ -31,7 +31,7 @@ def _brute_force(cost: np.ndarray, limit: float) -> float:
                 c = cost[list(rows), list(cols)]
                 if (c <= limit).all():
                     best = min(best, c.sum() + (m + n - 2 * k) * limit / 2)
-    return best
+    return float(best)
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -80,3 +80,19 @@ def test_box_conversions_round_trip() -> None:
     xyah = kf.xyxy_to_xyah(b)
     np.testing.assert_allclose(xyah, [[30.0, 70.0, 0.4, 100.0]])
     np.testing.assert_allclose(kf.xyah_to_xyxy(xyah), b)
+
+
+def test_packed_rows_round_trip_and_keep_p_block_diagonal() -> None:
+    rng = np.random.default_rng(2)
+    z = np.c_[rng.uniform(50, 500, (4, 2)), rng.uniform(0.3, 0.6, 4), rng.uniform(50, 200, 4)]
+    x, P = kf.initiate(z)
+    for _ in range(3):
+        x, P = kf.update(*kf.predict(x, P), z + rng.normal(0, 1, z.shape))
+    # F, Q, R and P0 never couple two coordinates: only the 2 x 2 blocks are non-zero
+    block = np.zeros((8, 8), np.bool_)
+    for j in range(4):
+        block[np.ix_([j, j + 4], [j, j + 4])] = True
+    assert (P[:, ~block] == 0.0).all()
+    x2, P2 = kf.unpack(kf.pack(x, P))
+    assert np.array_equal(x2, x) and np.array_equal(P2, P)
+    assert np.array_equal(P2, P2.transpose(0, 2, 1))
