@@ -62,12 +62,10 @@ import numpy as np
 import psutil
 import redis
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _procs import ROOT, Child, start_redis, start_service
-
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.schemas import Window, parse_window
 from pgg.sim import ScenarioConfig, simulate
+from services.common.procs import ROOT, Child, start_redis, start_service
 
 ROBOT, REC = "@@ROBOT@@", "@@REC@@"
 TARGET_WPS, TARGET_P99_MS, TARGET_FLOOR_X = 333.0, 50.0, 3.0
@@ -295,9 +293,9 @@ def start_topology(topology: str, log_dir: Path, redis_url: str) -> dict[str, Ch
         env = {"PGG_REDIS_URL": redis_url}
         if topology == "multi":
             for stage in STAGES:
-                children[stage] = start_service(stage, log_dir)
+                children[stage] = start_service(stage, log_dir=log_dir)
                 env[f"PGG_{stage.upper()}_URL"] = children[stage].url
-        children["gateway"] = start_service("gateway", log_dir, env)
+        children["gateway"] = start_service("gateway", env, log_dir=log_dir)
     except BaseException:
         for c in children.values():
             c.stop()

@@ -12,16 +12,14 @@ import pytest
 
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.sim.walk import WalkConfig, walk_windows
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from rest_procs import ROOT, Proc, free_port
+from services.common.procs import ROOT, Child, free_port, start_python
 
 
 @pytest.fixture(scope="module")
-def served() -> Iterator[Proc]:
+def served() -> Iterator[Child]:
     port = free_port()
-    proc = Proc(["-m", "pgg.cli", "serve", "--port", str(port), "--grpc-port", "0"], port,
-                ready_path="/readyz")
+    proc = start_python("pgg-serve", ["-m", "pgg.cli", "serve", "--port", str(port),
+                                      "--grpc-port", "0"], port, ready_path="/readyz")
     yield proc
     proc.stop()
 
@@ -32,7 +30,7 @@ def _replay(*args: str) -> subprocess.CompletedProcess[str]:
                           env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"})
 
 
-def test_replay_walk_prints_descriptions_and_speeds(served: Proc) -> None:
+def test_replay_walk_prints_descriptions_and_speeds(served: Child) -> None:
     out = _replay("--url", served.url, "--walk", "3")
     assert out.returncode == 0, out.stderr
     assert "[demo-walk-7/0000] A person, Person_01, walks" in out.stdout
@@ -40,7 +38,7 @@ def test_replay_walk_prints_descriptions_and_speeds(served: Proc) -> None:
     assert "3/3 windows grounded" in out.stderr
 
 
-def test_replay_jsonl_directory_reports_failures(served: Proc, tmp_path: Path) -> None:
+def test_replay_jsonl_directory_reports_failures(served: Child, tmp_path: Path) -> None:
     windows, _ = walk_windows(load_map(BUNDLED_MAP), WalkConfig(seed=11, n_windows=2))
     lines = [w.model_dump_json() for w in windows]
     bad = json.loads(lines[0])

@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -17,9 +15,7 @@ from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.pipeline import PipelineConfig, build_pipeline, recording_key
 from pgg.schemas import Window
 from pgg.sim.walk import WalkConfig, walk_windows
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the rest_procs helper
-from rest_procs import Proc, uvicorn_service
+from services.common.procs import Child, start_service
 
 N_WINDOWS = 5
 
@@ -31,18 +27,18 @@ def windows() -> list[Window]:
 
 
 @pytest.fixture(scope="module")
-def stages() -> Iterator[dict[str, Proc]]:
-    procs: dict[str, Proc] = {}
+def stages() -> Iterator[dict[str, Child]]:
+    procs: dict[str, Child] = {}
     try:
         for name in ("grounding", "perception", "augmentation"):
-            procs[name] = uvicorn_service(name)
+            procs[name] = start_service(name)
         yield procs
     finally:
         for p in procs.values():
             p.stop()
 
 
-def _remote_config(stages: dict[str, Proc], **kw: Any) -> PipelineConfig:
+def _remote_config(stages: dict[str, Child], **kw: Any) -> PipelineConfig:
     return PipelineConfig(grounding_url=stages["grounding"].url,
                           perception_url=stages["perception"].url,
                           augmentation_url=stages["augmentation"].url, **kw)
@@ -66,7 +62,7 @@ async def _run(cfg: PipelineConfig, windows: list[Window]) -> dict[str, Any]:
 
 
 @pytest.mark.parametrize("model", ["default", "paper"])
-def test_local_and_remote_stages_are_identical(stages: dict[str, Proc],
+def test_local_and_remote_stages_are_identical(stages: dict[str, Child],
                                                windows: list[Window], model: str) -> None:
     local = asyncio.run(_run(PipelineConfig(model=model), windows))
     remote = asyncio.run(_run(_remote_config(stages, model=model), windows))
@@ -74,14 +70,14 @@ def test_local_and_remote_stages_are_identical(stages: dict[str, Proc],
     assert local["final"]["speeds"] and local["final"]["matches"]
 
 
-def test_gateway_process_with_redis_equals_embedded(stages: dict[str, Proc],
+def test_gateway_process_with_redis_equals_embedded(stages: dict[str, Child],
                                                     windows: list[Window],
                                                     redis_server: Any) -> None:
     embedded = asyncio.run(_run(PipelineConfig(), windows))
     env = {"PGG_REDIS_URL": redis_server.url, "PGG_GROUNDING_URL": stages["grounding"].url,
            "PGG_PERCEPTION_URL": stages["perception"].url,
            "PGG_AUGMENTATION_URL": stages["augmentation"].url}
-    gateway = uvicorn_service("gateway", env)
+    gateway = start_service("gateway", env)
     try:
         with httpx.Client(base_url=gateway.url, timeout=30.0) as client:
             ready = client.get("/readyz")

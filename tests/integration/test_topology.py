@@ -25,13 +25,11 @@ from __future__ import annotations
 
 import asyncio
 import json
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import grpc
@@ -45,12 +43,10 @@ from pgg.pipeline import PipelineConfig, build_pipeline, recording_key
 from pgg.schemas import Window
 from pgg.sim import simulate
 from pgg.state import RecordingKey
+from services.common.procs import Child, free_port, start_services
 from services.gateway import grpc_convert
 from services.gateway.grpc_server import SERVICE_NAME
 from services.gateway.pb import grounding_pb2, grounding_pb2_grpc
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # the rest_procs helper
-from rest_procs import Proc, free_port, start_services
 
 SEED = 3
 FAIL_FAST_S = 3.0
@@ -65,7 +61,7 @@ Doc = dict[str, Any]
 
 @dataclass(frozen=True)
 class Gateway:
-    proc: Proc
+    proc: Child
     grpc_target: str
 
     @property
@@ -200,7 +196,7 @@ def embedded(recording: list[Window]) -> Embedded:
 
 
 @pytest.fixture(scope="module")
-def stages() -> Iterator[dict[str, Proc]]:
+def stages() -> Iterator[dict[str, Child]]:
     procs = start_services({name: (name, None)
                             for name in ("grounding", "perception", "augmentation")})
     yield procs
@@ -208,14 +204,14 @@ def stages() -> Iterator[dict[str, Proc]]:
         p.stop()
 
 
-def _gateway_env(stages: dict[str, Proc], redis_url: str, grpc_port: int) -> dict[str, str]:
+def _gateway_env(stages: dict[str, Child], redis_url: str, grpc_port: int) -> dict[str, str]:
     return {"PGG_REDIS_URL": redis_url, "PGG_GRPC_PORT": str(grpc_port),
             "PGG_HOST": "127.0.0.1", "PGG_GROUNDING_URL": stages["grounding"].url,
             "PGG_PERCEPTION_URL": stages["perception"].url,
             "PGG_AUGMENTATION_URL": stages["augmentation"].url}
 
 
-def _start_gateways(stages: dict[str, Proc], redis_url: str, n: int) -> list[Gateway]:
+def _start_gateways(stages: dict[str, Child], redis_url: str, n: int) -> list[Gateway]:
     ports = [free_port() for _ in range(n)]
     procs = start_services({f"gateway{i}": ("gateway", _gateway_env(stages, redis_url, port))
                             for i, port in enumerate(ports)})
@@ -224,7 +220,7 @@ def _start_gateways(stages: dict[str, Proc], redis_url: str, n: int) -> list[Gat
 
 
 @pytest.fixture(scope="module")
-def gateways(stages: dict[str, Proc], redis_session: Any) -> Iterator[list[Gateway]]:
+def gateways(stages: dict[str, Child], redis_session: Any) -> Iterator[list[Gateway]]:
     """Two gateway processes on the same Redis, each serving REST and gRPC."""
     gws = _start_gateways(stages, redis_session.url, 2)
     yield gws
@@ -325,7 +321,7 @@ def test_two_gateways_racing_leave_the_state_of_one_clean_pass(
 
 
 def test_redis_killed_mid_run_fails_fast_then_resumes_without_half_applied_state(
-        stages: dict[str, Proc], recording: list[Window], embedded: Embedded,
+        stages: dict[str, Child], recording: list[Window], embedded: Embedded,
         clean_pass: Doc, redis_factory: Callable[..., Any]) -> None:
     server = redis_factory(persistent=True)  # AOF, fsync always: survives the SIGKILL
     windows = _as_recording(recording, "clean-rest")  # same ids as the clean pass
