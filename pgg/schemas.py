@@ -121,6 +121,9 @@ class Detection(_Model):
     plane, a depth net); None: the stereo z^2 model (or the given-depth default)."""
     embedding: list[FiniteFloat] | None = Field(default=None, min_length=1, max_length=2048)
     """Re-ID appearance embedding (persons); any length, compared by cosine."""
+    point_px: tuple[FiniteFloat, FiniteFloat] | None = None
+    """The pixel (u, v) that ``depth_m`` belongs to and that is projected: a mask
+    centroid, or a ground contact point; None: the bbox centre."""
 
     @field_validator("label")
     @classmethod

@@ -153,11 +153,13 @@ class _Flat:
     depth: FloatArray  # NaN where the detection has no depth
     depth_sigma: FloatArray  # NaN where the depth model applies
     embedding: list[list[float] | None]
+    point: FloatArray  # (D, 2) pixel projected: point_px, else the bbox centre
 
 
 def _flatten(window: Window) -> _Flat:
     label, track, frame, bbox, depth, sigma = [], [], [], [], [], []
     embedding: list[list[float] | None] = []
+    point: list[tuple[float, float]] = []
     for f, fr in enumerate(window.frames):
         for d, det in enumerate(fr.detections):
             label.append(det.label)
@@ -167,9 +169,13 @@ def _flatten(window: Window) -> _Flat:
             depth.append(np.nan if det.depth_m is None else det.depth_m)
             sigma.append(np.nan if det.depth_sigma_m is None else det.depth_sigma_m)
             embedding.append(det.embedding)
+            b = det.bbox_xyxy_px
+            point.append(det.point_px if det.point_px is not None
+                         else ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2))
     return _Flat(label, track, np.asarray(frame, np.int64),
                  np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64),
-                 np.asarray(sigma, np.float64), embedding)
+                 np.asarray(sigma, np.float64), embedding,
+                 np.asarray(point, np.float64).reshape(-1, 2))
 
 
 def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
@@ -210,7 +216,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
         keep = np.flatnonzero(~np.isnan(flat.depth))
         fi = flat.frame[keep]
         bbox = flat.bbox[keep]
-        pixels = np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, (bbox[:, 1] + bbox[:, 3]) / 2])
+        pixels = flat.point[keep]
         source: Literal["stereo", "given"] = (
             "stereo" if camera.stereo_baseline_m is not None else "given")
         proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,

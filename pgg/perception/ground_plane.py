@@ -11,12 +11,10 @@ origin at the body origin. The ground is the plane ``z_level = -body_height_m``,
 so the camera's height above it is ``body_height_m + z_level(camera)``.
 
 The result is pgg's ``depth_m``: z along the optical axis (not the slant
-range). pgg's projection places an object at its box *centre* pixel at that
-z-depth; for an upright camera that point lies (nearly) vertically above the
-foot point, at the same horizontal position, so the grounded ENU position is
-the foot point's; only its height differs. With a strongly pitched camera or
-lens distortion the two pixels' rays differ and the horizontal position
-shifts by about ``z * |d(x/z)|`` between the two pixels.
+range). The perception stage sends the contact pixel along as the detection's
+``point_px``, so the projection places the object at the foot point itself;
+a projection of the box *centre* at that z-depth would lie (nearly) above it
+for an upright camera, but shift horizontally for a strongly pitched one.
 
 Uncertainty: first order, by a central-difference Jacobian of z with respect
 to the pixel (u, v), each with ``sigma_px``, and the roll and pitch, each

@@ -13,7 +13,8 @@ fills in what the robot did not send:
    net when configured, else SGBM on the rectified pair), else, for objects
    that stand on the ground, the ground plane through the box's bottom centre
    (the camera's height and attitude; paths use the box centre, which lies on
-   the ground). Each source sets ``depth_sigma_m`` except stereo, whose z^2
+   the ground); ``point_px`` then names that contact pixel, so the projection
+   lands on the ground. Each source sets ``depth_sigma_m`` except stereo, whose z^2
    model the projection applies itself. With a segmenter configured, depth
    from a map or stereo is the median over the object's mask (SAM prompted
    with the box) rather than over the box core.
@@ -53,7 +54,7 @@ from pgg.perception.depth import (
 from pgg.perception.ground_plane import ground_depth
 from pgg.perception.hog import HogConfig, HogPeopleDetector
 from pgg.perception.lidar import lidar_depth_map, sparse_box_depth
-from pgg.perception.models import ModelSet, prompt_phrases
+from pgg.perception.models import ModelSet, mask_centroid, prompt_phrases
 from pgg.perception.reid import colour_embedding
 from pgg.perception.stereo import StereoConfig, compute_disparity
 from pgg.schemas import LABELS, DepthImage, Detection, Frame, Window
@@ -207,6 +208,7 @@ class _Perceiver:
         boxes = _boxes([dets[k] for k in todo])
         depth = np.full(len(todo), np.nan)
         sigma = np.full(len(todo), np.nan)
+        point = np.full((len(todo), 2), np.nan)  # the pixel the depth belongs to
         if frame.lidar is not None:
             field = f"frames[{i}].lidar.points_xyz_f32"
             body_from_lidar = None
@@ -221,7 +223,7 @@ class _Perceiver:
         if missing.any() and images is not None and images.depth is not None:
             dmap = decode_depth(images.depth, f"frames[{i}].images.depth", self.camera)
             idx = np.flatnonzero(missing)
-            got = self._sample(dmap, boxes[idx], left)
+            got, point[idx] = self._sample(dmap, boxes[idx], left)
             depth[idx] = got
             sigma[idx] = self.cfg.depth_map_sigma_rel * got
             missing = np.isnan(depth)
@@ -231,29 +233,38 @@ class _Perceiver:
             assert left is not None and right is not None  # for the type checker
             dmap = self._stereo_depth(left, right)
             idx = np.flatnonzero(missing)
-            depth[idx] = self._sample(dmap, boxes[idx], left)  # sigma NaN: the z^2 model
+            depth[idx], point[idx] = self._sample(dmap, boxes[idx], left)  # sigma: z^2 model
             missing = np.isnan(depth)
         if missing.any():
-            self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, missing)
+            self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, point, missing)
         out = list(dets)
         for j, k in enumerate(todo):
             if np.isfinite(depth[j]) and depth[j] > 0.0:
-                update: dict[str, float | None] = {"depth_m": float(depth[j])}
+                update: dict[str, object] = {"depth_m": float(depth[j])}
                 if np.isfinite(sigma[j]) and sigma[j] > 0.0:
                     update["depth_sigma_m"] = float(sigma[j])
+                if np.isfinite(point[j]).all():
+                    update["point_px"] = (float(point[j, 0]), float(point[j, 1]))
                 out[k] = dets[k].model_copy(update=update)
         return out
 
     def _sample(self, dmap: npt.NDArray[np.float32], boxes: FloatArray,
-                left: UInt8Array | None) -> FloatArray:
-        """Depth of each box: the median over its segmentation mask when a segmenter is
-        configured (and the mask holds depth), else over the box core."""
+                left: UInt8Array | None) -> tuple[FloatArray, FloatArray]:
+        """Depth of each box and the pixel it belongs to: the median over the object's
+        segmentation mask and the mask's centroid when a segmenter is configured (and
+        the mask holds depth), else the median over the box core and NaN (the bbox
+        centre is projected)."""
         core = box_depth(dmap, boxes)
+        at = np.full((len(boxes), 2), np.nan)
         if self.models is None or self.models.segmenter is None or left is None or not len(boxes):
-            return core
+            return core, at
         masks = self.models.segmenter.masks(cv2.cvtColor(left, cv2.COLOR_BGR2RGB), boxes)
         masked = mask_depth(dmap, masks)
-        return np.where(np.isfinite(masked), masked, core)
+        for j, mask in enumerate(masks):
+            centre = mask_centroid(mask) if np.isfinite(masked[j]) else None
+            if centre is not None:
+                at[j] = centre
+        return np.where(np.isfinite(masked), masked, core), at
 
     def _stereo_depth(self, left: UInt8Array, right: UInt8Array) -> npt.NDArray[np.float32]:
         baseline = self.camera.stereo_baseline_m
@@ -268,8 +279,11 @@ class _Perceiver:
         return disparity_to_depth(disp, self.camera.fx_px, baseline)
 
     def _ground(self, frame: Frame, dets: list[Detection], boxes: FloatArray,
-                depth: FloatArray, sigma: FloatArray, missing: npt.NDArray[np.bool_]) -> None:
-        """Fill ``depth`` / ``sigma`` in place from the ground plane where it applies."""
+                depth: FloatArray, sigma: FloatArray, point: FloatArray,
+                missing: npt.NDArray[np.bool_]) -> None:
+        """Fill ``depth`` / ``sigma`` / ``point`` in place from the ground plane where it
+        applies; the point is the ground contact pixel, so the projection lands on the
+        ground exactly (also for a pitched camera)."""
         rows = [j for j in np.flatnonzero(missing).tolist()
                 if dets[j].label in ON_THE_GROUND or dets[j].label == "path"]
         if not rows:
@@ -284,6 +298,7 @@ class _Perceiver:
                             sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
         depth[rows] = z
         sigma[rows] = s
+        point[rows] = np.where(np.isfinite(z)[:, None], pixels, np.nan)
 
     def _embed(self, left: UInt8Array, dets: list[Detection]) -> list[Detection]:
         rows = [k for k, d in enumerate(dets) if d.label == "person" and d.embedding is None]

@@ -59,7 +59,7 @@ class Pose(_message.Message):
     def __init__(self, lat_deg: _Optional[float] = ..., lon_deg: _Optional[float] = ..., alt_m: _Optional[float] = ..., roll_rad: _Optional[float] = ..., pitch_rad: _Optional[float] = ..., yaw_rad: _Optional[float] = ..., sigma_pos_m: _Optional[float] = ..., sigma_yaw_rad: _Optional[float] = ...) -> None: ...
 
 class Detection(_message.Message):
-    __slots__ = ("label", "score", "bbox_xyxy_px", "depth_m", "track_id", "depth_sigma_m", "embedding")
+    __slots__ = ("label", "score", "bbox_xyxy_px", "depth_m", "track_id", "depth_sigma_m", "embedding", "point_px")
     LABEL_FIELD_NUMBER: _ClassVar[int]
     SCORE_FIELD_NUMBER: _ClassVar[int]
     BBOX_XYXY_PX_FIELD_NUMBER: _ClassVar[int]
@@ -67,6 +67,7 @@ class Detection(_message.Message):
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     DEPTH_SIGMA_M_FIELD_NUMBER: _ClassVar[int]
     EMBEDDING_FIELD_NUMBER: _ClassVar[int]
+    POINT_PX_FIELD_NUMBER: _ClassVar[int]
     label: str
     score: float
     bbox_xyxy_px: _containers.RepeatedScalarFieldContainer[float]
@@ -74,7 +75,8 @@ class Detection(_message.Message):
     track_id: str
     depth_sigma_m: float
     embedding: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, label: _Optional[str] = ..., score: _Optional[float] = ..., bbox_xyxy_px: _Optional[_Iterable[float]] = ..., depth_m: _Optional[float] = ..., track_id: _Optional[str] = ..., depth_sigma_m: _Optional[float] = ..., embedding: _Optional[_Iterable[float]] = ...) -> None: ...
+    point_px: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, label: _Optional[str] = ..., score: _Optional[float] = ..., bbox_xyxy_px: _Optional[_Iterable[float]] = ..., depth_m: _Optional[float] = ..., track_id: _Optional[str] = ..., depth_sigma_m: _Optional[float] = ..., embedding: _Optional[_Iterable[float]] = ..., point_px: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class EncodedImage(_message.Message):
     __slots__ = ("data",)

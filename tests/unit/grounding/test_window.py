@@ -209,3 +209,17 @@ def test_facts_carry_distance_and_bearing_from_the_robot() -> None:
     assert person.bearing_deg == pytest.approx(math.degrees(math.atan2(2.5, 10.0)), abs=0.5)
     robot_path = next(f for f in result.facts if f.track_id == "robot")
     assert robot_path.distance_m is None and robot_path.bearing_deg is None
+
+
+def test_point_px_is_the_pixel_projected() -> None:
+    """A person box centred on the optical axis, but its depth belongs to a pixel
+    2.5 m left at 10 m (u = 500 - FX * 2.5 / 10): the fact's bearing follows point_px."""
+    det = {"label": "person", "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0], "depth_m": 10.0,
+           "track_id": "p1"}
+    plain, _ = ground_window(_map(), parse_window(_window(math.pi / 2, [det])), RecordingState())
+    moved, _ = ground_window(_map(), parse_window(_window(
+        math.pi / 2, [{**det, "point_px": [250.0, 400.0]}])), RecordingState())
+    (a,) = [f for f in plain.facts if f.kind == "person"]
+    (b,) = [f for f in moved.facts if f.kind == "person"]
+    assert a.bearing_deg == pytest.approx(0.0, abs=0.5)
+    assert b.bearing_deg == pytest.approx(math.degrees(math.atan2(2.5, 10.0)), abs=0.5)

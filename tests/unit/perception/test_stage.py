@@ -124,6 +124,8 @@ def test_ground_plane_places_boxes_without_any_depth() -> None:
     got = _dets(perceive_window(window))
     assert got[0].depth_m == pytest.approx(12.0, rel=1e-6)
     assert got[1].depth_m == pytest.approx(12.0, rel=1e-6)
+    assert got[0].point_px == (500.0, 500.0)  # the foot pixel is what gets projected
+    assert got[1].point_px == (500.0, 500.0)
     assert got[0].depth_sigma_m is not None and got[0].depth_sigma_m > 0.0
     assert got[2].depth_m is None  # a building does not stand on a point of the ground
 

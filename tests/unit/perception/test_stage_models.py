@@ -91,6 +91,10 @@ def test_depth_comes_from_the_stereo_net_over_the_sam_mask(
     assert np.isfinite(got).all()
     np.testing.assert_allclose(got, want, rtol=1e-6)
     assert all(d.depth_sigma_m is None for d in out.frames[0].detections)  # stereo z^2 model
+    masks = models.segmenter.masks(rgb_l, np.array(boxes))
+    for det, mask in zip(out.frames[0].detections, masks, strict=True):
+        ys, xs = np.nonzero(mask)  # the projected pixel is the mask's centroid
+        assert det.point_px == pytest.approx((xs.mean(), ys.mean()))
 
 
 def test_a_model_dir_missing_a_configured_model_fails_naming_the_file(tmp_path: Path) -> None:
