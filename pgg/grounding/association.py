@@ -11,7 +11,11 @@ tracks with M candidate rows into the tracks' states:
 - duplicate rows for one (observation, key) count once, with their best likelihood;
 - the state keeps the ``top_k`` best candidates; a pruned candidate that comes
   back re-enters at the floor (a lower bound of its true score);
-- the posterior is normalized over the kept candidates and the null hypothesis.
+- the posterior is normalized over the kept candidates and the null hypothesis;
+- under ``window_tempering`` a track's observations in one call (one window)
+  are worth at most ``window_obs_eff`` independent ones: their log-likelihoods
+  are scaled by ``min(1, window_obs_eff / n)`` (a tempered, or power, likelihood
+  for correlated frames).
 
 Cost: one sort of the S + M (state + row) entries by (track, key), a few
 ``reduceat``/``bincount`` passes and one sort of the merged groups for top-K.
@@ -96,6 +100,10 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
     ll, ll_floor, ll_null = log_likelihoods(obs, rows, config)
     tix = obs.track_index
     count = np.bincount(tix, minlength=t)
+    if config.window_tempering and n:
+        # A track's frames in one update share their errors: worth window_obs_eff at most.
+        w = np.minimum(1.0, config.window_obs_eff / np.maximum(count, 1))[tix]
+        ll, ll_floor, ll_null = ll * w[rows.obs_index], ll_floor * w, ll_null * w
     floor_gain = np.bincount(tix, weights=ll_floor, minlength=t)  # log L(radius) per update
     delta = ll - ll_floor[rows.obs_index]  # a row's gain over "not in range", >= 0
     r_obs, r_key, r_gain = _dedupe(rows.obs_index, rows.key, delta) if m else (

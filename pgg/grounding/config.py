@@ -19,6 +19,7 @@ ModelName = Literal["paper", "default"]
 #: The improvements over the paper, one boolean switch each (see AssociationConfig).
 IMPROVEMENTS: tuple[str, ...] = (
     "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "path_areas", "own_path",
+    "depth_bleed", "window_tempering", "path_wedge", "mask_leak",
 )
 
 #: Typical carriageway/path width in metres per ``highway`` value, used by
@@ -54,6 +55,38 @@ class AssociationConfig:
         path_areas: subtract half the way's width from the centre-line distance.
         own_path: run the "robot path" update from the robot's own positions
             (see :func:`pgg.grounding.osm_link.own_path_update`).
+        depth_bleed: a mixture depth model for path detections (and buildings with
+            ``bleed_buildings``): with probability ``bleed_prob`` the mask's depth
+            fell on a nearer occluder (a tree, a parked car, the nearer way) and the
+            object lies farther along the same camera ray, by a factor
+            ``1 / b``, ``b ~ U(bleed_factor_min, bleed_factor_max)``. Depth only
+            bleeds *nearer*, so a candidate beyond the point along the ray stays
+            plausible and one nearer than it does not
+            (:func:`pgg.grounding.likelihood.bleed_samples`).
+        window_tempering: the frames of one track within one update (a window,
+            3 s at 20 Hz) share their errors -- the same mask leak onto a
+            neighbouring way, the same GNSS bias (tens of seconds), the same
+            occluder -- so they count as at most ``window_obs_eff`` independent
+            observations: each observation's log-likelihood is scaled by
+            ``min(1, window_obs_eff / n)`` for a track with ``n`` observations in
+            the update. A window whose frames all share one error then cannot
+            outvote the windows that saw the object right.
+        path_wedge: a path detection's box is the bounding box of the way's
+            visible ground, so the way must span the box's bearing interval
+            (bearings are exact to the heading error even where depth is not):
+            a candidate way whose angular extent seen from the camera covers a
+            fraction ``c`` of that interval (shrunk by the way's half width at the
+            observed range and by the heading margin) gets the likelihood factor
+            ``wedge_penalty ** (1 - c)``
+            (:func:`pgg.grounding.osm_link.wedge_coverage`).
+        mask_leak: a segmenter sees paved ground, not OSM ways: the mask of a way
+            leaks over a kerb onto the road beside it, or past a junction onto the
+            next way of the street, and then its box and depth are the other
+            way's. Every path candidate j of a detection therefore also stands for
+            each way i whose surface touches j's (within ``mask_leak_gap_m``), with
+            the likelihood ``mask_leak_prob * L_j``: within one frame the two cannot
+            be told apart, and the windows without a leak decide
+            (:func:`pgg.grounding.osm_link.touching_paths`).
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
@@ -75,6 +108,27 @@ class AssociationConfig:
         occluded_penalty: likelihood factor in (0, 1] for an occluded candidate.
         bearing_penalty: likelihood factor in (0, 1] for a candidate whose angular
             extent misses the detection's bearing interval.
+        bleed_prob: prior probability (0, 1) that a detection's depth bled onto a
+            nearer occluder (``depth_bleed``). Larger: depth discriminates less.
+        bleed_factor_min, bleed_factor_max: range of the bled depth's ratio to the
+            true depth, ``0 < min <= max < 1``.
+        bleed_samples: slices of that range, each one more query point along the
+            ray per detection (cost grows linearly). On the benchmark 1 (the
+            range's middle) scored as well as 2 or 4 (path association 0.850 /
+            0.890 / 0.878 per map vs 0.846 / 0.883 / 0.874 with 4) at 14.5 instead
+            of 19.5 ms of CPU a window.
+        bleed_buildings: apply ``depth_bleed`` to building detections too (the
+            heavy tail already covers them; off by default: cost).
+        temper_buildings: apply ``window_tempering`` to building tracks too (off:
+            on the benchmark it costs buildings a little and buys them nothing).
+        window_obs_eff: independent observations one track's update is worth
+            under ``window_tempering``. Smaller: more windows needed to settle.
+        wedge_penalty: likelihood factor in (0, 1] of a path candidate that covers
+            none of the detection's bearing interval (``path_wedge``).
+        mask_leak_prob: probability in (0, 1) that a path mask leaked onto a given
+            touching way (``mask_leak``). Larger: a leak costs less.
+        mask_leak_gap_m: surfaces (centre line buffered by half the width; an area
+            way's polygon) closer than this (m) touch.
     """
 
     model: ModelName = "default"
@@ -84,6 +138,10 @@ class AssociationConfig:
     visibility: bool = True
     path_areas: bool = True
     own_path: bool = True
+    depth_bleed: bool = True
+    window_tempering: bool = True
+    path_wedge: bool = True
+    mask_leak: bool = True
     sigma_m: float = 10.0
     sigma_map_m: float = 2.0
     radius_m: float = 100.0
@@ -95,6 +153,16 @@ class AssociationConfig:
     null_prior: float = 1.0
     occluded_penalty: float = 0.1
     bearing_penalty: float = 0.1
+    bleed_prob: float = 0.3
+    bleed_factor_min: float = 0.3
+    bleed_factor_max: float = 0.8
+    bleed_samples: int = 1
+    bleed_buildings: bool = False
+    temper_buildings: bool = False
+    window_obs_eff: float = 10.0
+    wedge_penalty: float = 0.1
+    mask_leak_prob: float = 0.2
+    mask_leak_gap_m: float = 1.0
 
     def __post_init__(self) -> None:
         if self.model not in ("paper", "default"):
@@ -107,14 +175,30 @@ class AssociationConfig:
         positive = {"sigma_m": self.sigma_m, "sigma_map_m": self.sigma_map_m,
                     "radius_m": self.radius_m, "radius_sigmas": self.radius_sigmas,
                     "min_radius_m": self.min_radius_m, "student_nu": self.student_nu,
-                    "null_sigmas": self.null_sigmas, "null_prior": self.null_prior}
+                    "null_sigmas": self.null_sigmas, "null_prior": self.null_prior,
+                    "window_obs_eff": self.window_obs_eff}
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")
-        for name in ("occluded_penalty", "bearing_penalty"):
+        for name in ("occluded_penalty", "bearing_penalty", "wedge_penalty"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 1.0):
                 raise InvalidInput(name, f"must be in (0, 1], got {value!r}")
+        if not (0.0 < self.mask_leak_prob < 1.0):
+            raise InvalidInput("mask_leak_prob", f"must be in (0, 1), got "
+                                                 f"{self.mask_leak_prob!r}")
+        if not (math.isfinite(self.mask_leak_gap_m) and self.mask_leak_gap_m >= 0.0):
+            raise InvalidInput("mask_leak_gap_m", f"must be a finite number >= 0, got "
+                                                  f"{self.mask_leak_gap_m!r}")
+        if not (0.0 < self.bleed_prob < 1.0):
+            raise InvalidInput("bleed_prob", f"must be in (0, 1), got {self.bleed_prob!r}")
+        if not (0.0 < self.bleed_factor_min <= self.bleed_factor_max < 1.0):
+            raise InvalidInput("bleed_factor_min", "need 0 < bleed_factor_min <= "
+                               f"bleed_factor_max < 1, got {self.bleed_factor_min!r}, "
+                               f"{self.bleed_factor_max!r}")
+        if not (isinstance(self.bleed_samples, int) and 1 <= self.bleed_samples <= 16):
+            raise InvalidInput("bleed_samples", f"must be an int in [1, 16], got "
+                                                f"{self.bleed_samples!r}")
         if not (isinstance(self.top_k, int) and 1 <= self.top_k <= 255):
             raise InvalidInput("top_k", f"must be an int in [1, 255], got {self.top_k!r}")
 

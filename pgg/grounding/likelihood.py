@@ -14,6 +14,14 @@ unnormalized kernel of the squared normalized distance ``q``:
 - the null hypothesis gets ``q = null_sigmas^2`` (but never less than the
   out-of-range likelihood, so a very uncertain observation stays neutral).
 
+Under ``depth_bleed`` an observation is a mixture of depth hypotheses
+(:func:`bleed_samples`): the observed point (weight ``1 - beta``) and the point
+moved farther along the camera ray to each slice of the bleed factor (weight
+``beta / K`` each). Rows then carry ``depth_sample``, the hypothesis their
+distance was measured from, and a candidate scores the best of its weighted
+hypotheses (a max-mixture, Olson & Agarwal 2012); its floor is the best
+weighted floor.
+
 Kernels: Gaussian ``log L = -q / 2`` (the paper: ``L(d) = exp(-d^2 / (2 sigma^2))``),
 or with ``heavy_tail`` the 2D Student-t ``log L = -(nu + 2) / 2 * log1p(q / nu)``.
 Because the kernel of one observation is shared by all its hypotheses, its
@@ -27,10 +35,12 @@ import math
 import numpy as np
 import numpy.typing as npt
 
+from pgg.errors import InvalidInput
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.observations import CandidateRows, Observations
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 
 def log_kernel(q: FloatArray, config: AssociationConfig) -> FloatArray:
@@ -67,20 +77,74 @@ def search_radius_m(obs: Observations, config: AssociationConfig) -> FloatArray:
     return np.full(len(obs), config.radius_m)
 
 
-def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationConfig
-                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Score every candidate row, the out-of-range floor and the null hypothesis.
+def bleed_samples(config: AssociationConfig) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Depth hypotheses of one detection under ``depth_bleed``.
 
-    Args:
-        obs: N observations.
-        rows: M candidate rows (``rows.obs_index`` indexes ``obs``).
-        config: association parameters.
+    A box-prompted mask's median depth falls on a nearer occluder now and then
+    (a tree, a parked car, the ground of a nearer way): the reported depth is
+    ``b z`` with ``b ~ U(bleed_factor_min, bleed_factor_max)``, so the object
+    lies along the same camera ray at ``s = 1 / b`` times the observed range --
+    never nearer. The range of ``b`` is cut into ``K = bleed_samples`` equal
+    slices; slice k stands for its midpoint ``b_k``.
 
     Returns:
-        ``(ll_rows (M,), ll_floor (N,), ll_null (N,))``, all finite, with
-        ``ll_rows >= ll_floor[rows.obs_index]``.
+        ``(scale (K+1,), log_weight (K+1,), scale_sd (K+1,))``: hypothesis 0 is
+        the observed point (scale 1, weight ``1 - bleed_prob``, sd 0); hypothesis
+        k >= 1 has range scale ``1 / b_k``, weight ``bleed_prob / K`` and the
+        1-sigma spread of ``1 / b`` over its slice (``width / sqrt(12)``), which
+        keeps the slices' kernels overlapping along the ray.
     """
-    n, oi = len(obs), rows.obs_index
+    k = config.bleed_samples
+    lo, hi = config.bleed_factor_min, config.bleed_factor_max
+    edges = lo + (hi - lo) * np.arange(k + 1) / k
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    scale = np.concatenate([[1.0], 1.0 / mid])
+    log_w = np.concatenate([[math.log1p(-config.bleed_prob)],
+                            np.full(k, math.log(config.bleed_prob / k))])
+    sd = np.concatenate([[0.0], (1.0 / edges[:-1] - 1.0 / edges[1:]) / math.sqrt(12.0)])
+    return scale, log_w, sd
+
+
+def bleed_observations(obs: Observations, config: AssociationConfig) -> Observations:
+    """The ``K + 1`` depth hypotheses of every observation, as ``(K + 1) N`` observations.
+
+    Row ``k N + o`` is observation o under hypothesis k (:func:`bleed_samples`):
+    its point moved to ``cam + s_k (p - cam)`` and its covariance
+    ``s_k^2 Sigma + (sd_k rho)^2 u u^T`` (``rho``: observed horizontal range,
+    ``u``: the ray's unit vector) -- the depth error grows with the range, and
+    the slice's spread lies along the ray. Track, time, camera and bearing
+    interval are the observation's own.
+
+    Raises:
+        InvalidInput: ``obs`` has no camera positions (no ray to move along).
+    """
+    if obs.camera_enu is None:
+        raise InvalidInput("observations.camera_enu", "depth_bleed needs camera positions")
+    scale, _, sd = bleed_samples(config)
+    h = len(scale)
+    ray = obs.point_enu - obs.camera_enu
+    rho = np.hypot(ray[:, 0], ray[:, 1])
+    u = np.divide(ray, rho[:, None], out=np.zeros_like(ray), where=rho[:, None] > 0.0)
+    point = (obs.camera_enu[None] + scale[:, None, None] * ray[None]).reshape(-1, 2)
+    cov = None
+    if obs.cov_enu is not None:
+        along = (sd[:, None] * rho[None]) ** 2  # (K+1, N)
+        cov = (scale[:, None, None, None] ** 2 * obs.cov_enu[None]
+               + along[:, :, None, None] * (u[:, :, None] * u[:, None, :])[None]
+               ).reshape(-1, 2, 2)
+        cov = 0.5 * (cov + cov.transpose(0, 2, 1))  # exactly symmetric
+
+    def tile(a: FloatArray | None) -> FloatArray | None:
+        return None if a is None else np.tile(a, (h,) + (1,) * (a.ndim - 1))
+
+    return Observations(np.tile(obs.track_index, h), np.tile(obs.t_s, h), point, cov,
+                        tile(obs.camera_enu), tile(obs.az_min_rad), tile(obs.az_max_rad))
+
+
+def _squared_distances(obs: Observations, oi: IntArray, rows: CandidateRows,
+                       config: AssociationConfig) -> tuple[FloatArray, FloatArray]:
+    """``q`` of every row (against observation ``oi``) and ``q_R`` of every observation."""
+    n = len(obs)
     dist = rows.distance_m
     half = rows.half_width_m if config.path_areas else None
     if half is not None:
@@ -106,14 +170,56 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
             q = (s_nn[oi] * off_e ** 2 - 2.0 * s_en[oi] * off_e * off_n
                  + s_ee[oi] * off_n ** 2) / det[oi]
     q = np.minimum(np.maximum(q, 0.0), q_r[oi])
-    ll_floor = log_kernel(q_r, config)
-    ll = log_kernel(q, config)
+    return q, q_r
+
+
+def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationConfig
+                    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Score every candidate row, the out-of-range floor and the null hypothesis.
+
+    Args:
+        obs: N observations.
+        rows: M candidate rows (``rows.obs_index`` indexes ``obs``); with
+            ``depth_sample`` set (``depth_bleed``), each row's distance is from that
+            depth hypothesis of its observation (:func:`bleed_observations`).
+        config: association parameters.
+
+    Returns:
+        ``(ll_rows (M,), ll_floor (N,), ll_null (N,))``, all finite, with
+        ``ll_rows >= ll_floor[rows.obs_index]``.
+
+    Raises:
+        InvalidInput: rows with ``depth_sample`` but ``depth_bleed`` off.
+    """
+    n, oi = len(obs), rows.obs_index
+    if rows.depth_sample is not None:
+        if not config.depth_bleed:
+            raise InvalidInput("candidates.depth_sample", "needs config.depth_bleed")
+        _, log_w, _ = bleed_samples(config)
+        if len(rows) and int(rows.depth_sample.max()) >= len(log_w):
+            raise InvalidInput("candidates.depth_sample", f"must be < {len(log_w)} "
+                                                          "(config.bleed_samples + 1)")
+        q, q_r = _squared_distances(bleed_observations(obs, config),
+                                    rows.depth_sample * n + oi, rows, config)
+        ll = log_w[rows.depth_sample] + log_kernel(q, config)
+        ll_floor = np.max(log_w[:, None] + log_kernel(q_r, config).reshape(len(log_w), n),
+                          axis=0)
+        null_weight = float(log_w[0])
+    else:
+        q, q_r = _squared_distances(obs, oi, rows, config)
+        ll = log_kernel(q, config)
+        ll_floor = log_kernel(q_r, config)
+        null_weight = 0.0
     if config.visibility:
         if rows.occluded is not None:
             ll = ll + math.log(config.occluded_penalty) * rows.occluded
         if rows.bearing_miss is not None:
             ll = ll + math.log(config.bearing_penalty) * rows.bearing_miss
-        ll = np.maximum(ll, ll_floor[oi])
+    if config.path_wedge and rows.wedge_coverage is not None:
+        ll = ll + math.log(config.wedge_penalty) * (1.0 - rows.wedge_coverage)
+    if config.mask_leak and rows.leaked is not None:
+        ll = ll + math.log(config.mask_leak_prob) * rows.leaked
+    ll = np.maximum(ll, ll_floor[oi])
     null_q = np.full(n, config.null_sigmas ** 2)
-    ll_null = np.maximum(log_kernel(null_q, config), ll_floor)
+    ll_null = np.maximum(null_weight + log_kernel(null_q, config), ll_floor)
     return ll, ll_floor, ll_null

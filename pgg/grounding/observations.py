@@ -116,6 +116,15 @@ class CandidateRows:
             or None.
         bearing_miss: bool (M,) the candidate's angular extent misses the
             detection's bearing interval, or None.
+        depth_sample: int64 (M,) which depth hypothesis of the observation the row's
+            distance was measured from under ``depth_bleed``: 0 the observed point,
+            ``k >= 1`` the point moved along the camera ray to bleed slice ``k``
+            (:func:`pgg.grounding.likelihood.bleed_samples`); None: all 0.
+        wedge_coverage: float64 (M,) fraction in [0, 1] of the detection's bearing
+            interval that the candidate way spans (``path_wedge``), or None.
+        leaked: bool (M,) the row's distance (and coverage) were measured to a way
+            touching the candidate, whose ground the candidate's mask leaked onto
+            (``mask_leak``), or None.
     """
 
     obs_index: IntArray
@@ -125,6 +134,9 @@ class CandidateRows:
     half_width_m: FloatArray | None = None
     occluded: BoolArray | None = None
     bearing_miss: BoolArray | None = None
+    depth_sample: IntArray | None = None
+    wedge_coverage: FloatArray | None = None
+    leaked: BoolArray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.obs_index) if isinstance(self.obs_index, np.ndarray) else -1
@@ -139,10 +151,19 @@ class CandidateRows:
             _check(self.half_width_m, "candidates.half_width_m", (m,), np.float64)
             if m and float(self.half_width_m.min()) < 0.0:
                 raise InvalidInput("candidates.half_width_m", "must be >= 0")
-        for name in ("occluded", "bearing_miss"):
+        for name in ("occluded", "bearing_miss", "leaked"):
             value = getattr(self, name)
             if value is not None:
                 _check(value, f"candidates.{name}", (m,), np.bool_)
+        if self.depth_sample is not None:
+            _check(self.depth_sample, "candidates.depth_sample", (m,), np.int64)
+            if m and int(self.depth_sample.min()) < 0:
+                raise InvalidInput("candidates.depth_sample", "must be >= 0")
+        if self.wedge_coverage is not None:
+            _check(self.wedge_coverage, "candidates.wedge_coverage", (m,), np.float64)
+            if m and not (float(self.wedge_coverage.min()) >= 0.0
+                          and float(self.wedge_coverage.max()) <= 1.0):
+                raise InvalidInput("candidates.wedge_coverage", "must lie in [0, 1]")
 
     def __len__(self) -> int:
         return len(self.obs_index)
@@ -157,7 +178,10 @@ class CandidateRows:
               offset_enu: npt.ArrayLike | None = None,
               half_width_m: npt.ArrayLike | None = None,
               occluded: npt.ArrayLike | None = None,
-              bearing_miss: npt.ArrayLike | None = None) -> CandidateRows:
+              bearing_miss: npt.ArrayLike | None = None,
+              depth_sample: npt.ArrayLike | None = None,
+              wedge_coverage: npt.ArrayLike | None = None,
+              leaked: npt.ArrayLike | None = None) -> CandidateRows:
         """Convert array-likes to the right dtypes and build (shapes are still checked)."""
         def b(a: npt.ArrayLike | None) -> BoolArray | None:
             return None if a is None else np.asarray(a, dtype=np.bool_).reshape(-1)
@@ -169,4 +193,9 @@ class CandidateRows:
                    else np.asarray(offset_enu, dtype=np.float64).reshape(-1, 2),
                    None if half_width_m is None
                    else np.asarray(half_width_m, dtype=np.float64).reshape(-1),
-                   b(occluded), b(bearing_miss))
+                   b(occluded), b(bearing_miss),
+                   None if depth_sample is None
+                   else np.asarray(depth_sample, dtype=np.int64).reshape(-1),
+                   None if wedge_coverage is None
+                   else np.asarray(wedge_coverage, dtype=np.float64).reshape(-1),
+                   b(leaked))

@@ -9,11 +9,14 @@ they are tested without a map.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+import shapely
 
 from pgg.grounding.association import update_beliefs
 from pgg.grounding.belief import TrackBelief
@@ -23,7 +26,7 @@ from pgg.grounding.config import (
     LANE_WIDTH_M,
     AssociationConfig,
 )
-from pgg.grounding.likelihood import search_radius_m
+from pgg.grounding.likelihood import bleed_observations, search_radius_m
 from pgg.grounding.observations import CandidateRows, Observations
 from pgg.osm import FeatureSet, OsmMap
 
@@ -40,6 +43,9 @@ VISIBILITY_RAYS = 7
 #: The fan is widened by this much on each side (rad): about 2 sigma of a robot's
 #: heading error, so a heading off by a degree does not hide a narrow facade.
 VISIBILITY_MARGIN_RAD = math.radians(2.0)
+#: Standard deviations of the cross-ray pose error by which a path detection's
+#: bearing interval is shrunk before its coverage is measured (``path_wedge``).
+WEDGE_SIGMAS = 2.0
 #: First stage of the visibility ray cast (m); see :func:`_reached_first`.
 RAY_CASCADE_M = 30.0
 
@@ -77,6 +83,74 @@ def bearing_overlap(a_min: FloatArray, a_max: FloatArray, b_min: FloatArray,
     wa, wb = width(a_min, a_max), width(b_min, b_max)
     out: BoolArray = ((np.mod(b_min - a_min, TWO_PI) <= wa)
                       | (np.mod(a_min - b_min, TWO_PI) <= wb))
+    return out
+
+
+#: Touching-way tables of the last few path feature sets (a service holds one map).
+_TOUCHING: OrderedDict[tuple[int, float], tuple[FeatureSet, IntArray, IntArray]] = OrderedDict()
+_TOUCHING_MAPS = 4
+
+
+def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]:
+    """Ways whose surfaces touch, as CSR: way f touches ``nb[ptr[f]:ptr[f + 1]]``.
+
+    A surface is the centre line buffered by half the way's width (flat caps; an
+    area way's polygon); two surfaces touch when they lie within ``gap_m``: a
+    sidewalk and its road, two consecutive ways of one street. Computed once
+    per feature set (an STRtree ``dwithin`` query) and cached.
+
+    Returns:
+        ``(ptr (F + 1,), nb (E,))`` int64, symmetric, no way touching itself.
+    """
+    key = (id(paths), gap_m)
+    hit = _TOUCHING.get(key)
+    if hit is not None and hit[0] is paths:
+        _TOUCHING.move_to_end(key)
+        return hit[1], hit[2]
+    n = len(paths.keys)
+    if n:
+        surface = np.where(paths.is_area, paths.geoms,
+                           shapely.buffer(paths.geoms, np.maximum(path_half_widths_m(paths),
+                                                                  0.25), cap_style="flat"))
+        a, b = shapely.STRtree(surface).query(surface, predicate="dwithin", distance=gap_m)
+        keep = a != b
+        a, b = a[keep].astype(np.int64), b[keep].astype(np.int64)
+        order = np.lexsort((b, a))
+        a, b = a[order], b[order]
+    else:
+        a = b = np.zeros(0, dtype=np.int64)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(a, minlength=n), out=ptr[1:])
+    _TOUCHING[key] = (paths, ptr, b)
+    while len(_TOUCHING) > _TOUCHING_MAPS:
+        _TOUCHING.popitem(last=False)
+    return ptr, b
+
+
+def wedge_coverage(az_min: FloatArray, az_max: FloatArray, f_min: FloatArray,
+                   f_max: FloatArray, shrink_rad: FloatArray | float = 0.0) -> FloatArray:
+    """Fraction of each bearing interval A (rad, CCW) that interval F covers, in [0, 1].
+
+    A path detection's box is the bounding box of the way's visible ground, widened
+    by the way's half width, so the way itself spans the box's bearings: A is first
+    shrunk by ``shrink_rad`` on each side (the widening plus the heading error); an
+    interval that shrinks to nothing is fully covered (it says nothing). Intervals
+    follow :func:`bearing_overlap`'s convention (max below min wraps; width >= 2 pi
+    is the full circle).
+    """
+    def width(lo: FloatArray, hi: FloatArray) -> FloatArray:
+        w = hi - lo
+        return np.where(w >= TWO_PI, TWO_PI, np.mod(w, TWO_PI))
+
+    wa = width(az_min, az_max) - 2.0 * np.asarray(shrink_rad)
+    lo_a = az_min + np.asarray(shrink_rad)
+    wf = width(f_min, f_max)
+    f_lo = np.mod(f_min - lo_a, TWO_PI)  # F in A's frame: A = [0, wa]
+    f_hi = f_lo + wf
+    over = (np.maximum(0.0, np.minimum(wa, f_hi) - f_lo)
+            + np.maximum(0.0, np.minimum(wa, f_hi - TWO_PI)))
+    out: FloatArray = np.where(wa > 0.0, np.clip(over / np.where(wa > 0.0, wa, 1.0), 0.0, 1.0),
+                               1.0)
     return out
 
 
@@ -134,7 +208,25 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     extent seen from the camera must overlap the detection's) and occlusion flags
     (no camera ray across the detection reaches the candidate before every other
     footprint).
+
+    Under ``depth_bleed`` (paths; buildings with ``bleed_buildings``) the
+    candidates are queried around every depth hypothesis of each observation
+    (:func:`pgg.grounding.likelihood.bleed_observations`) and the rows carry
+    ``depth_sample``.
     """
+    if (config.depth_bleed and obs.camera_enu is not None and len(obs)
+            and (kind == "path" or config.bleed_buildings)):
+        n = len(obs)
+        rows = _candidate_rows(osm_map, kind, bleed_observations(obs, config), config)
+        return CandidateRows(rows.obs_index % n, rows.key, rows.distance_m, rows.offset_enu,
+                             rows.half_width_m, rows.occluded, rows.bearing_miss,
+                             rows.obs_index // n, rows.wedge_coverage, rows.leaked)
+    return _candidate_rows(osm_map, kind, obs, config)
+
+
+def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Observations,
+                    config: AssociationConfig) -> CandidateRows:
+    """:func:`candidate_rows` for the points of ``obs`` as they are."""
     radius = search_radius_m(obs, config)
     cands = osm_map.candidates(kind, obs.point_enu, radius)
     feats = osm_map.features(kind)
@@ -154,16 +246,61 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
         # A candidate inside the bearing interval that no ray reaches first is hidden
         # behind another footprint (one outside it is already penalised as a miss).
         occ = ~seen if miss is None else (~seen & ~miss)
-    return CandidateRows(oi.astype(np.int64), feats.keys[fidx],
-                         cands.distance_m.astype(np.float64),
-                         cands.offset_enu.astype(np.float64), half, occ, miss)
+    cover: FloatArray | None = None
+    if (config.path_wedge and kind == "path" and obs.camera_enu is not None
+            and obs.az_min_rad is not None and obs.az_max_rad is not None and len(fidx)):
+        cam = obs.camera_enu[oi]
+        f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
+        # The box is widened by the way's half width at the mask's depth; the observed
+        # range is the mask's near ground (or nearer, bled), so this shrink is lenient.
+        ray = obs.point_enu[oi] - cam
+        rng = np.maximum(np.hypot(ray[:, 0], ray[:, 1]), 1.0)
+        # The map seen from a camera whose position and heading are off by the pose
+        # error: 2 sigma of the observation's cross-ray spread, as an angle.
+        margin = np.full(len(fidx), VISIBILITY_MARGIN_RAD)
+        if obs.cov_enu is not None:
+            t_e, t_n = -ray[:, 1] / rng, ray[:, 0] / rng
+            c = obs.cov_enu[oi]
+            var_t = c[:, 0, 0] * t_e ** 2 + 2.0 * c[:, 0, 1] * t_e * t_n + c[:, 1, 1] * t_n ** 2
+            margin = np.maximum(margin, np.arctan2(WEDGE_SIGMAS * np.sqrt(var_t), rng))
+        shrink = np.arctan2(path_half_widths_m(feats)[fidx], rng) + margin
+        cover = wedge_coverage(obs.az_min_rad[oi], obs.az_max_rad[oi],
+                               np.nan_to_num(f_min), np.nan_to_num(f_max), shrink)
+        cover = np.where(np.isfinite(f_min), cover, 1.0)
+    dist = cands.distance_m.astype(np.float64)
+    off = cands.offset_enu.astype(np.float64)
+    key = feats.keys[fidx]
+    leaked: BoolArray | None = None
+    if (config.mask_leak and kind == "path" and obs.camera_enu is not None
+            and obs.az_min_rad is not None and len(fidx)):
+        # Each measured row (way j) also stands for every way touching j.
+        ptr, nb = touching_paths(feats, config.mask_leak_gap_m)
+        deg = ptr[fidx + 1] - ptr[fidx]
+        src = np.repeat(np.arange(len(fidx)), deg)
+        pos = np.arange(len(src)) - np.repeat(np.cumsum(deg) - deg, deg) + ptr[fidx][src]
+        oi = np.concatenate([oi, oi[src]])
+        key = np.concatenate([key, feats.keys[nb[pos]]])
+        dist, off = np.concatenate([dist, dist[src]]), np.concatenate([off, off[src]])
+        half = None if half is None else np.concatenate([half, half[src]])
+        cover = None if cover is None else np.concatenate([cover, cover[src]])
+        leaked = np.concatenate([np.zeros(len(fidx), np.bool_), np.ones(len(src), np.bool_)])
+    return CandidateRows(oi.astype(np.int64), key, dist, off, half, occ, miss,
+                         wedge_coverage=cover, leaked=leaked)
 
 
 def associate(osm_map: OsmMap, kind: Literal["building", "path"],
               beliefs: Sequence[TrackBelief], obs: Observations,
               config: AssociationConfig) -> list[TrackBelief]:
-    """Query candidates for ``obs`` and update the tracks' beliefs (one per track)."""
-    return update_beliefs(beliefs, obs, candidate_rows(osm_map, kind, obs, config), config)
+    """Query candidates for ``obs`` and update the tracks' beliefs (one per track).
+
+    ``window_tempering`` applies to paths only (buildings with ``temper_buildings``):
+    a path's frames share a mask error for a whole window, a facade's errors (depth
+    bleed, a clutter cut) change from frame to frame and the heavy tail covers them.
+    """
+    rows = candidate_rows(osm_map, kind, obs, config)
+    if kind == "building" and config.window_tempering and not config.temper_buildings:
+        config = replace(config, window_tempering=False)
+    return update_beliefs(beliefs, obs, rows, config)
 
 
 def own_path_update(osm_map: OsmMap, belief: TrackBelief, t_s: npt.ArrayLike,

@@ -103,7 +103,10 @@ def naive(config: AssociationConfig, n_tracks: int, track: np.ndarray, rows_obs:
         score: dict[int, float] = {}
         floor = 0.0
         null = math.log(config.null_prior)
-        for j in np.flatnonzero(track == g):
+        mine = np.flatnonzero(track == g)
+        # window_tempering: this call's observations of the track count as window_obs_eff
+        w = min(1.0, config.window_obs_eff / len(mine)) if config.window_tempering else 1.0
+        for j in mine:
             if config.mahalanobis and cov is not None:
                 S = cov[j] + config.sigma_map_m ** 2 * np.eye(2)
                 lam = max(np.linalg.eigvalsh(S))
@@ -117,11 +120,11 @@ def naive(config: AssociationConfig, n_tracks: int, track: np.ndarray, rows_obs:
                 q_r = (config.radius_m / config.sigma_m) ** 2
                 qs = {int(k): min((d / config.sigma_m) ** 2, q_r) for k, d in
                       zip(rows_key[rows_obs == j], rows_d[rows_obs == j], strict=True)}
-            f = kernel(q_r)
+            f = w * kernel(q_r)
             for k in set(score) | set(qs):
-                score[k] = score.get(k, floor) + (kernel(qs[k]) if k in qs else f)
+                score[k] = score.get(k, floor) + (w * kernel(qs[k]) if k in qs else f)
             floor += f
-            null += max(kernel(config.null_sigmas ** 2), f)
+            null += max(w * kernel(config.null_sigmas ** 2), f)
         logs = dict(score)
         if config.null_hypothesis:
             logs[None] = null  # type: ignore[index]
