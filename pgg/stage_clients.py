@@ -17,6 +17,7 @@ from pgg.grounding.window import (
     RecordingState,
     WindowResult,
 )
+from pgg.perception.stage import needs_perception
 from pgg.schemas import Fact, Window
 from pgg.stages import (
     AugmentRequest,
@@ -84,6 +85,11 @@ class RemotePerception(RemoteStage):
         super().__init__("perception", url, **kw)
 
     async def perceive(self, window: Window) -> Window:
+        """The service's answer; a window with nothing to perceive (no images, no
+        LiDAR, every depth given) skips the round trip, as the service would return
+        it unchanged."""
+        if not needs_perception(window):
+            return window
         return Window.model_validate_json(await self.call("POST", "/v1/perceive", window))
 
 
@@ -93,7 +99,14 @@ class RemoteAugmentation(RemoteStage):
 
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
                       ) -> AugmentResponse:
-        req = AugmentRequest(window=window, facts=facts, counts=counts)
+        # The rewrite reads the description and, for the VLM, the frames' images and
+        # times; detections stay here (they are most of a window's bytes).
+        frames = [f.model_copy(update={"detections": [], "lidar": None,
+                                       "images": f.images if window.description is None
+                                       else None})
+                  for f in window.frames]
+        slim = window.model_copy(update={"frames": frames})
+        req = AugmentRequest(window=slim, facts=facts, counts=counts)
         return AugmentResponse.model_validate_json(await self.call("POST", "/v1/augment", req))
 
 

@@ -25,7 +25,7 @@ from pgg.pipeline import (
     records_from_wire,
     records_to_wire,
 )
-from pgg.schemas import Window
+from pgg.schemas import EncodedImage, FrameImages, Window
 from pgg.state import MemoryStore
 from services.augmentation.app import create_app as augmentation_app
 from services.common.problems import field_path, slug
@@ -93,10 +93,42 @@ def test_unreachable_stage_is_upstream_unavailable() -> None:
         asyncio.run(stage.call("GET", "/healthz"))
 
 
+def _with_images(walk: list[Window]) -> list[Window]:
+    """The walk with a (black) left image on each window's first frame, whose persons
+    lose their depth: perception then places them on the ground plane (the camera
+    mounted 1.2 m above the body origin, which is on the ground)."""
+    import cv2
+    import numpy as np
+
+    cam = walk[0].camera
+    ok, png = cv2.imencode(".png", np.zeros((cam.height_px, cam.width_px, 3), np.uint8))
+    assert ok
+    out = []
+    for w in walk:
+        first = w.frames[0]
+        dets = [d.model_copy(update={"depth_m": None}) if d.label == "person" else d
+                for d in first.detections]
+        images = FrameImages(left=EncodedImage(data=png.tobytes()))
+        frame = first.model_copy(update={"detections": dets, "images": images})
+        mount = w.camera.body_from_camera.model_copy(update={"translation_m": (0.0, 0.0, 1.2)})
+        camera = w.camera.model_copy(update={"body_from_camera": mount})
+        out.append(w.model_copy(update={"frames": [frame, *w.frames[1:]], "camera": camera}))
+    return out
+
+
+@pytest.mark.parametrize("images", [False, True])
 def test_local_and_remote_stages_agree_in_process(
         make_client: Callable[[FastAPI], AppClient], vaduz: OsmMap,
-        walk: list[Window]) -> None:
-    """The stage services over ASGI give the same results as the in-process stages."""
+        walk: list[Window], images: bool) -> None:
+    """The stage services over ASGI give the same results as the in-process stages
+    (with images too: remote perception returns what local perception makes)."""
+    if images:
+        walk = _with_images(walk)
+        assert any(d.depth_m is None for d in walk[0].frames[0].detections)
+        from pgg.perception.stage import perceive_window
+        seen = perceive_window(walk[0]).frames[0].detections
+        assert all(d.depth_m is not None and d.point_px is not None
+                   for d in seen if d.label == "person")
     g = make_client(grounding_app())
     p = make_client(perception_app())
     a = make_client(augmentation_app())
