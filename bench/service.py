@@ -70,7 +70,7 @@ from services.common.procs import ROOT, Child, start_redis, start_service
 ROBOT, REC = "@@ROBOT@@", "@@REC@@"
 TARGET_WPS, TARGET_P99_MS, TARGET_FLOOR_X = 333.0, 50.0, 3.0
 TARGET_RSS_MB, TARGET_TRACK_BYTES = 500.0, 4096.0
-DEFAULT_RESULT_TTL_S = 3600.0  # PGG_RESULT_TTL_S default: results kept this long
+DEFAULT_RESULT_TTL_S = 600.0  # PGG_RESULT_TTL_S default: results kept this long
 STAGES = ("grounding", "perception", "augmentation")
 
 
@@ -557,7 +557,7 @@ def markdown(results: list[dict[str, Any]], work: Workload,
                   f"Redis: {r['redis_tracks']} tracks in {r['redis_recordings']} recordings; "
                   f"state {r['redis_state_bytes_per_track']} B/track, results "
                   f"{r['redis_result_bytes_per_window']} B/window, kept for PGG_RESULT_TTL_S "
-                  f"(3600 s default): {r['redis_result_mb_at_target']} MB at "
+                  f"(600 s default): {r['redis_result_mb_at_target']} MB at "
                   f"{TARGET_WPS:g} windows/s.",
                   "CPU ms per window during the load (all processes, "
                   f"{r['cpu_ms_per_window_total']} ms total on {os.cpu_count()} cores): "

@@ -229,7 +229,7 @@ class PipelineConfig:
     grounding_url: str | None = None
     augmentation_url: str | None = None
     limits: WindowLimits = field(default_factory=WindowLimits)
-    result_ttl_s: float = 3600.0
+    result_ttl_s: float = 600.0
     recording_ttl_s: float = 7 * 86400.0
     finished_ttl_s: float = 86400.0
     stage_timeout_s: float = 10.0

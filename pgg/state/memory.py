@@ -44,7 +44,7 @@ class MemoryStore:
         clock: monotonic time source (s); tests inject a fake one.
     """
 
-    def __init__(self, *, result_ttl_s: float = 3600.0, recording_ttl_s: float = 7 * 86400.0,
+    def __init__(self, *, result_ttl_s: float = 600.0, recording_ttl_s: float = 7 * 86400.0,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self._result_ttl_s = result_ttl_s
         self._recording_ttl_s = recording_ttl_s

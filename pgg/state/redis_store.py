@@ -114,7 +114,7 @@ class RedisStore:
             Redis fails within about twice this (one reconnecting retry).
     """
 
-    def __init__(self, url: str, *, result_ttl_s: float = 3600.0,
+    def __init__(self, url: str, *, result_ttl_s: float = 600.0,
                  recording_ttl_s: float = 7 * 86400.0, socket_timeout_s: float = 1.0) -> None:
         self._result_ttl_ms = max(1, round(result_ttl_s * 1000))
         self._recording_ttl_ms = max(1, round(recording_ttl_s * 1000))

@@ -62,7 +62,7 @@ class GatewaySettings(ServiceSettings, LlmFields):
     hog_upscale: float = Field(default=1.0, ge=1.0, le=4.0)
     body_height_m: float = Field(default=0.0, ge=-10.0, le=100.0)
     max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
-    result_ttl_s: float = Field(default=3600.0, gt=0)
+    result_ttl_s: float = Field(default=600.0, gt=0)
     recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
     finished_ttl_s: float = Field(default=86400.0, gt=0)
     stage_timeout_s: float = Field(default=10.0, gt=0)
