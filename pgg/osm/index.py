@@ -14,7 +14,7 @@ plus one GEOS shortest-line call per pair.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -27,11 +27,36 @@ ObjArray = npt.NDArray[np.object_]
 
 #: query points handled per batch, bounding the (query, edge) pair arrays' memory.
 CHUNK = 16384
+#: Rays in one fan (one tree query); larger fans have larger envelopes.
+FAN_MAX = 8
+#: Largest azimuth step (rad) between consecutive rays of one fan: FAN_MAX steps
+#: stay below pi, as :meth:`EdgeIndex._crossing`'s wedge test needs.
+FAN_STEP_RAD = 0.2
+
+
+def _fan_starts(origins: FloatArray, azimuth: FloatArray) -> IntArray:
+    """First ray of each fan: runs of up to FAN_MAX consecutive rays from one origin
+    whose azimuth increases by 1e-9 to FAN_STEP_RAD rad from ray to ray."""
+    n = len(azimuth)
+    brk = np.ones(n, dtype=bool)
+    if n > 1:
+        step = azimuth[1:] - azimuth[:-1]
+        brk[1:] = ((origins[1:, 0] != origins[:-1, 0]) | (origins[1:, 1] != origins[:-1, 1])
+                   | ~((step >= 1e-9) & (step <= FAN_STEP_RAD)))
+    run = np.flatnonzero(brk)
+    pos = np.arange(n) - run[np.cumsum(brk) - 1]
+    starts: IntArray = np.flatnonzero(pos % FAN_MAX == 0).astype(np.int64)
+    return starts
 
 
 def _wrap(angle: FloatArray) -> FloatArray:
-    """Wrap radians into [-pi, pi)."""
-    wrapped: FloatArray = (angle + np.pi) % (2.0 * np.pi) - np.pi
+    """Wrap radians into [-pi, pi): ``(angle + pi) % (2 pi) - pi``, bit for bit."""
+    shifted = angle + np.pi
+    # the remainder is the identity on [0, 2 pi); compute it only elsewhere
+    out = np.flatnonzero(~((shifted >= 0.0) & (shifted < 2.0 * np.pi)))
+    if len(out):
+        shifted[out] %= 2.0 * np.pi
+    wrapped: FloatArray = shifted - np.pi
     return wrapped
 
 
@@ -101,6 +126,28 @@ class EdgeIndex:
     edge_tree: shapely.STRtree
     area_tree: shapely.STRtree
     area_ids: IntArray
+    # derived in __post_init__: contiguous coordinate columns (gathers from them are
+    # several times faster than from (S, 2) rows), the largest |coordinate| (m),
+    # and the number of outer-ring edges per feature
+    ax: FloatArray = field(init=False, repr=False)
+    ay: FloatArray = field(init=False, repr=False)
+    bx: FloatArray = field(init=False, repr=False)
+    by: FloatArray = field(init=False, repr=False)
+    abx: FloatArray = field(init=False, repr=False)
+    aby: FloatArray = field(init=False, repr=False)
+    extent: float = field(init=False, repr=False)
+    outer_count: IntArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # a + d is not always b in float64: angular_extent uses a + d, as it always has
+        ab = self.a + self.d
+        for name, col in (("ax", self.a[:, 0]), ("ay", self.a[:, 1]), ("bx", self.b[:, 0]),
+                          ("by", self.b[:, 1]), ("abx", ab[:, 0]), ("aby", ab[:, 1])):
+            object.__setattr__(self, name, np.ascontiguousarray(col, dtype=np.float64))
+        extent = float(max(np.abs(self.a).max(), np.abs(self.b).max())) if len(self.a) else 0.0
+        object.__setattr__(self, "extent", extent)
+        object.__setattr__(self, "outer_count", np.bincount(
+            self.feature[self.outer], minlength=len(self.feat_start) - 1).astype(np.int64))
 
     @classmethod
     def build(cls, geoms: ObjArray) -> EdgeIndex:
@@ -169,15 +216,17 @@ class EdgeIndex:
                        ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
         boxes = shapely.box(pts[:, 0] - rad, pts[:, 1] - rad, pts[:, 0] + rad, pts[:, 1] + rad)
         qi, ei = self.edge_tree.query(boxes)
-        a, d = self.a[ei], self.d[ei]
-        ap = pts[qi] - a
+        # np.take of rows is several times faster than fancy indexing of (S, 2) arrays
+        a, d = np.take(self.a, ei, axis=0), np.take(self.d, ei, axis=0)
+        ap = np.take(pts, qi, axis=0) - a
         dd = np.einsum("ij,ij->i", d, d)
         t = np.einsum("ij,ij->i", ap, d) / np.maximum(dd, 1e-300)
         np.clip(t, 0.0, 1.0, out=t)
         off = d * t[:, None] - ap
         dist2 = np.einsum("ij,ij->i", off, off)
-        keep = dist2 <= rad[qi] ** 2
-        qi, fi, dist2, off = qi[keep], self.feature[ei[keep]], dist2[keep], off[keep]
+        keep = np.flatnonzero(dist2 <= rad[qi] ** 2)
+        qi, fi = qi[keep], self.feature[ei[keep]]
+        dist2, off = dist2[keep], np.take(off, keep, axis=0)
         # inside a polygon: distance 0 even when every edge is beyond the radius
         pq, pa = self.area_tree.query(shapely.points(pts), predicate="within")
         if len(pq):
@@ -215,6 +264,9 @@ class EdgeIndex:
                   ) -> tuple[IntArray, FloatArray]:
         """First edge crossed by each ray ``origin + s * (cos az, sin az)``, 0 <= s <= max.
 
+        Consecutive rays from one origin with slowly increasing azimuth (a fan, as
+        a detection's visibility test casts) share one tree query; see :meth:`_crossing`.
+
         Returns:
             ``(feature (N,) int64, -1 when nothing is hit; range_m (N,), inf when
             nothing is hit)``.
@@ -228,7 +280,8 @@ class EdgeIndex:
         ends = origins + u * max_range[:, None]
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
-            qi, ei = self._crossing(origins[lo:hi], ends[lo:hi])
+            qi, ei = self._crossing(origins[lo:hi], ends[lo:hi],
+                                    _fan_starts(origins[lo:hi], azimuth[lo:hi]))
             if not len(qi):
                 continue
             o, uu, a, d = origins[lo + qi], u[lo + qi], self.a[ei], self.d[ei]
@@ -243,6 +296,7 @@ class EdgeIndex:
             p_b = p_a + np.einsum("ij,ij->i", d, uu)
             s = np.where(parallel, np.maximum(np.minimum(p_a, p_b), 0.0), s)
             s = np.maximum(s, 0.0)
+            # pairs come in (ray, tree traversal) order: ties in s go to the tree's first
             order = np.lexsort((s, qi))
             qs = qi[order]
             first = np.ones(len(qs), dtype=bool)
@@ -252,40 +306,100 @@ class EdgeIndex:
             rng[lo + qi[sel]] = s[sel]
         return hit, rng
 
-    def _crossing(self, origins: FloatArray, ends: FloatArray) -> tuple[IntArray, IntArray]:
+    def _crossing(self, origins: FloatArray, ends: FloatArray,
+                  fan_starts: IntArray | None = None) -> tuple[IntArray, IntArray]:
         """(ray, edge) pairs whose closed segments intersect, as an STRtree 'intersects' query.
 
         Same pairs in the same order as ``edge_tree.query(rays, predicate="intersects")``
-        (the tree's envelope traversal, filtered): the envelope query is cheap, and the
-        orientation signs of the four endpoints settle almost every pair in numpy
+        (by ray, then in the tree's traversal order). Candidates come from one
+        envelope query per fan (``fan_starts``: sorted first ray of each run of
+        consecutive rays from one origin with increasing azimuth, spread < pi; default
+        one ray per fan). Pairs with both edge ends more than ~1 um on the outer side
+        of the fan's first or last ray, or on one side of their ray's line, are dropped
+        (they cannot intersect); the rest must also pass the exact envelope test of
+        their own ray, so they are a subset of the tree's envelope pairs. The
+        orientation signs of the four endpoints then settle almost every pair in numpy
         (a GEOS predicate per pair costs ~10x more). A pair whose signs are not certain
         in float64 (touching, collinear, or within a rounding bound of either) is left
         to GEOS, so the result is GEOS's exactly.
         """
-        rays = shapely.linestrings(np.stack([origins, ends], axis=1))
-        qi, ei = self.edge_tree.query(rays)
-        if not len(qi):
-            return qi, ei
-        # 1-D coordinate arrays: gathering them is several times faster than (M, 2) rows
-        px, py = origins[:, 0][qi], origins[:, 1][qi]
-        rx, ry = (ends[:, 0] - origins[:, 0])[qi], (ends[:, 1] - origins[:, 1])[qi]
-        ax, ay = self.a[:, 0][ei], self.a[:, 1][ei]
-        bx, by = self.b[:, 0][ei], self.b[:, 1][ei]
+        n = len(origins)
+        if n == 0 or len(self.a) == 0:
+            return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+        if fan_starts is None:
+            fan_starts = np.arange(n, dtype=np.int64)
+        ox, oy = origins[:, 0].copy(), origins[:, 1].copy()
+        ex, ey = ends[:, 0].copy(), ends[:, 1].copy()
+        rx, ry = ex - ox, ey - oy
+        # envelope of each fan: one tree query per fan instead of per ray
+        x0, x1 = np.minimum(ox, ex), np.maximum(ox, ex)
+        y0, y1 = np.minimum(oy, ey), np.maximum(oy, ey)
+        boxes = shapely.box(np.minimum.reduceat(x0, fan_starts),
+                            np.minimum.reduceat(y0, fan_starts),
+                            np.maximum.reduceat(x1, fan_starts),
+                            np.maximum.reduceat(y1, fan_starts))
+        gi, ei = self.edge_tree.query(boxes)
+        if not len(gi):
+            return gi, ei
+        # Conservative rejection margin of a cross product r x (x - o): ~1 um of
+        # distance, far above its float64 rounding error at these coordinates.
+        tol = (np.abs(rx) + np.abs(ry)) * (1e-6 + 1e-12 * (np.abs(ox) + np.abs(oy)
+                                                           + self.extent))
+        c = rx * oy - ry * ox  # r x o: r x (x - o) = rx * y - ry * x - c
+        fan_end = np.append(fan_starts[1:], n) - 1
+        fan_n = fan_end - fan_starts + 1
+        if len(gi) and np.any(fan_n > 1):
+            # both edge ends right of the fan's first ray, or left of its last one
+            axe, aye, bxe, bye = self.ax[ei], self.ay[ei], self.bx[ei], self.by[ei]
+            f, g = fan_starts[gi], fan_end[gi]
+            rxf, ryf, cf, tf = rx[f], ry[f], c[f], tol[f]
+            out = ((rxf * aye - ryf * axe - cf < -tf) & (rxf * bye - ryf * bxe - cf < -tf))
+            rxl, ryl, cl, tl = rx[g], ry[g], c[g], tol[g]
+            out |= ((rxl * aye - ryl * axe - cl > tl) & (rxl * bye - ryl * bxe - cl > tl))
+            keep_g = np.flatnonzero(~out)
+            gi, ei = gi[keep_g], ei[keep_g]
+            # every ray of the fan against every remaining edge of the fan (ray-major,
+            # each ray's edges in the query's, that is the tree's, order)
+            per_fan = np.bincount(gi, minlength=len(fan_starts))
+            fan_first = np.cumsum(per_fan) - per_fan
+            fan_of = np.repeat(np.arange(len(fan_starts)), fan_n)
+            k = per_fan[fan_of]
+            qi = np.repeat(np.arange(n), k)
+            pos = np.arange(len(qi)) - np.repeat(np.cumsum(k) - k, k)
+            ei = ei[fan_first[fan_of][qi] + pos]
+        else:
+            qi = fan_starts[gi]
+        ax, ay, bx, by = self.ax[ei], self.ay[ei], self.bx[ei], self.by[ei]
+        # both edge ends clearly on one side of the ray's line: no intersection
+        rxq, ryq, cq, tq = rx[qi], ry[qi], c[qi], tol[qi]
+        ca = rxq * ay - ryq * ax - cq
+        cb = rxq * by - ryq * bx - cq
+        near = np.flatnonzero(~(((ca > tq) & (cb > tq)) | ((ca < -tq) & (cb < -tq))))
+        qi, ei = qi[near], ei[near]
+        ax, ay, bx, by = ax[near], ay[near], bx[near], by[near]
+        # the exact envelope test of the ray itself (a subset of the tree's pairs)
+        env = np.flatnonzero((np.minimum(ax, bx) <= x1[qi]) & (np.maximum(ax, bx) >= x0[qi])
+                             & (np.minimum(ay, by) <= y1[qi]) & (np.maximum(ay, by) >= y0[qi]))
+        qi, ei = qi[env], ei[env]
+        ax, ay, bx, by = ax[env], ay[env], bx[env], by[env]
+        px, py = ox[qi], oy[qi]
+        rxq, ryq = rx[qi], ry[qi]
         # sides of the edge's end points relative to the ray's line
-        s_ab = _side(rx, ry, ax - px, ay - py) * _side(rx, ry, bx - px, by - py)
+        s_ab = _side(rxq, ryq, ax - px, ay - py) * _side(rxq, ryq, bx - px, by - py)
         open_ = np.flatnonzero(s_ab != 1)  # 1: both strictly on one side, certainly apart
         qi, ei, s_ab = qi[open_], ei[open_], s_ab[open_]
         px, py, ax, ay = px[open_], py[open_], ax[open_], ay[open_]
-        ex, ey = ends[:, 0][qi], ends[:, 1][qi]  # not px + rx: that is rounded
+        qx, qy = ex[qi], ey[qi]  # not px + rx: that is rounded
         # sides of the ray's end points relative to the edge's line
         dx, dy = bx[open_] - ax, by[open_] - ay
-        s_pe = _side(dx, dy, px - ax, py - ay) * _side(dx, dy, ex - ax, ey - ay)
+        s_pe = _side(dx, dy, px - ax, py - ay) * _side(dx, dy, qx - ax, qy - ay)
         keep = (s_ab == -1) & (s_pe == -1)  # proper crossing, certainly intersects
         unsure = np.flatnonzero((s_pe != 1) & ~keep)
         if len(unsure):
             # prepared, as the tree's predicate query (GEOS treats a zero-length
             # line differently in the prepared and the plain predicate)
-            ray_geoms = rays[qi[unsure]]
+            uq = qi[unsure]
+            ray_geoms = shapely.linestrings(np.stack([origins[uq], ends[uq]], axis=1))
             shapely.prepare(ray_geoms)
             keep[unsure] = shapely.intersects(ray_geoms, self.edge_tree.geometries[ei[unsure]])
         return qi[keep], ei[keep]
@@ -303,8 +417,7 @@ class EdgeIndex:
         """
         m = len(feature)
         az_min, az_max = np.full(m, np.nan), np.full(m, np.nan)
-        outer_count = np.bincount(self.feature[self.outer], minlength=len(self.feat_start) - 1)
-        counts = outer_count[feature]
+        counts = self.outer_count[feature]
         valid = counts > 0
         if not np.any(valid):
             return az_min, az_max
@@ -312,25 +425,27 @@ class EdgeIndex:
         counts = counts[pairs]
         starts = np.zeros(len(pairs), dtype=np.int64)
         np.cumsum(counts[:-1], out=starts[1:])
+        n_rows = int(counts.sum())
         pair_of = np.repeat(np.arange(len(pairs)), counts)
-        edge = (self.feat_start[feature[pairs]][pair_of]
-                + (np.arange(counts.sum()) - starts[pair_of]))
-        o = origins[pairs][pair_of]
-        va, vb = self.a[edge] - o, self.a[edge] + self.d[edge] - o
-        th_a = np.arctan2(va[:, 1], va[:, 0])
-        delta = _wrap(np.arctan2(vb[:, 1], vb[:, 0]) - th_a)
+        # each pair's outer edges are the contiguous run feat_start[f]:+count
+        edge = np.arange(n_rows) + np.repeat(self.feat_start[feature[pairs]] - starts, counts)
+        ox, oy = np.repeat(origins[pairs, 0], counts), np.repeat(origins[pairs, 1], counts)
+        th_a = np.arctan2(self.ay[edge] - oy, self.ax[edge] - ox)
+        delta = _wrap(np.arctan2(self.aby[edge] - oy, self.abx[edge] - ox) - th_a)
         chain = self.chain[edge]
-        block = np.ones(len(edge), dtype=bool)
+        block = np.ones(n_rows, dtype=bool)
         block[1:] = (chain[1:] != chain[:-1]) | (pair_of[1:] != pair_of[:-1])
         block_start = np.flatnonzero(block)
         block_id = np.cumsum(block) - 1
-        ref = th_a[starts][pair_of]  # bearing of the feature's first vertex
-        th0 = ref + _wrap(th_a[block_start][block_id] - ref)
+        # per chain (block): its first bearing unwrapped next to the feature's first
+        # vertex's, and the running sum of delta before it
+        ref = th_a[starts][pair_of[block_start]]  # bearing of the feature's first vertex
+        th0 = (ref + _wrap(th_a[block_start] - ref))[block_id]
         csum = np.cumsum(delta)
-        before = (csum - delta)[block_start][block_id]
+        before = (csum[block_start] - delta[block_start])[block_id]
         th_end = th0 + (csum - before)
-        lo = np.minimum(np.minimum.reduceat(th_end, starts), np.minimum.reduceat(th0, starts))
-        hi = np.maximum(np.maximum.reduceat(th_end, starts), np.maximum.reduceat(th0, starts))
+        lo = np.minimum.reduceat(np.minimum(th_end, th0), starts)
+        hi = np.maximum.reduceat(np.maximum(th_end, th0), starts)
         winding = np.add.reduceat(delta, block_start)
         closed = np.abs(winding) > np.pi
         inside = np.zeros(len(pairs), dtype=bool)
