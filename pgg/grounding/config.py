@@ -19,7 +19,8 @@ ModelName = Literal["paper", "default"]
 #: The improvements over the paper, one boolean switch each (see AssociationConfig).
 IMPROVEMENTS: tuple[str, ...] = (
     "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "path_areas", "own_path",
-    "depth_bleed", "window_tempering", "path_wedge", "mask_leak",
+    "depth_bleed", "window_tempering", "path_wedge", "mask_leak", "ground_height",
+    "exclusive_masks", "facade_foot",
 )
 
 #: Typical carriageway/path width in metres per ``highway`` value, used by
@@ -87,6 +88,35 @@ class AssociationConfig:
             the likelihood ``mask_leak_prob * L_j``: within one frame the two cannot
             be told apart, and the windows without a leak decide
             (:func:`pgg.grounding.osm_link.touching_paths`).
+        ground_height: a path detection's mask is ground, so its box-centre pixel
+            projected at its depth lies on the ground near the robot's own ground
+            level (the pose's altitude minus the body height): a height residual
+            ``h`` of ``N(0, height_sigma_m^2 + (ground_slope * range)^2)`` (a
+            Student-t under ``heavy_tail``) for every "in the map" hypothesis, and
+            for the null hypothesis a mixture: an unmapped way (on the ground, the
+            same density) or, with weight ``height_null_weight``, a false positive
+            whose random depth puts the point anywhere within
+            ``height_null_span_m``. A point metres above or below the ground is
+            then a false positive or a bad depth, not a way; under ``depth_bleed``
+            each depth hypothesis has its own height along the ray, so a bled
+            depth whose farther point lies on the ground stays plausible
+            (:func:`pgg.grounding.likelihood.height_log_likelihood`).
+        exclusive_masks: a segmenter returns one mask per instance, so two path
+            tracks seen in the same frame are two ways (unless an occluder cut one
+            way's ground in two, ``mask_split_prob``): after each window's update a
+            track's belief in way j is multiplied by ``1 - (1 - mask_split_prob)
+            p_X(j)`` for every co-visible track X (the two-track JPDA marginal).
+            The mask of a side way that leans onto the robot's own way then
+            yields that way to the track that sees it better
+            (:mod:`pgg.grounding.exclusion`). Buildings too (``exclude_buildings``):
+            two facade boxes of one frame are two buildings unless a tree cut one.
+        facade_foot: a building stands on the ground, so its box's bottom row at the
+            facade's depth is the facade's foot: on the ground (the density of
+            ``ground_height``) or, with ``foot_hidden_prob``, above it behind a
+            nearer car or wall (uniform up to ``foot_hidden_span_m``) -- never
+            below it. A false positive's random depth puts its foot metres below
+            or high above the ground: the null hypothesis (same mixture as
+            ``ground_height``) then wins.
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
@@ -129,6 +159,23 @@ class AssociationConfig:
             touching way (``mask_leak``). Larger: a leak costs less.
         mask_leak_gap_m: surfaces (centre line buffered by half the width; an area
             way's polygon) closer than this (m) touch.
+        height_sigma_m: 1-sigma (m) of a true path point's height at zero range: a
+            box's centre row is not the row of the mask's median depth.
+        ground_slope: grade (rise over run) of the ground between the robot and the
+            point; the height sigma grows with ``ground_slope * range``.
+        height_null_weight: weight in (0, 1) of "false positive" within the null
+            hypothesis (the rest: an unmapped way on the ground).
+        height_null_span_m: span (m) of a false positive's height (uniform).
+            Larger: a far-off height is less surprising, flags less.
+        mask_split_prob: probability in [0, 1) that two masks of one frame are one
+            element (``exclusive_masks``). Larger: weaker exclusion.
+        exclude_buildings: apply ``exclusive_masks`` to building tracks too (on: on
+            the benchmark it turns false-positive facades that claim a building
+            another track sees to "not in the map", Andorra 0.948 -> 0.953).
+        foot_hidden_prob: probability in [0, 1) that a facade's foot is hidden
+            (``facade_foot``). Larger: a floating foot costs less.
+        foot_hidden_span_m: how high (m) a hidden foot may float: a parked car,
+            a van or a garden wall hides up to about 3 m of a facade.
     """
 
     model: ModelName = "default"
@@ -163,6 +210,17 @@ class AssociationConfig:
     wedge_penalty: float = 0.1
     mask_leak_prob: float = 0.2
     mask_leak_gap_m: float = 1.0
+    ground_height: bool = True
+    height_sigma_m: float = 0.5
+    ground_slope: float = 0.05
+    height_null_weight: float = 0.5
+    height_null_span_m: float = 20.0
+    exclusive_masks: bool = True
+    mask_split_prob: float = 0.03
+    exclude_buildings: bool = True
+    facade_foot: bool = True
+    foot_hidden_prob: float = 0.1
+    foot_hidden_span_m: float = 3.0
 
     def __post_init__(self) -> None:
         if self.model not in ("paper", "default"):
@@ -176,7 +234,10 @@ class AssociationConfig:
                     "radius_m": self.radius_m, "radius_sigmas": self.radius_sigmas,
                     "min_radius_m": self.min_radius_m, "student_nu": self.student_nu,
                     "null_sigmas": self.null_sigmas, "null_prior": self.null_prior,
-                    "window_obs_eff": self.window_obs_eff}
+                    "window_obs_eff": self.window_obs_eff,
+                    "height_sigma_m": self.height_sigma_m,
+                    "height_null_span_m": self.height_null_span_m,
+                    "foot_hidden_span_m": self.foot_hidden_span_m}
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")
@@ -187,6 +248,18 @@ class AssociationConfig:
         if not (0.0 < self.mask_leak_prob < 1.0):
             raise InvalidInput("mask_leak_prob", f"must be in (0, 1), got "
                                                  f"{self.mask_leak_prob!r}")
+        if not (math.isfinite(self.ground_slope) and self.ground_slope >= 0.0):
+            raise InvalidInput("ground_slope", f"must be a finite number >= 0, got "
+                                               f"{self.ground_slope!r}")
+        if not (0.0 <= self.foot_hidden_prob < 1.0):
+            raise InvalidInput("foot_hidden_prob", f"must be in [0, 1), got "
+                                                   f"{self.foot_hidden_prob!r}")
+        if not (0.0 <= self.mask_split_prob < 1.0):
+            raise InvalidInput("mask_split_prob", f"must be in [0, 1), got "
+                                                  f"{self.mask_split_prob!r}")
+        if not (0.0 < self.height_null_weight < 1.0):
+            raise InvalidInput("height_null_weight", f"must be in (0, 1), got "
+                                                     f"{self.height_null_weight!r}")
         if not (math.isfinite(self.mask_leak_gap_m) and self.mask_leak_gap_m >= 0.0):
             raise InvalidInput("mask_leak_gap_m", f"must be a finite number >= 0, got "
                                                   f"{self.mask_leak_gap_m!r}")

@@ -22,6 +22,13 @@ distance was measured from, and a candidate scores the best of its weighted
 hypotheses (a max-mixture, Olson & Agarwal 2012); its floor is the best
 weighted floor.
 
+Under ``ground_height`` (observations with heights) every "in the map"
+hypothesis also scores the point's height above the local ground
+(:func:`height_log_likelihood`), each depth hypothesis at its own point along the
+ray, and the null hypothesis scores a mixture of "unmapped way on the ground" and
+"false positive anywhere in height". These terms are normalized densities: they
+differ between the null and the candidates, so no constant cancels.
+
 Kernels: Gaussian ``log L = -q / 2`` (the paper: ``L(d) = exp(-d^2 / (2 sigma^2))``),
 or with ``heavy_tail`` the 2D Student-t ``log L = -(nu + 2) / 2 * log1p(q / nu)``.
 Because the kernel of one observation is shared by all its hypotheses, its
@@ -50,6 +57,58 @@ def log_kernel(q: FloatArray, config: AssociationConfig) -> FloatArray:
         out: FloatArray = -(nu + 2.0) / 2.0 * np.log1p(q / nu)
         return out
     return -0.5 * q
+
+
+def height_log_likelihood(height_m: FloatArray, range_m: FloatArray,
+                          config: AssociationConfig, hidden_prob: float = 0.0,
+                          hidden_span_m: float = 1.0) -> tuple[FloatArray, FloatArray]:
+    """Log-densities (1/m) of path points' heights above the ground (``ground_height``).
+
+    A true path point lies on the ground: ``h ~ N(0, s^2)`` with
+    ``s^2 = height_sigma_m^2 + (ground_slope * range_m)^2`` (under ``heavy_tail`` a
+    Student-t with ``student_nu`` and scale ``s``). The null hypothesis ("not in
+    the map") is an unmapped way, with that same density, or with weight
+    ``w = height_null_weight`` a false positive, uniform over ``height_null_span_m``.
+    With ``hidden_prob`` > 0 (a facade's foot, ``facade_foot``) the point is on the
+    ground with probability ``1 - hidden_prob`` and else hidden behind a nearer
+    object, anywhere in ``[0, hidden_span_m]`` above the ground (uniform): a foot
+    may float, never sink.
+
+    Args:
+        height_m: (N,) height of each point above the ground (m).
+        range_m: (N,) horizontal range from the camera (m).
+        config: association parameters.
+        hidden_prob: probability in [0, 1) that the point lies above the ground.
+        hidden_span_m: height range (m) of a hidden point, > 0.
+
+    Returns:
+        ``(ll_ground (N,), ll_null (N,))``: ``log p(h | on the ground)`` and
+        ``log((1 - w) p(h | on the ground) + w / span)``.
+    """
+    var = config.height_sigma_m ** 2 + (config.ground_slope * range_m) ** 2
+    ground: FloatArray = -0.5 * np.log(2.0 * math.pi * var) - 0.5 * height_m ** 2 / var
+    if hidden_prob > 0.0:
+        above = (height_m >= 0.0) & (height_m <= hidden_span_m)
+        hid = np.where(above, math.log(hidden_prob / hidden_span_m), -np.inf)
+        ground = np.logaddexp(math.log1p(-hidden_prob) + ground, hid)
+    w = config.height_null_weight
+    null: FloatArray = np.logaddexp(math.log1p(-w) + ground,
+                                    math.log(w / config.height_null_span_m))
+    return ground, null
+
+
+def _height_terms(obs: Observations, config: AssociationConfig
+                  ) -> tuple[FloatArray, FloatArray] | None:
+    """:func:`height_log_likelihood` of every observation, or None (no heights / off)."""
+    on = config.facade_foot if obs.height_is_foot else config.ground_height
+    if not on or obs.height_m is None or obs.camera_enu is None:
+        return None
+    ray = obs.point_enu - obs.camera_enu
+    rng = np.hypot(ray[:, 0], ray[:, 1])
+    if obs.height_is_foot:
+        return height_log_likelihood(obs.height_m, rng, config, config.foot_hidden_prob,
+                                     config.foot_hidden_span_m)
+    return height_log_likelihood(obs.height_m, rng, config)
 
 
 def _s_matrix(cov: FloatArray, config: AssociationConfig
@@ -112,8 +171,9 @@ def bleed_observations(obs: Observations, config: AssociationConfig) -> Observat
     its point moved to ``cam + s_k (p - cam)`` and its covariance
     ``s_k^2 Sigma + (sd_k rho)^2 u u^T`` (``rho``: observed horizontal range,
     ``u``: the ray's unit vector) -- the depth error grows with the range, and
-    the slice's spread lies along the ray. Track, time, camera and bearing
-    interval are the observation's own.
+    the slice's spread lies along the ray; its height above the ground moves
+    along the ray too, ``hc + s_k (h - hc)`` (``hc``: the camera's height). Track,
+    time, camera and bearing interval are the observation's own.
 
     Raises:
         InvalidInput: ``obs`` has no camera positions (no ray to move along).
@@ -137,8 +197,13 @@ def bleed_observations(obs: Observations, config: AssociationConfig) -> Observat
     def tile(a: FloatArray | None) -> FloatArray | None:
         return None if a is None else np.tile(a, (h,) + (1,) * (a.ndim - 1))
 
+    height = None
+    if obs.height_m is not None and obs.camera_height_m is not None:
+        hc = obs.camera_height_m
+        height = (hc[None] + scale[:, None] * (obs.height_m - hc)[None]).reshape(-1)
     return Observations(np.tile(obs.track_index, h), np.tile(obs.t_s, h), point, cov,
-                        tile(obs.camera_enu), tile(obs.az_min_rad), tile(obs.az_max_rad))
+                        tile(obs.camera_enu), tile(obs.az_min_rad), tile(obs.az_max_rad),
+                        height, tile(obs.camera_height_m), obs.height_is_foot)
 
 
 def _squared_distances(obs: Observations, oi: IntArray, rows: CandidateRows,
@@ -199,17 +264,32 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
         if len(rows) and int(rows.depth_sample.max()) >= len(log_w):
             raise InvalidInput("candidates.depth_sample", f"must be < {len(log_w)} "
                                                           "(config.bleed_samples + 1)")
-        q, q_r = _squared_distances(bleed_observations(obs, config),
-                                    rows.depth_sample * n + oi, rows, config)
+        hyp = bleed_observations(obs, config)
+        q, q_r = _squared_distances(hyp, rows.depth_sample * n + oi, rows, config)
         ll = log_w[rows.depth_sample] + log_kernel(q, config)
-        ll_floor = np.max(log_w[:, None] + log_kernel(q_r, config).reshape(len(log_w), n),
-                          axis=0)
-        null_weight = float(log_w[0])
+        per_hyp = log_w[:, None] + log_kernel(q_r, config).reshape(len(log_w), n)
+        null_weight: FloatArray | float = float(log_w[0])
+        heights = _height_terms(hyp, config)
+        if heights is not None:
+            ground = heights[0].reshape(len(log_w), n)
+            ll = ll + ground[rows.depth_sample, oi]
+            per_hyp = per_hyp + ground
+            # An unmapped way takes its best depth hypothesis, as a candidate does.
+            best = np.max(log_w[:, None] + ground, axis=0) - log_w[0]
+            w = config.height_null_weight
+            null_weight = log_w[0] + np.logaddexp(
+                math.log1p(-w) + best, math.log(w / config.height_null_span_m))
+        ll_floor = np.max(per_hyp, axis=0)
     else:
         q, q_r = _squared_distances(obs, oi, rows, config)
         ll = log_kernel(q, config)
         ll_floor = log_kernel(q_r, config)
         null_weight = 0.0
+        heights = _height_terms(obs, config)
+        if heights is not None:
+            ll = ll + heights[0][oi]
+            ll_floor = ll_floor + heights[0]
+            null_weight = heights[1]
     if config.visibility:
         if rows.occluded is not None:
             ll = ll + math.log(config.occluded_penalty) * rows.occluded

@@ -49,6 +49,14 @@ class Observations:
         az_min_rad, az_max_rad: float64 (N,) bearing interval of the detection
             from the camera, CCW from East (the interval runs CCW from min to max), or
             None.
+        height_m: float64 (N,) height (m) of the projected point above the local
+            ground (the robot's ground level under the camera), or None.
+        camera_height_m: float64 (N,) height (m) of the camera above that ground, or
+            None; with ``height_m`` it gives the height of any point along the ray
+            (``ground_height`` under ``depth_bleed``).
+        height_is_foot: the heights are of a building box's bottom-centre pixel at
+            the observed depth (``facade_foot``: on the ground, or above it where
+            a nearer object hides the facade's foot), not of a ground point.
     """
 
     track_index: IntArray
@@ -58,6 +66,9 @@ class Observations:
     camera_enu: FloatArray | None = None
     az_min_rad: FloatArray | None = None
     az_max_rad: FloatArray | None = None
+    height_m: FloatArray | None = None
+    camera_height_m: FloatArray | None = None
+    height_is_foot: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.track_index) if isinstance(self.track_index, np.ndarray) else -1
@@ -81,6 +92,11 @@ class Observations:
         if self.az_min_rad is not None and self.az_max_rad is not None:
             _check(self.az_min_rad, "observations.az_min_rad", (n,), np.float64)
             _check(self.az_max_rad, "observations.az_max_rad", (n,), np.float64)
+        if (self.height_m is None) != (self.camera_height_m is None):
+            raise InvalidInput("observations.height_m", "give both heights or neither")
+        if self.height_m is not None and self.camera_height_m is not None:
+            _check(self.height_m, "observations.height_m", (n,), np.float64)
+            _check(self.camera_height_m, "observations.camera_height_m", (n,), np.float64)
 
     def __len__(self) -> int:
         return len(self.track_index)
@@ -89,7 +105,10 @@ class Observations:
     def build(cls, track_index: npt.ArrayLike, t_s: npt.ArrayLike, point_enu: npt.ArrayLike,
               cov_enu: npt.ArrayLike | None = None, camera_enu: npt.ArrayLike | None = None,
               az_min_rad: npt.ArrayLike | None = None,
-              az_max_rad: npt.ArrayLike | None = None) -> Observations:
+              az_max_rad: npt.ArrayLike | None = None,
+              height_m: npt.ArrayLike | None = None,
+              camera_height_m: npt.ArrayLike | None = None,
+              height_is_foot: bool = False) -> Observations:
         """Convert array-likes to the right dtypes and build (shapes are still checked)."""
         def f(a: npt.ArrayLike | None) -> FloatArray | None:
             return None if a is None else np.asarray(a, dtype=np.float64)
@@ -97,7 +116,8 @@ class Observations:
         return cls(np.asarray(track_index, dtype=np.int64).reshape(-1),
                    np.asarray(t_s, dtype=np.float64).reshape(-1),
                    np.asarray(point_enu, dtype=np.float64).reshape(-1, 2),
-                   f(cov_enu), f(camera_enu), f(az_min_rad), f(az_max_rad))
+                   f(cov_enu), f(camera_enu), f(az_min_rad), f(az_max_rad), f(height_m),
+                   f(camera_height_m), height_is_foot)
 
 
 @dataclass(frozen=True)

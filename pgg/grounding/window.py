@@ -32,6 +32,7 @@ from pgg.grounding.association import summarize
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.counts import count_tracks
+from pgg.grounding.exclusion import covisible_pairs, exclude
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
@@ -83,6 +84,9 @@ class GroundingConfig:
         reid_memory_s: an identity unseen for longer than this (s) forgets its
             appearance and is no longer matched, which bounds the gallery's
             size on long recordings (the pseudonym bindings stay).
+        body_height_m: height (m) of the pose's origin (the body frame) above the
+            ground it stands on; the local ground for ``ground_height`` is the
+            pose's altitude minus this.
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -93,6 +97,7 @@ class GroundingConfig:
     reid_memory_s: float = 600.0
     sigma_disp_px: float = 0.5
     sigma_px: float = 2.0
+    body_height_m: float = 0.0
 
 
 @dataclass
@@ -227,12 +232,24 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                                              if np.isfinite(flat.depth_sigma).any() else None))
         az = bearing_interval(camera, mount, rot_f[fi], bbox)
         labels = [flat.label[i] for i in keep]
+        # Heights above the robot's own ground level (ground_height): the pose's
+        # altitude minus the body height. A pose error moves point and ground together.
+        ground_up = pos_f[fi, 2] - cfg.body_height_m
+        cam_up = proj.camera_enu[:, 2] - ground_up
+        heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
+        is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
+        if cfg.association.facade_foot and is_bldg.any():
+            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
+                                               bbox[is_bldg], flat.depth[keep][is_bldg],
+                                               cam_up[is_bldg])
         tracks = [flat.track[i] for i in keep]
         for kind in ("building", "path"):
             rows = np.array([i for i, lab in enumerate(labels) if lab == kind], np.int64)
             if len(rows):
                 _associate(osm_map, kind, rows, tracks, t_f[fi], proj.point_enu,
-                           proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched)
+                           proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched,
+                           heights if kind == "path" or cfg.association.facade_foot
+                           else None)
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
         gallery = state.gallery
         if person_rows:
@@ -278,6 +295,31 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                         gallery=gallery,
                         windows_applied=state.windows_applied + 1)
     return WindowResult(window.window_id, facts, counts, skipped), new_state
+
+
+def foot_heights(camera: CameraModel, body_from_camera_rot: FloatArray,
+                 world_from_body_rot: FloatArray, bbox: FloatArray, depth_m: FloatArray,
+                 camera_height_m: FloatArray) -> FloatArray:
+    """Height (m) above the ground of each box's bottom-centre pixel at its depth.
+
+    A building's box ends at the facade's foot: the pixel ``((x0 + x1) / 2, y1)``
+    at optical z ``depth_m`` is the point ``z (x, y, 1)`` in the camera frame
+    (``x, y``: undistorted normalized coordinates), whose height is the camera's
+    plus the ENU up component of that vector (``facade_foot``).
+
+    Args:
+        camera: the camera model.
+        body_from_camera_rot: (3, 3) rotation of the camera mount.
+        world_from_body_rot: (N, 3, 3) ENU-from-body rotations.
+        bbox: (N, 4) boxes, pixels.
+        depth_m: (N,) optical z (m).
+        camera_height_m: (N,) the camera's height above the ground (m).
+    """
+    xy = camera.undistort(np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, bbox[:, 3]]))
+    up = (world_from_body_rot @ body_from_camera_rot)[:, 2, :]  # ENU up of the optical axes
+    out: FloatArray = camera_height_m + depth_m * (up[:, 0] * xy[:, 0] + up[:, 1] * xy[:, 1]
+                                                   + up[:, 2])
+    return out
 
 
 def untracked_labels(window: Window) -> list[str]:
@@ -403,14 +445,25 @@ def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
 def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDArray[np.int64],
                tracks: Sequence[str], t_s: FloatArray, point: FloatArray, cov: FloatArray,
                cam: FloatArray, az: FloatArray, beliefs: dict[str, TrackBelief],
-               cfg: GroundingConfig, touched: dict[str, str]) -> None:
+               cfg: GroundingConfig, touched: dict[str, str],
+               heights: FloatArray | None = None) -> None:
+    """Update the ``kind`` tracks of ``rows``; ``heights`` (D, 2): point and camera
+    height above the local ground (m), for ``ground_height``, or None."""
     names = [f"{kind}:{tracks[i]}" for i in rows]
     unique, track_index = np.unique(names, return_inverse=True)
     obs = Observations.build(track_index.astype(np.int64), t_s[rows], point[rows, :2],
-                             cov[rows, :2, :2], cam[rows, :2], az[rows, 0], az[rows, 1])
+                             cov[rows, :2, :2], cam[rows, :2], az[rows, 0], az[rows, 1],
+                             None if heights is None else heights[rows, 0],
+                             None if heights is None else heights[rows, 1],
+                             height_is_foot=kind == "building")
     prior = [beliefs.get(str(u), TrackBelief.new(cfg.association)) for u in unique]
-    for name, belief in zip(unique, associate(osm_map, kind, prior, obs, cfg.association),
-                            strict=True):
+    posterior = associate(osm_map, kind, prior, obs, cfg.association)
+    a = cfg.association
+    if a.exclusive_masks and (kind == "path" or a.exclude_buildings) and len(unique) > 1:
+        # Observations at one instant are one frame's masks.
+        posterior = exclude(posterior, covisible_pairs(obs.track_index, obs.t_s),
+                            a.mask_split_prob)
+    for name, belief in zip(unique, posterior, strict=True):
         beliefs[str(name)] = belief
         touched[str(name)] = kind
 
