@@ -30,8 +30,6 @@ import argparse
 import inspect
 import json
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,19 +37,13 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+# bench/onnx_runner.py gives the ONNX rows and the timing loop; this script runs
+# with bench/ on sys.path, so it is imported by module name.
+from onnx_runner import onnx_rows, timed
+
 from pgg.perception import StereoConfig, compute_disparity
 from pgg.perception.hog import HogConfig, HogPeopleDetector
 from pgg.perception.reid import colour_embedding
-
-# --- ONNX section ---------------------------------------------------------------
-# bench/onnx_runner.py (written separately) provides onnx_rows() -> list of row
-# dicts ("what", "size", "fps", "ms", ...). Included when it imports; this script
-# runs with bench/ on sys.path, so it is imported by module name.
-try:
-    from onnx_runner import onnx_rows
-except ImportError:
-    onnx_rows = None
-# ---------------------------------------------------------------------------------
 
 REPO = Path(__file__).resolve().parents[1]
 ALOE = REPO / "tests" / "data" / "stereo" / "aloe"
@@ -60,22 +52,6 @@ RIG_SIZE = (2448, 2048)  # the robot rig's full camera resolution (w, h)
 FULL_DISPARITIES = 224  # covers Aloe's largest ground-truth disparity (211 px)
 
 UInt8Array = npt.NDArray[np.uint8]
-
-
-def timed(fn: Callable[[], object], repeats: int, min_s: float) -> float:
-    """Best-of-``repeats`` seconds per call; each repeat loops until ``min_s`` has passed."""
-    fn()  # warm-up: first-call allocations
-    best = float("inf")
-    for _ in range(repeats):
-        n, t0 = 0, time.perf_counter()
-        while True:
-            fn()
-            n += 1
-            elapsed = time.perf_counter() - t0
-            if elapsed >= min_s:
-                break
-        best = min(best, elapsed / n)
-    return best
 
 
 def imread(path: Path, flags: int = cv2.IMREAD_COLOR) -> npt.NDArray[Any]:
@@ -174,8 +150,6 @@ def bench_colour_embedding(repeats: int, min_s: float) -> list[dict[str, Any]]:
 
 def bench_onnx(repeats: int, min_s: float, quick: bool) -> list[dict[str, Any]]:
     """Rows of bench/onnx_runner.py's onnx_rows(), passing the options it accepts."""
-    if onnx_rows is None:
-        return []
     offered = {"repeats": repeats, "min_s": min_s, "min_seconds": min_s, "quick": quick}
     accepted = inspect.signature(onnx_rows).parameters
     rows: list[dict[str, Any]] = list(onnx_rows(**{k: v for k, v in offered.items()
