@@ -13,9 +13,9 @@ plus pgg's score map and NMS) runs on a vtest.avi frame (the repo's
 640x480, at its native 768x576 and upscaled (INTER_CUBIC) to the rig's
 2448x2048, each with the default ``max_width_px=640`` downscale and at full
 resolution (``max_width_px=None``). ``colour_embedding`` (the weight-free re-ID
-fallback) is timed per 10 person boxes at 768x576 and 2448x2048. An ONNX
-section from ``bench/onnx_runner.py`` (``onnx_rows()``) is included when that
-module is importable.
+fallback) is timed per 10 person boxes at 768x576 and 2448x2048. The ONNX
+runner rows come from ``bench/onnx_runner.py`` (``onnx_rows()``: providers
+``auto``, so CUDA on a GPU machine).
 
 Prints JSON, then a markdown table (unless ``--json``). ``--threads N`` sets
 OpenCV's thread count (default: OpenCV's own choice, all cores). CPU only:
