@@ -20,7 +20,8 @@ ModelName = Literal["paper", "default"]
 IMPROVEMENTS: tuple[str, ...] = (
     "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "path_areas", "own_path",
     "depth_bleed", "window_tempering", "path_wedge", "mask_leak", "ground_height",
-    "exclusive_masks", "facade_foot",
+    "exclusive_masks", "facade_foot", "passage",
+    "bearing_margin",
 )
 
 #: Typical carriageway/path width in metres per ``highway`` value, used by
@@ -117,6 +118,19 @@ class AssociationConfig:
             below it. A false positive's random depth puts its foot metres below
             or high above the ground: the null hypothesis (same mixture as
             ``ground_height``) then wins.
+        passage: a camera inside a building's footprint stands in a passage or an
+            arcade under it (or its pose error put it inside a wall); a wall it
+            stands behind cannot hide what it films, so under ``visibility`` that
+            footprint's walls do not stop its rays: they are cast on past them and
+            the buildings beyond are not penalised as occluded
+            (:func:`pgg.grounding.osm_link.skip_home_walls`).
+        bearing_margin: under ``visibility`` a building's angular extent is seen from
+            the estimated camera, which is off by the pose error: the detection's
+            bearing interval is widened on each side by ``WEDGE_SIGMAS`` (2) sigma
+            of the observation's cross-ray position spread at the observed range
+            (at least the heading margin) before the overlap test, so a near facade
+            seen from a camera 2 m off is not called a bearing miss
+            (:func:`pgg.grounding.osm_link.pose_margin_rad`).
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
@@ -221,6 +235,8 @@ class AssociationConfig:
     facade_foot: bool = True
     foot_hidden_prob: float = 0.1
     foot_hidden_span_m: float = 3.0
+    passage: bool = True
+    bearing_margin: bool = True
 
     def __post_init__(self) -> None:
         if self.model not in ("paper", "default"):

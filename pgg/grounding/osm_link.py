@@ -48,6 +48,10 @@ VISIBILITY_MARGIN_RAD = math.radians(2.0)
 WEDGE_SIGMAS = 2.0
 #: First stage of the visibility ray cast (m); see :func:`_reached_first`.
 RAY_CASCADE_M = 30.0
+#: Step (m) past a home footprint's wall before a ray is cast on (``passage``).
+PASSAGE_STEP_M = 0.01
+#: Times a ray may leave its home footprint (a concave one is crossed again).
+PASSAGE_PASSES = 2
 
 
 def half_widths_m(usage: Sequence[str], width_m: FloatArray, lanes: IntArray,
@@ -154,6 +158,24 @@ def wedge_coverage(az_min: FloatArray, az_max: FloatArray, f_min: FloatArray,
     return out
 
 
+def pose_margin_rad(ray_enu: FloatArray, cov_enu: FloatArray,
+                    sigmas: float = WEDGE_SIGMAS) -> FloatArray:
+    """Bearing error (rad, (N,)) of a camera whose pose is off by the observation's spread.
+
+    ``sigmas`` standard deviations of the observed point's cross-ray position error
+    (``cov_enu`` (N, 2, 2) m^2, across ``ray_enu`` (N, 2) from the camera, m) seen at
+    the observed range, at least :data:`VISIBILITY_MARGIN_RAD` (the heading error):
+    a facade 8 m away seen from a camera 2 m off shifts by 14 degrees.
+    """
+    rng = np.maximum(np.hypot(ray_enu[:, 0], ray_enu[:, 1]), 1.0)
+    t_e, t_n = -ray_enu[:, 1] / rng, ray_enu[:, 0] / rng
+    var_t = (cov_enu[:, 0, 0] * t_e ** 2 + 2.0 * cov_enu[:, 0, 1] * t_e * t_n
+             + cov_enu[:, 1, 1] * t_n ** 2)
+    out: FloatArray = np.maximum(VISIBILITY_MARGIN_RAD,
+                                 np.arctan2(sigmas * np.sqrt(np.maximum(var_t, 0.0)), rng))
+    return out
+
+
 def occluded(candidate: IntArray, hit: IntArray, hit_range_m: FloatArray,
              target_range_m: FloatArray, tol_m: float = OCCLUSION_TOLERANCE_M) -> BoolArray:
     """Whether another footprint (``hit`` != -1, != ``candidate``) comes first on the ray."""
@@ -161,14 +183,52 @@ def occluded(candidate: IntArray, hit: IntArray, hit_range_m: FloatArray,
     return out
 
 
+def skip_home_walls(osm_map: OsmMap, origins: FloatArray, azimuth: FloatArray,
+                    far: FloatArray, hit: IntArray, rng: FloatArray, home: IntArray,
+                    passes: int = PASSAGE_PASSES) -> IntArray:
+    """First hits (R,) once each ray's own ``home`` footprint (-1 none) is seen through.
+
+    A camera inside a footprint stands in a passage or an arcade under it (or its
+    pose error put it there): that footprint's walls are not a facade in front of
+    the others (``passage``). A ray whose first hit is its home footprint is cast on
+    from just past that wall, up to ``passes`` times (a concave home is left again);
+    one that still ends on its home footprint keeps it.
+
+    Args:
+        osm_map: the map.
+        origins: (R, 2) ray origins, ENU metres; azimuth: (R,) rad CCW from East.
+        far: (R,) ray lengths (m); hit, rng: (R,) first hits and their ranges (m).
+        home: (R,) index of the footprint containing each origin, -1 none.
+    """
+    hit, rng = hit.copy(), rng.copy()
+    start = np.zeros(len(hit))
+    for _ in range(passes):
+        redo = np.flatnonzero((home >= 0) & (hit == home))
+        if not len(redo):
+            break
+        start[redo] += rng[redo] + PASSAGE_STEP_M
+        left = far[redo] - start[redo]
+        go = redo[left > 0.0]
+        hit[redo[left <= 0.0]] = -1
+        if not len(go):
+            break
+        unit = np.column_stack([np.cos(azimuth[go]), np.sin(azimuth[go])])
+        hit[go], rng[go] = osm_map.first_hit("building", origins[go] + start[go, None] * unit,
+                                             azimuth[go], far[go] - start[go])
+    return hit
+
+
 def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntArray,
-                   radius: FloatArray, wanted: BoolArray | None = None) -> BoolArray:
+                   radius: FloatArray, wanted: BoolArray | None = None,
+                   passage: bool = False) -> BoolArray:
     """Whether some camera ray through the detection reaches candidate ``fidx`` first.
 
     The rays fan across the detection's bearing interval (VISIBILITY_RAYS of them),
     or one ray through the observed point when there is no interval; each runs
     to the observed range plus the search radius. Rays are cast only for the
     observations of the ``wanted`` pairs (default: all); the other pairs get False.
+    Under ``passage`` a camera's own footprint does not stop its rays
+    (:func:`skip_home_walls`).
     """
     assert obs.camera_enu is not None
     cast = np.unique(oi if wanted is None else oi[wanted])  # observations that need rays
@@ -186,11 +246,16 @@ def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntAr
     # Cast short first: most rays meet a facade within RAY_CASCADE_M, and a long ray
     # costs more (its box overlaps more edges); only rays that met nothing go on.
     # The first hit is the same as one long cast.
-    hit, _ = osm_map.first_hit("building", origins, azimuth, np.minimum(far, RAY_CASCADE_M))
+    hit, rng = osm_map.first_hit("building", origins, azimuth, np.minimum(far, RAY_CASCADE_M))
     again = (hit < 0) & (far > RAY_CASCADE_M)
     if again.any():
-        hit[again] = osm_map.first_hit("building", origins[again], azimuth[again],
-                                       far[again])[0]
+        hit[again], rng[again] = osm_map.first_hit("building", origins[again], azimuth[again],
+                                                   far[again])
+    if passage:
+        inside = osm_map.candidates("building", cam, 0.0)
+        home = np.full(len(cast), -1, dtype=np.int64)
+        home[inside.obs_index] = inside.feature_index
+        hit = skip_home_walls(osm_map, origins, azimuth, far, hit, rng, np.repeat(home, k))
     hits = np.full((len(obs), k), -1, dtype=np.int64)
     hits[cast] = hit.reshape(len(cast), k)
     out: BoolArray = np.any(hits[oi] == fidx[:, None], axis=1)
@@ -240,9 +305,13 @@ def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obs
         cam = obs.camera_enu[oi]
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
             f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
-            miss = ~bearing_overlap(obs.az_min_rad[oi], obs.az_max_rad[oi], f_min, f_max)
+            widen = (pose_margin_rad(obs.point_enu[oi] - cam, obs.cov_enu[oi])
+                     if config.bearing_margin and obs.cov_enu is not None else 0.0)
+            miss = ~bearing_overlap(obs.az_min_rad[oi] - widen, obs.az_max_rad[oi] + widen,
+                                    f_min, f_max)
         # a candidate already missed by the bearing test needs no ray
-        seen = _reached_first(osm_map, obs, oi, fidx, radius, None if miss is None else ~miss)
+        seen = _reached_first(osm_map, obs, oi, fidx, radius, None if miss is None else ~miss,
+                              config.passage)
         # A candidate inside the bearing interval that no ray reaches first is hidden
         # behind another footprint (one outside it is already penalised as a miss).
         occ = ~seen if miss is None else (~seen & ~miss)
