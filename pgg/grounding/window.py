@@ -258,17 +258,14 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                                          t_f[fi][person_rows], cfg)
             pseudonyms = dict(zip([f"person:{tracks[i]}" for i in person_rows], names,
                                   strict=True))
-        else:
-            pseudonyms = {}
-        n_persons = _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu,
-                             persons, state.n_persons, cfg, touched, skipped, pseudonyms)
-        if gallery is not None:
-            n_persons = gallery.next_index - 1
+            _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu, persons,
+                     pseudonyms, cfg, touched, skipped)
         seen_at = _mean_points(labels, tracks, proj.point_enu[:, :2])
     else:
-        n_persons = state.n_persons
         gallery = state.gallery
         seen_at = {}
+    # The gallery numbers the persons; a recording without one has seen none yet.
+    n_persons = state.n_persons if gallery is None else gallery.next_index - 1
     for name in touched:
         if name.startswith("person:"):
             seen_at[name] = persons[name].state.x[[0, 2]].copy()  # [e, ve, n, vn]
@@ -491,18 +488,14 @@ def _pseudonyms(state: RecordingState, tracks: Sequence[str],
 
 
 def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
-             cov: FloatArray, persons: dict[str, PersonTrack], n_persons: int,
-             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int],
-             pseudonyms: dict[str, str] | None = None) -> int:
-    """Kalman-update person tracks in time order; returns the new person count.
+             cov: FloatArray, persons: dict[str, PersonTrack], pseudonyms: dict[str, str],
+             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int]) -> None:
+    """Kalman-update person tracks in time order (``rows`` not empty).
 
-    A new track is named from ``pseudonyms`` (the gallery's), else numbered on.
-
+    A new track takes its name from ``pseudonyms`` (the gallery's, per state key).
     Observations the innovation gate rejects are counted in
     ``skipped["person_outliers"]``.
     """
-    if not rows:
-        return n_persons
     # kalman_step's input checks, for all rows at once; a row that fails them takes
     # kalman_step itself below, which raises just as before.
     idx = np.asarray(rows, dtype=np.int64)
@@ -521,9 +514,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         z, r = point[i, :2], cov[i, :2, :2]
         track = persons.get(name)
         if track is None:
-            n_persons += 1
-            name_of = (pseudonyms or {}).get(name, f"Person_{n_persons:02d}")
-            track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=name_of)
+            track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=pseudonyms[name])
         elif t <= track.state.t_s:
             continue  # a second box of the same track in one frame
         elif valid[i]:
@@ -544,7 +535,6 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         persons[name] = track
         touched[name] = "person"
     skipped["person_outliers"] = rejected
-    return n_persons
 
 
 def _mean_points(labels: Sequence[str], tracks: Sequence[str],
