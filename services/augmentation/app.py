@@ -7,11 +7,14 @@ the complete template as fallback); without, with the template. With
 
 from __future__ import annotations
 
-from fastapi import FastAPI
+from typing import Annotated
+
+from fastapi import Depends, FastAPI
 
 from pgg.pipeline import AugmentRequest, AugmentResponse, LocalAugmentation
 from services.augmentation.settings import AugmentationSettings
 from services.common.app import base_app
+from services.common.body import json_body, json_body_openapi
 from services.common.problems import problem_responses
 
 
@@ -22,8 +25,10 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     stage = LocalAugmentation(cfg.llm_settings(), vlm=cfg.vlm_settings())
 
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
-              responses=problem_responses(413, 422))
-    async def augment(req: AugmentRequest) -> AugmentResponse:
+              responses=problem_responses(413, 422),
+              openapi_extra=json_body_openapi(AugmentRequest))
+    async def augment(req: Annotated[AugmentRequest, Depends(json_body(AugmentRequest))],
+                      ) -> AugmentResponse:
         return await stage.augment(req.window, req.facts, req.counts)
 
     return app

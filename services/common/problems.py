@@ -19,6 +19,7 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from pgg.errors import PggError, mapping_for
+from services.common.body import add_body_schemas
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 TYPE_BASE = "urn:pgg:problem:"
@@ -102,12 +103,12 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     errors = exc.errors()
     first = errors[0] if errors else {"loc": ("body",), "msg": "invalid request"}
     if first.get("type") == "json_invalid":
-        pos = first["loc"][-1]
+        loc = tuple(first.get("loc", ()))
         ctx: Any = first.get("ctx") or {}
         reason = ctx.get("error", "invalid JSON") if isinstance(ctx, dict) else "invalid JSON"
+        where = f" at character {loc[-1]}" if len(loc) > 1 else ""  # pydantic: in reason
         return problem_response(request, 422, "invalid input",
-                                f"body: not valid JSON at character {pos} ({reason})",
-                                field="body")
+                                f"body: not valid JSON{where} ({reason})", field="body")
     path = field_path(tuple(first.get("loc", ("body",))))
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return problem_response(request, 422, "invalid input", f"{path}: {first['msg']}{more}",
@@ -155,7 +156,8 @@ def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
 
 
 def add_problem_schema(app: FastAPI) -> None:
-    """Make ``app.openapi()`` include the :class:`Problem` schema the responses refer to."""
+    """Make ``app.openapi()`` include the :class:`Problem` schema the responses refer to
+    (and the schemas of :func:`services.common.body.json_body` request bodies)."""
     base = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -164,6 +166,7 @@ def add_problem_schema(app: FastAPI) -> None:
             comps = schema.setdefault("components", {}).setdefault("schemas", {})
             comps["Problem"] = Problem.model_json_schema(
                 ref_template="#/components/schemas/{model}")
+            add_body_schemas(schema)
             app.openapi_schema = schema
         return app.openapi_schema
 

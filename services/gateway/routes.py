@@ -14,6 +14,7 @@ from pydantic import BaseModel
 from pgg.errors import PggError, UpstreamUnavailable
 from pgg.pipeline import MAP_FORMATS, FinalizeResult, MapInfo, Pipeline, TracksResult, recording_key
 from pgg.schemas import GroundedResult, Window
+from services.common.body import json_body, json_body_openapi
 from services.common.problems import problem_responses
 from services.gateway.metrics import GatewayMetrics
 
@@ -48,10 +49,15 @@ class Readiness(BaseModel):
     checks: dict[str, str]
 
 
+WindowBody = Annotated[Window, Depends(json_body(Window))]
+
+
 @router.post("/windows", response_model=GroundedResult, tags=["windows"],
              summary="Ground one window (exactly once by window_id)",
-             responses=problem_responses(409, 413, 422, 503))
-async def post_window(window: Window, pipeline: PipelineDep, metrics: MetricsDep) -> Response:
+             responses=problem_responses(409, 413, 422, 503),
+             openapi_extra=json_body_openapi(Window))
+async def post_window(window: WindowBody, pipeline: PipelineDep, metrics: MetricsDep,
+                      ) -> Response:
     """Fold the window into its recording's state and return the grounded facts.
 
     A repeated ``window_id`` returns the stored result unchanged (header

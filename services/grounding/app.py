@@ -30,6 +30,7 @@ from pgg.pipeline import (
 )
 from pgg.state.records import decode_state, encode_state
 from services.common.app import base_app
+from services.common.body import json_body, json_body_openapi
 from services.common.problems import problem_responses
 from services.grounding.settings import GroundingSettings
 
@@ -60,8 +61,10 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
 
     @app.post("/v1/ground", response_model=GroundResponse, tags=["grounding"],
-              responses=problem_responses(413, 422))
-    async def ground(req: GroundRequest, stage: StageDep) -> GroundResponse:
+              responses=problem_responses(413, 422),
+              openapi_extra=json_body_openapi(GroundRequest))
+    async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
+                     stage: StageDep) -> GroundResponse:
         state = decode_state(records_from_wire(req.records))
         result, new_state = await stage.ground(req.window, state, config=_config(req.model))
         return GroundResponse(window_id=result.window_id, facts=result.facts,
@@ -69,8 +72,10 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
                               records=records_to_wire(encode_state(new_state)))
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
-              responses=problem_responses(413, 422))
-    async def facts(req: FactsRequest, stage: StageDep) -> FactsResponse:
+              responses=problem_responses(413, 422),
+              openapi_extra=json_body_openapi(FactsRequest))
+    async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
+                    stage: StageDep) -> FactsResponse:
         state = decode_state(records_from_wire(req.records))
         return FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
                                                      config=_config(req.model)))

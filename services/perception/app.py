@@ -6,11 +6,14 @@ Images, depth maps and LiDAR in, detections with depth and re-ID embeddings out
 
 from __future__ import annotations
 
-from fastapi import FastAPI, Response
+from typing import Annotated
+
+from fastapi import Depends, FastAPI, Response
 
 from pgg.perception.stage import ImagePerception
 from pgg.schemas import Window
 from services.common.app import base_app
+from services.common.body import json_body, json_body_openapi
 from services.common.problems import problem_responses
 from services.perception.settings import PerceptionSettings
 
@@ -22,8 +25,8 @@ def create_app(settings: PerceptionSettings | None = None) -> FastAPI:
     stage = ImagePerception(cfg.perception_config(), models=cfg.model_set())
 
     @app.post("/v1/perceive", response_model=Window, tags=["perception"],
-              responses=problem_responses(413, 422))
-    async def perceive(window: Window) -> Response:
+              responses=problem_responses(413, 422), openapi_extra=json_body_openapi(Window))
+    async def perceive(window: Annotated[Window, Depends(json_body(Window))]) -> Response:
         # Serialized directly: re-validating the output would re-normalize quaternions.
         out = await stage.perceive(window)
         return Response(out.model_dump_json(), media_type="application/json")
