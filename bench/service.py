@@ -17,7 +17,8 @@ one window per ``--pace`` seconds each (fleet mode), for ``--seconds``.
 
 In the same run it measures:
 
-* the floor: ``parse_window(json.loads(body))`` + one pipelined Redis GET+SET, per
+* the floor: ``Window.model_validate_json(body)`` (the parse and validation every
+  service does, :mod:`services.common.body`) + one pipelined Redis GET+SET, per
   window, single-threaded in this process;
 * the service time: wall time per window at concurrency 1 (and the gateway's own
   ``timings_ms``);
@@ -141,9 +142,13 @@ class RssSampler:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def sample(self) -> None:
+        """Each service's peak is that of its largest process (a uvicorn worker when the
+        service runs several; the supervisor when it runs one)."""
         for name, p in self._procs.items():
             with contextlib.suppress(psutil.Error):
-                self.peak[name] = max(self.peak[name], p.memory_info().rss)
+                procs = [p, *p.children(recursive=True)]
+                rss = max(q.memory_info().rss for q in procs)
+                self.peak[name] = max(self.peak[name], rss)
 
     def _run(self) -> None:
         while not self._stop.wait(self._period):
@@ -168,8 +173,13 @@ def cpu_seconds(children: list[Child]) -> dict[str, float]:
     out: dict[str, float] = {}
     for c in children:
         with contextlib.suppress(psutil.Error):
-            t = psutil.Process(c.pid).cpu_times()
-            out[c.name] = t.user + t.system
+            p = psutil.Process(c.pid)
+            total = 0.0
+            for q in [p, *p.children(recursive=True)]:  # uvicorn workers
+                with contextlib.suppress(psutil.Error):
+                    t = q.cpu_times()
+                    total += t.user + t.system
+            out[c.name] = total
     t = psutil.Process().cpu_times()
     out["bench_client"] = t.user + t.system
     return out
@@ -191,7 +201,7 @@ def measure_floor(work: Workload, redis_url: str, n: int) -> dict[str, float]:
         for i in range(n):
             body = bodies[i % len(bodies)]
             t0 = time.perf_counter()
-            window = parse_window(json.loads(body))
+            window = Window.model_validate_json(body)
             t1 = time.perf_counter()
             pipe = r.pipeline(transaction=False)
             pipe.get("bench:floor")
@@ -286,16 +296,22 @@ def redis_memory(redis_url: str) -> dict[str, Any]:
 # --------------------------------------------------------------------------- topology
 
 
-def start_topology(topology: str, log_dir: Path, redis_url: str) -> dict[str, Child]:
-    """The services of ``topology``; on failure stops what it started."""
+def start_topology(topology: str, log_dir: Path, redis_url: str, workers: int = 1,
+                   ) -> dict[str, Child]:
+    """The services of ``topology``; on failure stops what it started.
+
+    The gateway and the grounding service (where the CPU goes) run ``workers``
+    uvicorn worker processes each; perception and augmentation run one.
+    """
     children: dict[str, Child] = {}
     try:
         env = {"PGG_REDIS_URL": redis_url}
         if topology == "multi":
             for stage in STAGES:
-                children[stage] = start_service(stage, log_dir=log_dir)
+                children[stage] = start_service(
+                    stage, log_dir=log_dir, workers=workers if stage == "grounding" else 1)
                 env[f"PGG_{stage.upper()}_URL"] = children[stage].url
-        children["gateway"] = start_service("gateway", env, log_dir=log_dir)
+        children["gateway"] = start_service("gateway", env, log_dir=log_dir, workers=workers)
     except BaseException:
         for c in children.values():
             c.stop()
@@ -310,7 +326,7 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
     rds = start_redis(log_dir)
     children: dict[str, Child] = {}
     try:
-        children = start_topology(topology, log_dir, rds.url)
+        children = start_topology(topology, log_dir, rds.url, args.workers)
         gateway = children["gateway"].url
         used_before = redis_memory(rds.url)["used_memory"]
         floor = measure_floor(work, rds.url, args.floor_windows)
@@ -336,7 +352,8 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
         cpu_ms = {k: round((cpu1[k] - cpu0[k]) / max(ok, 1) * 1e3, 2) for k in cpu1 if k in cpu0}
         result_bytes = mem["bytes_by_kind"]["result"] / max(mem["keys_by_kind"]["result"], 1)
         out: dict[str, Any] = {
-            "topology": topology, "robots": args.robots, "seconds": args.seconds,
+            "topology": topology, "workers": args.workers, "robots": args.robots,
+            "seconds": args.seconds,
             "pace_s": args.pace, "windows": ok,
             "windows_per_s": round(ok / load.elapsed_s, 2) if load.elapsed_s else 0.0,
             **{k: v for k, v in percentiles(load.latencies).items()},
@@ -542,7 +559,7 @@ def markdown(results: list[dict[str, Any]], work: Workload,
              f"{os.cpu_count()} CPUs.", ""]
     for r in results:
         lines += [f"### topology `{r['topology']}`: {r['robots']} robots, "
-                  f"{_mode(r['pace_s'])}, "
+                  f"{_mode(r['pace_s'])}, {r['workers']} worker(s) per CPU-bound service, "
                   f"{r['seconds']} s", "",
                   "| target | wanted | measured | |", "|---|---|---|---|"]
         lines += [f"| {n} | {w} | {m} | {'PASS' if ok else 'FAIL'} |"
@@ -593,6 +610,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pace", type=float, default=0.0,
                     help="fleet mode: one window per PACE s per robot (0 = closed loop)")
     ap.add_argument("--topology", choices=("multi", "embedded", "both"), default="multi")
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                    help="uvicorn workers of the gateway and the grounding service "
+                         "(default: one per CPU)")
     ap.add_argument("--recordings", type=int, default=None,
                     help="distinct simulated recordings (4; quick 2)")
     ap.add_argument("--minutes", type=float, default=None,

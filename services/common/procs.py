@@ -200,18 +200,24 @@ def start_python(name: str, args: Sequence[str], port: int, *, env: Env = None,
 
 
 def start_service(module: str, env: Env = None, *, name: str | None = None,
-                  log_dir: Path | None = None, wait: bool = True) -> Child:
+                  log_dir: Path | None = None, wait: bool = True, workers: int = 1) -> Child:
     """``uvicorn services.<module>.app:create_app --factory`` on a free loopback port.
 
     Uvicorn and the app (``PGG_LOG_LEVEL``, unless ``env`` sets it) log at warning
     level, without access logs. ``name`` defaults to ``module``; ready once
     ``/healthz`` answers 200 (unless ``wait=False``, see :func:`start_python`).
+    ``workers`` > 1 runs that many uvicorn worker processes on the port (the child
+    is their supervisor); only for stages without process-local state (a gateway
+    with ``PGG_REDIS_URL``, the stage services).
     """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
     port = free_port()
+    more = ["--workers", str(workers)] if workers > 1 else []
     return start_python(name or module,
                         ["-m", "uvicorn", f"services.{module}.app:create_app", "--factory",
                          "--host", HOST, "--port", str(port), "--log-level", "warning",
-                         "--no-access-log"],
+                         "--no-access-log", *more],
                         port, env={"PGG_LOG_LEVEL": "warning", **(env or {})},
                         log_dir=log_dir, wait=wait)
 

@@ -34,6 +34,7 @@ from typing import Any
 
 import grpc
 import httpx
+import psutil
 import pytest
 import redis
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -43,7 +44,7 @@ from pgg.pipeline import PipelineConfig, build_pipeline, recording_key
 from pgg.schemas import Window
 from pgg.sim import simulate
 from pgg.state import RecordingKey
-from services.common.procs import Child, free_port, start_services
+from services.common.procs import Child, free_port, start_service, start_services
 from services.gateway import grpc_convert
 from services.gateway.grpc_server import SERVICE_NAME
 from services.gateway.pb import grounding_pb2, grounding_pb2_grpc
@@ -317,6 +318,44 @@ def test_two_gateways_racing_leave_the_state_of_one_clean_pass(
     finally:
         for c in clients:
             c.close()
+    assert stored == clean_pass
+
+
+def test_worker_processes_share_the_state_of_one_clean_pass(
+        stages: dict[str, Child], recording: list[Window], embedded: Embedded,
+        clean_pass: Doc, redis_session: Any) -> None:
+    """A grounding service and a REST gateway with two uvicorn workers each (what
+    bench/service.py runs): windows of one recording land on either worker, in turn
+    and racing, and the state equals one clean pass."""
+    grounding = start_service("grounding", name="grounding-w2", workers=2)
+    env = {**_gateway_env(stages, redis_session.url, 0), "PGG_GROUNDING_URL": grounding.url}
+    del env["PGG_GRPC_PORT"]  # gRPC is one listener per port: not with several workers
+    gateway = start_service("gateway", env, name="gateway-w2", workers=2)
+    try:
+        for proc in (gateway, grounding):
+            workers = [c for c in psutil.Process(proc.pid).children()
+                       if "resource_tracker" not in " ".join(c.cmdline())]
+            assert len(workers) == 2, [c.cmdline() for c in workers]
+        windows = _as_recording(recording, "workers")
+        clients = [httpx.Client(base_url=gateway.url, timeout=30.0) for _ in range(2)]
+        results: list[Doc] = []
+        try:
+            with ThreadPoolExecutor(2) as pool:
+                for w in windows:  # two connections, so the kernel spreads them
+                    replies = list(pool.map(_post, clients, [w, w]))
+                    assert [r.status_code for r in replies] == [200, 200], [
+                        r.text for r in replies]
+                    assert replies[0].content == replies[1].content
+                    results.append(_strip(replies[0].json()))
+            _assert_same_results(results, embedded.results, "two workers")
+            stored = _check_against_embedded(clients[0], windows, embedded,
+                                             redis_session.url)
+        finally:
+            for c in clients:
+                c.close()
+    finally:
+        gateway.stop()
+        grounding.stop()
     assert stored == clean_pass
 
 
