@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from contextlib import AbstractAsyncContextManager
+from collections.abc import AsyncIterator, Callable, Mapping
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
 
+from services.common.gc_tuning import tune_gc
 from services.common.limits import BodyLimitMiddleware
 from services.common.metrics import ServiceMetrics, install_metrics
 from services.common.problems import add_problem_schema, install_problem_handlers
@@ -24,7 +25,18 @@ def base_app(service: str, title: str, settings: ServiceSettings, *,
 
     ``app.state.settings`` and ``app.state.metrics`` hold what the routes need.
     """
-    app = FastAPI(title=title, version=VERSION, description=description, lifespan=lifespan)
+    @asynccontextmanager
+    async def started(app: FastAPI) -> AsyncIterator[None]:
+        """The service's own lifespan, then the GC tuned for what start-up built."""
+        if lifespan is None:
+            tune_gc(settings.gc_threshold)
+            yield
+            return
+        async with lifespan(app):
+            tune_gc(settings.gc_threshold)
+            yield
+
+    app = FastAPI(title=title, version=VERSION, description=description, lifespan=started)
     metrics = metrics or ServiceMetrics(service)
     app.state.settings = settings
     app.state.metrics = metrics

@@ -14,6 +14,8 @@ class ServiceSettings(BaseSettings):
         port: TCP port (``PGG_PORT``).
         max_body_bytes: largest request body accepted (``PGG_MAX_BODY_BYTES``); larger -> 413.
         log_level: uvicorn log level (``PGG_LOG_LEVEL``).
+        gc_threshold: first cyclic-GC threshold once started (``PGG_GC_THRESHOLD``;
+            0 = the interpreter's default), see :mod:`services.common.gc_tuning`.
     """
 
     model_config = SettingsConfigDict(env_prefix="PGG_", extra="ignore", frozen=True)
@@ -22,3 +24,4 @@ class ServiceSettings(BaseSettings):
     port: int = Field(default=8080, ge=0, le=65535)
     max_body_bytes: int = Field(default=8 * 1024 * 1024, gt=0)
     log_level: str = "info"
+    gc_threshold: int = Field(default=50_000, ge=0)
