@@ -67,7 +67,7 @@ class TrackBelief:
         if logb.shape != keys.shape or logb.dtype != np.float64:
             raise InvalidInput("belief.log_belief", f"expected float64 {keys.shape}, got "
                                                     f"{logb.dtype} {logb.shape}")
-        if len(np.unique(keys)) != len(keys):
+        if len(set(keys.tolist())) != len(keys):  # K <= top_k: a set beats np.unique
             raise InvalidInput("belief.keys", "keys must be unique")
         scalars = [self.floor] + ([] if self.null_log_belief is None else [self.null_log_belief])
         if not (np.isfinite(logb).all() and all(math.isfinite(v) for v in scalars)):

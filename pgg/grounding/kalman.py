@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -131,10 +132,9 @@ class KalmanState:
 
 def transition(dt_s: float) -> FloatArray:
     """F: constant velocity, position += velocity * dt, per axis."""
-    return np.array([[1.0, dt_s, 0.0, 0.0],
-                     [0.0, 1.0, 0.0, 0.0],
-                     [0.0, 0.0, 1.0, dt_s],
-                     [0.0, 0.0, 0.0, 1.0]])
+    F = _EYE4.copy()
+    F[0, 1] = F[2, 3] = dt_s
+    return F
 
 
 def process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
@@ -144,11 +144,11 @@ def process_noise(dt_s: float, config: KalmanConfig) -> FloatArray:
     (same expressions, so the same bits) without its scipy ``block_diag`` call.
     """
     # per axis: G G^T var with G = [dt^2 / 2, dt] (position, velocity)
-    q = [[.25 * dt_s**4, .5 * dt_s**3],
-         [.5 * dt_s**3, dt_s**2]]
-    out = np.zeros((4, 4))
-    out[:2, :2] = q
-    out[2:, 2:] = q
+    q00, q01, q11 = .25 * dt_s**4, .5 * dt_s**3, dt_s**2
+    out = np.array([[q00, q01, 0.0, 0.0],
+                    [q01, q11, 0.0, 0.0],
+                    [0.0, 0.0, q00, q01],
+                    [0.0, 0.0, q01, q11]])
     result: FloatArray = out * config.accel_sigma_mps2 ** 2
     return result
 
@@ -195,16 +195,35 @@ def gated_predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArra
     F = transition(dt_s)
     x = np.dot(F, x)
     P = np.dot(np.dot(F, P), F.T) + process_noise(dt_s, config)
-    y = z - x[_POS]  # innovation z - H x
-    S = P[_POS_POS] + R  # H P H^T + R
-    if gate_chi2 is not None and float(y @ np.linalg.solve(S, y)) > gate_chi2:
+    # H picks rows/columns 0 and 2: the step-2 slices are those picks, as views
+    y = z - x[::2]  # innovation z - H x
+    S = P[::2, ::2] + R  # H P H^T + R
+    S_inv = cast(FloatArray, np.linalg.inv(S))
+    if gate_chi2 is not None and _exceeds(y, S, S_inv, gate_chi2):
         return None
-    K = np.dot(P[:, _POS], np.linalg.inv(S))  # P H^T S^-1
+    K = np.dot(P[:, ::2], S_inv)  # P H^T S^-1
     x = x + np.dot(K, y)
     I_KH = _EYE4.copy()
-    I_KH[:, _POS] -= K  # I - K H
+    I_KH[:, ::2] -= K  # I - K H
     P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
     return x, P
+
+
+#: Relative band around the gate within which :func:`_exceeds` re-checks with a solve.
+_GATE_BAND = 1e-6
+
+
+def _exceeds(y: FloatArray, S: FloatArray, S_inv: FloatArray, gate_chi2: float) -> bool:
+    """Whether ``y^T S^-1 y > gate_chi2``, as ``y @ np.linalg.solve(S, y)`` decides.
+
+    The product with the inverse (needed for the gain anyway) differs from the
+    solve only by rounding, so it decides every innovation outside a narrow band
+    around the gate; inside the band the solve decides, as it always has.
+    """
+    chi2 = float(y @ np.dot(S_inv, y))
+    if abs(chi2 - gate_chi2) > _GATE_BAND * gate_chi2:
+        return chi2 > gate_chi2
+    return float(y @ np.linalg.solve(S, y)) > gate_chi2
 
 
 def _measurement_noise(R: FloatArray | None, n: int, config: KalmanConfig) -> FloatArray:

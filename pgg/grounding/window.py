@@ -162,25 +162,23 @@ class _Flat:
 
 
 def _flatten(window: Window) -> _Flat:
-    label, track, frame, bbox, depth, sigma = [], [], [], [], [], []
-    embedding: list[list[float] | None] = []
-    point: list[tuple[float, float]] = []
-    for f, fr in enumerate(window.frames):
-        for d, det in enumerate(fr.detections):
-            label.append(det.label)
-            track.append(det.track_id or f"{window.window_id}#{f}.{d}")
-            frame.append(f)
-            bbox.append(det.bbox_xyxy_px)
-            depth.append(np.nan if det.depth_m is None else det.depth_m)
-            sigma.append(np.nan if det.depth_sigma_m is None else det.depth_sigma_m)
-            embedding.append(det.embedding)
-            b = det.bbox_xyxy_px
-            point.append(det.point_px if det.point_px is not None
-                         else ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2))
-    return _Flat(label, track, np.asarray(frame, np.int64),
-                 np.asarray(bbox, np.float64).reshape(-1, 4), np.asarray(depth, np.float64),
-                 np.asarray(sigma, np.float64), embedding,
-                 np.asarray(point, np.float64).reshape(-1, 2))
+    frames = window.frames
+    dets = [det for fr in frames for det in fr.detections]
+    wid = window.window_id
+    track = [det.track_id or f"{wid}#{f}.{d}"
+             for f, fr in enumerate(frames) for d, det in enumerate(fr.detections)]
+    frame = np.repeat(np.arange(len(frames), dtype=np.int64),
+                      [len(fr.detections) for fr in frames])
+    bbox = np.array([det.bbox_xyxy_px for det in dets], np.float64).reshape(-1, 4)
+    # None becomes NaN in a float64 array
+    depth = np.array([det.depth_m for det in dets], np.float64)
+    sigma = np.array([det.depth_sigma_m for det in dets], np.float64)
+    point = np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, (bbox[:, 1] + bbox[:, 3]) / 2])
+    given = [i for i, det in enumerate(dets) if det.point_px is not None]
+    if given:
+        point[given] = [dets[i].point_px for i in given]
+    return _Flat([det.label for det in dets], track, frame, bbox, depth, sigma,
+                 [det.embedding for det in dets], point)
 
 
 def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
@@ -526,7 +524,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
             if updated is None:
                 rejected += 1
                 continue  # an outlier (bled depth): neither filtered nor smoothed
-            track = replace(track, state=KalmanState(*updated, t, old.n + 1))
+            track = PersonTrack(KalmanState(*updated, t, old.n + 1), track.t_s, track.z_enu,
+                                track.r_enu, track.pseudonym)
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
         track.t_s.append(t)

@@ -60,6 +60,38 @@ def _wrap(angle: FloatArray) -> FloatArray:
     return wrapped
 
 
+def _first_min_per_run(group: IntArray, value: FloatArray) -> IntArray:
+    """Index of the first smallest ``value`` in each run of equal ``group`` values.
+
+    The same rows as ``order = np.lexsort((value, group))`` followed by the first
+    row of each group, for ``group`` sorted ascending (a stable lexsort keeps the
+    first of tied values); an unsorted ``group`` takes that lexsort. ``value``
+    must not hold NaN.
+    """
+    if len(group) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if np.any(group[1:] < group[:-1]):
+        order = np.lexsort((value, group))
+        first = np.ones(len(order), dtype=bool)
+        first[1:] = group[order][1:] != group[order][:-1]
+        out: IntArray = order[first]
+        return out
+    head = np.ones(len(group), dtype=bool)
+    head[1:] = group[1:] != group[:-1]
+    starts = np.flatnonzero(head)
+    run = np.cumsum(head) - 1
+    at_min = np.flatnonzero(value == np.minimum.reduceat(value, starts)[run])
+    # the first row at the minimum of each run
+    keep = np.ones(len(at_min), dtype=bool)
+    keep[1:] = run[at_min[1:]] != run[at_min[:-1]]
+    return at_min[keep].astype(np.int64, copy=False)
+
+
+#: Widening (rad) of an edge's angular span in :meth:`EdgeIndex._fan_rays`.
+_FAN_SPAN_MARGIN_RAD = 1e-6
+#: An edge end closer than this (m) to a fan's origin keeps all of its rays.
+_FAN_NEAR_M = 1e-2
+
 #: Relative rounding bound of :func:`_side`'s determinant (the exact bound is
 #: ~3.3e-16 of ``|left| + |right|``; this leaves a wide margin).
 _ORIENT_REL_ERR = 1e-12
@@ -284,7 +316,9 @@ class EdgeIndex:
                                     _fan_starts(origins[lo:hi], azimuth[lo:hi]))
             if not len(qi):
                 continue
-            o, uu, a, d = origins[lo + qi], u[lo + qi], self.a[ei], self.d[ei]
+            rows = lo + qi
+            o, uu = np.take(origins, rows, axis=0), np.take(u, rows, axis=0)
+            a, d = np.take(self.a, ei, axis=0), np.take(self.d, ei, axis=0)
             ao = a - o
             den = uu[:, 0] * d[:, 1] - uu[:, 1] * d[:, 0]
             s_num = ao[:, 0] * d[:, 1] - ao[:, 1] * d[:, 0]
@@ -297,11 +331,7 @@ class EdgeIndex:
             s = np.where(parallel, np.maximum(np.minimum(p_a, p_b), 0.0), s)
             s = np.maximum(s, 0.0)
             # pairs come in (ray, tree traversal) order: ties in s go to the tree's first
-            order = np.lexsort((s, qi))
-            qs = qi[order]
-            first = np.ones(len(qs), dtype=bool)
-            first[1:] = qs[1:] != qs[:-1]
-            sel = order[first]
+            sel = _first_min_per_run(qi, s)
             hit[lo + qi[sel]] = self.feature[ei[sel]]
             rng[lo + qi[sel]] = s[sel]
         return hit, rng
@@ -358,15 +388,7 @@ class EdgeIndex:
             out |= ((rxl * aye - ryl * axe - cl > tl) & (rxl * bye - ryl * bxe - cl > tl))
             keep_g = np.flatnonzero(~out)
             gi, ei = gi[keep_g], ei[keep_g]
-            # every ray of the fan against every remaining edge of the fan (ray-major,
-            # each ray's edges in the query's, that is the tree's, order)
-            per_fan = np.bincount(gi, minlength=len(fan_starts))
-            fan_first = np.cumsum(per_fan) - per_fan
-            fan_of = np.repeat(np.arange(len(fan_starts)), fan_n)
-            k = per_fan[fan_of]
-            qi = np.repeat(np.arange(n), k)
-            pos = np.arange(len(qi)) - np.repeat(np.cumsum(k) - k, k)
-            ei = ei[fan_first[fan_of][qi] + pos]
+            qi, ei = self._fan_rays(ox, oy, rx, ry, fan_starts, fan_n, gi, ei)
         else:
             qi = fan_starts[gi]
         ax, ay, bx, by = self.ax[ei], self.ay[ei], self.bx[ei], self.by[ei]
@@ -403,6 +425,47 @@ class EdgeIndex:
             shapely.prepare(ray_geoms)
             keep[unsure] = shapely.intersects(ray_geoms, self.edge_tree.geometries[ei[unsure]])
         return qi[keep], ei[keep]
+
+    def _fan_rays(self, ox: FloatArray, oy: FloatArray, rx: FloatArray, ry: FloatArray,
+                  fan_starts: IntArray, fan_n: IntArray, gi: IntArray, ei: IntArray,
+                  ) -> tuple[IntArray, IntArray]:
+        """(ray, edge) pairs of the (fan ``gi``, edge ``ei``) pairs whose edge may meet the ray.
+
+        An edge meets a ray only if the ray's direction ``(rx, ry)`` lies in the
+        edge's angular span seen from the fan's origin (the span of a segment not
+        through the origin is under pi). The span is widened by
+        :data:`_FAN_SPAN_MARGIN_RAD`, far above the rounding of the bearings, and an
+        edge with an end within :data:`_FAN_NEAR_M` of the origin or a span near pi
+        keeps every ray: the pairs kept are a superset of the intersecting ones, the
+        exact tests that follow decide. Ray-major, each ray's edges in the order of
+        ``ei`` (the tree's), as pairing every ray of a fan with every edge of it.
+        """
+        f = fan_starts[gi]
+        ex_a, ey_a = self.ax[ei] - ox[f], self.ay[ei] - oy[f]
+        ex_b, ey_b = self.bx[ei] - ox[f], self.by[ei] - oy[f]
+        th_a = np.arctan2(ey_a, ex_a)
+        width = _wrap(np.arctan2(ey_b, ex_b) - th_a)
+        ray_th = np.arctan2(ry, rx)
+        start = _wrap(th_a - ray_th[f])  # the span relative to the fan's first ray
+        lo = start + np.minimum(width, 0.0) - _FAN_SPAN_MARGIN_RAD
+        hi = start + np.maximum(width, 0.0) + _FAN_SPAN_MARGIN_RAD
+        every = ((np.abs(width) > np.pi - 0.05)
+                 | (np.minimum(np.hypot(ex_a, ey_a), np.hypot(ex_b, ey_b)) < _FAN_NEAR_M))
+        n_of = fan_n[gi]
+        last = len(rx) - 1
+        rays, pairs = [], []
+        for j in range(int(fan_n.max())):
+            ray = np.minimum(f + j, last)
+            rho = _wrap(ray_th[ray] - ray_th[f])
+            meets = every | (((rho >= lo) & (rho <= hi))
+                             | ((rho + 2.0 * np.pi >= lo) & (rho + 2.0 * np.pi <= hi))
+                             | ((rho - 2.0 * np.pi >= lo) & (rho - 2.0 * np.pi <= hi)))
+            sel = np.flatnonzero(meets & (n_of > j))
+            rays.append(ray[sel])
+            pairs.append(sel)
+        ray_all, pair_all = np.concatenate(rays), np.concatenate(pairs)
+        order = np.argsort(ray_all * max(len(gi), 1) + pair_all, kind="stable")
+        return ray_all[order].astype(np.int64, copy=False), ei[pair_all[order]]
 
     # -- bearings ----------------------------------------------------------------
 

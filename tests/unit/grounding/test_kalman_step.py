@@ -7,7 +7,14 @@ import pytest
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import predict, update
 
-from pgg.grounding.kalman import H, KalmanConfig, predict_update, process_noise, transition
+from pgg.grounding.kalman import (
+    H,
+    KalmanConfig,
+    _exceeds,
+    predict_update,
+    process_noise,
+    transition,
+)
 
 
 @pytest.mark.parametrize("dt", [1e-3, 0.05, 0.5, 3.0, np.float64(0.25)])
@@ -34,3 +41,18 @@ def test_predict_update_equals_filterpy(seed: int) -> None:
     x_new, P_new = predict_update(x, P, dt, z, R, cfg)
     np.testing.assert_array_equal(x_new, x_ref)
     np.testing.assert_array_equal(P_new, P_ref)
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_gate_decides_as_the_solve(seed: int) -> None:
+    """The gate (inverse product, solve in a band around the threshold) agrees with
+    ``y @ np.linalg.solve(S, y) > gate``, also for innovations right at the gate."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        b = rng.normal(size=(2, 2)) * rng.choice([0.01, 1.0, 30.0])
+        S = b @ b.T + rng.uniform(1e-4, 1.0) * np.eye(2)
+        y = rng.normal(size=2) * rng.choice([0.1, 1.0, 10.0])
+        exact = float(y @ np.linalg.solve(S, y))
+        for gate in (exact, np.nextafter(exact, 0.0), np.nextafter(exact, np.inf),
+                     exact * (1 + 1e-7), exact * (1 - 1e-7), 13.8):
+            assert _exceeds(y, S, np.linalg.inv(S), float(gate)) == (exact > gate)

@@ -19,7 +19,14 @@ import pytest
 import shapely
 
 from pgg.osm import OsmMap, load_map
-from pgg.osm.index import CHUNK, EdgeIndex, _fan_starts, _side, _wrap
+from pgg.osm.index import (
+    CHUNK,
+    EdgeIndex,
+    _fan_starts,
+    _first_min_per_run,
+    _side,
+    _wrap,
+)
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "osm"
 
@@ -288,3 +295,67 @@ def test_nearest_equals_reference(osm: OsmMap, kind: str) -> None:
     pts[: n // 10] = ix.a[rng.integers(0, len(ix.a), n // 10)]  # on vertices
     rad = rng.choice([0.0, 2.0, 10.0, 40.0], n)
     _same(ix.nearest(pts, rad), _ref_nearest(ix, pts, rad))
+
+
+def _ref_first_min_per_run(group: np.ndarray, value: np.ndarray) -> np.ndarray:
+    order = np.lexsort((value, group))
+    qs = group[order]
+    first = np.ones(len(qs), dtype=bool)
+    first[1:] = qs[1:] != qs[:-1]
+    out: np.ndarray = order[first]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_first_min_per_run_equals_lexsort(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(300):
+        n = int(rng.integers(0, 40))
+        group = rng.integers(0, 6, n).astype(np.int64)
+        if rng.random() < 0.7:
+            group = np.sort(group)  # sorted: the fast path; unsorted: the lexsort
+        value = rng.integers(0, 4, n).astype(np.float64)  # many ties
+        value[rng.random(n) < 0.1] = -0.0
+        np.testing.assert_array_equal(_first_min_per_run(group, value),
+                                      _ref_first_min_per_run(group, value), strict=True)
+
+
+def _ref_fan_rays(fan_starts: np.ndarray, fan_n: np.ndarray, n: int, gi: np.ndarray,
+                  ei: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Every ray of a fan against every edge of the fan (the code before the span test)."""
+    per_fan = np.bincount(gi, minlength=len(fan_starts))
+    fan_first = np.cumsum(per_fan) - per_fan
+    fan_of = np.repeat(np.arange(len(fan_starts)), fan_n)
+    k = per_fan[fan_of]
+    qi = np.repeat(np.arange(n), k)
+    pos = np.arange(len(qi)) - np.repeat(np.cumsum(k) - k, k)
+    return qi, ei[fan_first[fan_of][qi] + pos]
+
+
+@pytest.mark.parametrize("case", ["fans", "fans_from_vertices", "through_vertices"])
+def test_fan_rays_keep_every_crossing_pair(osm: OsmMap, case: str) -> None:
+    """The span test drops only pairs that do not intersect, and keeps the order."""
+    ix = osm._edges("building")
+    origins, az, reach = _rays(ix, case, 5)
+    ends = origins + reach[:, None] * np.column_stack([np.cos(az), np.sin(az)])
+    starts = _fan_starts(origins, az)
+    fan_n = np.append(starts[1:], len(az)) - starts
+    lo, hi = np.minimum(origins, ends), np.maximum(origins, ends)
+    boxes = shapely.box(np.minimum.reduceat(lo[:, 0], starts),
+                        np.minimum.reduceat(lo[:, 1], starts),
+                        np.maximum.reduceat(hi[:, 0], starts),
+                        np.maximum.reduceat(hi[:, 1], starts))
+    gi, ei = ix.edge_tree.query(boxes)
+    r = ends - origins
+    qi, ej = ix._fan_rays(origins[:, 0], origins[:, 1], r[:, 0], r[:, 1], starts, fan_n, gi, ei)
+    ref_q, ref_e = _ref_fan_rays(starts, fan_n, len(az), gi, ei)
+    # a subsequence of the full pairing (ray-major, each ray's edges in tree order) ...
+    position = {pair: i for i, pair in enumerate(zip(ref_q.tolist(), ref_e.tolist(), strict=True))}
+    where = np.array([position[pair] for pair in zip(qi.tolist(), ej.tolist(), strict=True)])
+    assert len(where) and np.all(np.diff(where) > 0)
+    # ... holding every pair that intersects
+    rays = shapely.linestrings(np.stack([origins, ends], axis=1))
+    hits = shapely.intersects(rays[ref_q], ix.edge_tree.geometries[ref_e])
+    assert set(zip(ref_q[hits].tolist(), ref_e[hits].tolist(), strict=True)) <= set(
+        zip(qi.tolist(), ej.tolist(), strict=True))
+    assert len(qi) < 0.5 * len(ref_q)  # and far fewer pairs
