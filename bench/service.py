@@ -245,6 +245,8 @@ async def run_load(url: str, work: Workload, robots: int, seconds: float, pace_s
             slot = t_start + (pace_s * i / robots if pace_s > 0 else 0.0)
             while True:
                 if pace_s > 0:
+                    if slot >= deadline:  # not past the end: elapsed_s stays the load's
+                        return
                     await asyncio.sleep(max(0.0, slot - time.perf_counter()))
                     slot += pace_s
                 if time.perf_counter() >= deadline:
@@ -339,6 +341,9 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
                                         "robot"))
             cpu1 = cpu_seconds([*children.values(), rds])
             sys1 = _busy_s()
+            capacity = len(load.latencies) / load.elapsed_s if load.elapsed_s else 0.0
+            fleet = [fleet_point(gateway, work, capacity, f, args.fleet_robots,
+                                 args.fleet_seconds) for f in args.fleet]
             for c in children.values():
                 c.check_alive()
         mem = redis_memory(rds.url)
@@ -379,12 +384,37 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
             "redis_used_memory_mb": round(mem["used_memory"] / 2**20, 2),
             "redis_bytes_by_kind": mem["bytes_by_kind"],
             "warmup_errors": dict(warm.errors), "serial_errors": dict(serial.errors),
+            "fleet": fleet,
+            "sustained_windows_per_s_at_p99_target": max(
+                [p["windows_per_s"] for p in fleet if p["meets_p99"]], default=0.0),
         }
         return out
     finally:
         for c in children.values():
             c.stop()
         rds.stop()
+
+
+def fleet_point(url: str, work: Workload, capacity_wps: float, fraction: float,
+                robots: int, seconds: float) -> dict[str, Any]:
+    """Paced load offering ``fraction`` of the closed-loop capacity: a fleet whose robots
+    each send a window every ``robots / rate`` seconds (open loop, as real robots do).
+
+    ``meets_p99``: p99 <= the target and at least 90 % of the offered rate served.
+    """
+    rate = max(capacity_wps * fraction, 0.1)
+    # At most ``robots``, and few enough that each sends >= 5 windows in ``seconds``
+    # (the staggered first interval then skews the served rate by <= 10 %).
+    robots = max(2, min(robots, int(rate * seconds / 5.0)))
+    pace = robots / rate
+    res = asyncio.run(run_load(url, work, robots, seconds, pace, f"fleet{fraction:g}-"))
+    served = len(res.latencies) / res.elapsed_s if res.elapsed_s else 0.0
+    lat = percentiles(res.latencies)
+    return {"fraction_of_capacity": fraction, "offered_windows_per_s": round(rate, 2),
+            "windows_per_s": round(served, 2), "robots": robots, "pace_s": round(pace, 3),
+            **lat, "errors_total": sum(res.errors.values()),
+            "meets_p99": bool(lat["p99_ms"] <= TARGET_P99_MS and served >= 0.9 * rate
+                              and not res.errors)}
 
 
 async def _count_load(url: str, work: Workload, n: int, prefix: str) -> LoadResult:
@@ -581,6 +611,18 @@ def markdown(results: list[dict[str, Any]], work: Workload,
                   + ", ".join(f"{k} {v}" for k, v in r["cpu_ms_per_window"].items())
                   + f"; other programs used {r['foreign_cpu_cores']} cores meanwhile "
                   f"(load average {r['loadavg_1m']}).", ""]
+        if r["fleet"]:
+            lines += ["Fleet (open loop: each robot one window every pace s), offered as a "
+                      "fraction of the closed loop's windows/s; highest served rate with p99 "
+                      f"<= {TARGET_P99_MS:g} ms: "
+                      f"{r['sustained_windows_per_s_at_p99_target']} windows/s.", "",
+                      "| fraction | offered w/s | served w/s | robots x pace | p50 ms | "
+                      "p95 ms | p99 ms | p99 target |", "|---|---|---|---|---|---|---|---|"]
+            lines += [f"| {p['fraction_of_capacity']:g} | {p['offered_windows_per_s']} | "
+                      f"{p['windows_per_s']} | {p['robots']} x {p['pace_s']} s | "
+                      f"{p['p50_ms']} | {p['p95_ms']} | {p['p99_ms']} | "
+                      f"{'PASS' if p['meets_p99'] else 'FAIL'} |" for p in r["fleet"]]
+            lines.append("")
     if profile:
         lines += [f"### where the time goes: the gateway app in-process (ASGI, local stages, "
                   f"RedisStore, cProfile on), {profile['wall_ms_per_window']} ms/window over "
@@ -610,6 +652,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--pace", type=float, default=0.0,
                     help="fleet mode: one window per PACE s per robot (0 = closed loop)")
     ap.add_argument("--topology", choices=("multi", "embedded", "both"), default="multi")
+    ap.add_argument("--fleet", type=lambda v: [float(x) for x in v.split(",") if x],
+                    default=[0.25, 0.5, 0.75, 0.9],
+                    help="paced loads after the closed loop, as fractions of its windows/s "
+                         "(comma-separated; empty: none)")
+    ap.add_argument("--fleet-robots", type=int, default=64,
+                    help="robots of each paced load (64)")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                     help="uvicorn workers of the gateway and the grounding service "
                          "(default: one per CPU)")
@@ -627,6 +675,7 @@ def main(argv: list[str] | None = None) -> int:
     args.seconds = args.seconds if args.seconds is not None else (5.0 if q else 20.0)
     args.recordings = args.recordings or (2 if q else 4)
     args.minutes = args.minutes or (1.0 if q else 2.0)
+    args.fleet_seconds = 4.0 if q else 10.0
     args.floor_windows = 50 if q else 200
     args.warmup_windows = 3
     args.serial_windows = 12 if q else 40
