@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, FastAPI
+from fastapi import Depends, FastAPI, Response
 
 from pgg.pipeline import AugmentRequest, AugmentResponse, LocalAugmentation
 from services.augmentation.settings import AugmentationSettings
@@ -28,7 +28,9 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
               responses=problem_responses(413, 422),
               openapi_extra=json_body_openapi(AugmentRequest))
     async def augment(req: Annotated[AugmentRequest, Depends(json_body(AugmentRequest))],
-                      ) -> AugmentResponse:
-        return await stage.augment(req.window, req.facts, req.counts)
+                      ) -> Response:
+        out = await stage.augment(req.window, req.facts, req.counts)
+        # serialized once: FastAPI would validate the returned model again first
+        return Response(out.model_dump_json(), media_type="application/json")
 
     return app

@@ -12,7 +12,8 @@ from contextlib import asynccontextmanager
 from functools import lru_cache
 from typing import Annotated
 
-from fastapi import Depends, FastAPI, Query, Request
+from fastapi import Depends, FastAPI, Query, Request, Response
+from pydantic import BaseModel
 
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import GroundingConfig
@@ -48,6 +49,11 @@ def _stage(request: Request) -> LocalGrounding:
 StageDep = Annotated[LocalGrounding, Depends(_stage)]
 
 
+def _json(model: BaseModel) -> Response:
+    """A response model serialized once (FastAPI would validate it again first)."""
+    return Response(model.model_dump_json(), media_type="application/json")
+
+
 def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     """The grounding service; the map is loaded at start-up from ``PGG_MAP``."""
     cfg = settings or GroundingSettings()
@@ -64,21 +70,22 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
               responses=problem_responses(413, 422),
               openapi_extra=json_body_openapi(GroundRequest))
     async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
-                     stage: StageDep) -> GroundResponse:
+                     stage: StageDep) -> Response:
         state = decode_state(records_from_wire(req.records))
         result, new_state = await stage.ground(req.window, state, config=_config(req.model))
-        return GroundResponse(window_id=result.window_id, facts=result.facts,
-                              counts=result.counts, skipped=result.skipped,
-                              records=records_to_wire(encode_state(new_state)))
+        out = GroundResponse(window_id=result.window_id, facts=result.facts,
+                             counts=result.counts, skipped=result.skipped,
+                             records=records_to_wire(encode_state(new_state)))
+        return _json(out)
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
               responses=problem_responses(413, 422),
               openapi_extra=json_body_openapi(FactsRequest))
     async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
-                    stage: StageDep) -> FactsResponse:
+                    stage: StageDep) -> Response:
         state = decode_state(records_from_wire(req.records))
-        return FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
-                                                     config=_config(req.model)))
+        return _json(FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
+                                                           config=_config(req.model))))
 
     @app.get("/v1/maps", response_model=MapInfo, tags=["maps"])
     async def get_map(stage: StageDep) -> MapInfo:
