@@ -190,6 +190,19 @@ class AssociationConfig:
             (``facade_foot``). Larger: a floating foot costs less.
         foot_hidden_span_m: how high (m) a hidden foot may float: a parked car,
             a van or a garden wall hides up to about 3 m of a facade.
+        visibility_stride_s: a cost setting, not an improvement. The geometry of
+            the view tests -- the candidates' angular extents (``visibility``'s
+            bearing test, ``path_wedge``'s coverage) and ``visibility``'s occlusion
+            rays -- is evaluated from one observation of each track per interval
+            of this many seconds (the first of the interval, counted from the
+            track's first observation in the update) and shared with the track's
+            other observations in that interval; each observation still tests its
+            own bearing interval against the shared extents. At 20 Hz and 0.25 s
+            five frames share one view from cameras about 0.3 m apart, which the
+            bearing margins dwarf (:func:`pgg.grounding.osm_link.view_rows`).
+            0: every observation its own view, as before the setting (on the
+            bundled sample 19.6 instead of 17.6 ms of CPU a window; the accuracy
+            benchmark's F1s are the same to 3 decimals at 0, 0.25, 0.5 and 1 s).
     """
 
     model: ModelName = "default"
@@ -237,6 +250,7 @@ class AssociationConfig:
     foot_hidden_span_m: float = 3.0
     passage: bool = True
     bearing_margin: bool = True
+    visibility_stride_s: float = 0.25
 
     def __post_init__(self) -> None:
         if self.model not in ("paper", "default"):
@@ -279,6 +293,9 @@ class AssociationConfig:
         if not (math.isfinite(self.mask_leak_gap_m) and self.mask_leak_gap_m >= 0.0):
             raise InvalidInput("mask_leak_gap_m", f"must be a finite number >= 0, got "
                                                   f"{self.mask_leak_gap_m!r}")
+        if not (math.isfinite(self.visibility_stride_s) and self.visibility_stride_s >= 0.0):
+            raise InvalidInput("visibility_stride_s", f"must be a finite number >= 0, got "
+                                                      f"{self.visibility_stride_s!r}")
         if not (0.0 < self.bleed_prob < 1.0):
             raise InvalidInput("bleed_prob", f"must be in (0, 1), got {self.bleed_prob!r}")
         if not (0.0 < self.bleed_factor_min <= self.bleed_factor_max < 1.0):

@@ -46,12 +46,12 @@ VISIBILITY_MARGIN_RAD = math.radians(2.0)
 #: Standard deviations of the cross-ray pose error by which a path detection's
 #: bearing interval is shrunk before its coverage is measured (``path_wedge``).
 WEDGE_SIGMAS = 2.0
-#: First stage of the visibility ray cast (m); see :func:`_reached_first`.
-RAY_CASCADE_M = 30.0
 #: Step (m) past a home footprint's wall before a ray is cast on (``passage``).
 PASSAGE_STEP_M = 0.01
 #: Times a ray may leave its home footprint (a concave one is crossed again).
 PASSAGE_PASSES = 2
+#: Slack (in strides) of :func:`view_rows`' interval boundaries against rounding.
+_STRIDE_EPS = 1e-6
 
 
 def half_widths_m(usage: Sequence[str], width_m: FloatArray, lanes: IntArray,
@@ -218,9 +218,59 @@ def skip_home_walls(osm_map: OsmMap, origins: FloatArray, azimuth: FloatArray,
     return hit
 
 
+def view_rows(track_index: IntArray, t_s: FloatArray, stride_s: float) -> IntArray:
+    """The observation whose view stands for each observation (``visibility_stride_s``).
+
+    A track's observations fall into intervals of ``stride_s`` seconds counted from
+    the track's first observation; an interval's view is its earliest observation
+    (the lowest index among equal times). ``stride_s`` 0: each observation is its
+    own view.
+
+    Args:
+        track_index: (N,) track of each observation.
+        t_s: (N,) observation times (s).
+        stride_s: interval length (s), >= 0.
+
+    Returns:
+        int64 (N,) index of each observation's view, of the same track; ``out[out]
+        == out``.
+    """
+    n = len(track_index)
+    if stride_s <= 0.0 or n == 0:
+        return np.arange(n, dtype=np.int64)
+    order = np.lexsort((np.arange(n), t_s, track_index))
+    track, t = track_index[order], t_s[order]
+    head = np.ones(n, dtype=bool)
+    head[1:] = track[1:] != track[:-1]
+    t0 = t[np.flatnonzero(head)][np.cumsum(head) - 1]
+    # the epsilon keeps frames at exact multiples of the stride out of rounding's way
+    interval = np.floor((t - t0) / stride_s + _STRIDE_EPS)
+    new = head.copy()
+    new[1:] |= interval[1:] != interval[:-1]
+    out = np.empty(n, dtype=np.int64)
+    out[order] = order[np.flatnonzero(new)][np.cumsum(new) - 1]
+    return out
+
+
+def _extents(osm_map: OsmMap, kind: Literal["building", "path"], fidx: IntArray,
+             row: IntArray, camera_enu: FloatArray, shared: bool,
+             ) -> tuple[FloatArray, FloatArray]:
+    """Angular extents (rad, (M,) each) of features ``fidx`` seen from ``camera_enu[row]``.
+
+    ``shared``: rows repeat (views shared by several observations), so each distinct
+    (row, feature) pair is computed once.
+    """
+    if not shared:
+        return osm_map.angular_extent(kind, fidx, camera_enu[row])
+    pair = row * max(len(osm_map.features(kind)), 1) + fidx
+    _, first, inverse = np.unique(pair, return_index=True, return_inverse=True)
+    f_min, f_max = osm_map.angular_extent(kind, fidx[first], camera_enu[row[first]])
+    return f_min[inverse.reshape(-1)], f_max[inverse.reshape(-1)]
+
+
 def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntArray,
                    radius: FloatArray, wanted: BoolArray | None = None,
-                   passage: bool = False) -> BoolArray:
+                   passage: bool = False, view: IntArray | None = None) -> BoolArray:
     """Whether some camera ray through the detection reaches candidate ``fidx`` first.
 
     The rays fan across the detection's bearing interval (VISIBILITY_RAYS of them),
@@ -228,13 +278,20 @@ def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntAr
     to the observed range plus the search radius. Rays are cast only for the
     observations of the ``wanted`` pairs (default: all); the other pairs get False.
     Under ``passage`` a camera's own footprint does not stop its rays
-    (:func:`skip_home_walls`).
+    (:func:`skip_home_walls`). With ``view`` ((N,), :func:`view_rows`) a pair of
+    observation o is decided by the rays of observation ``view[o]`` (its camera and
+    bearing interval), which run as far as any observation they stand for needs.
     """
     assert obs.camera_enu is not None
-    cast = np.unique(oi if wanted is None else oi[wanted])  # observations that need rays
+    view = np.arange(len(obs), dtype=np.int64) if view is None else view
+    src = view[oi]
+    cast = np.unique(src if wanted is None else src[wanted])  # observations that need rays
     cam = obs.camera_enu[cast]
     ray = obs.point_enu[cast] - cam
-    reach = np.hypot(ray[:, 0], ray[:, 1]) + radius[cast] + OCCLUSION_TOLERANCE_M
+    own = obs.point_enu - obs.camera_enu[view]
+    need = np.full(len(obs), -np.inf)
+    np.maximum.at(need, view, np.hypot(own[:, 0], own[:, 1]) + radius)
+    reach = need[cast] + OCCLUSION_TOLERANCE_M
     if obs.az_min_rad is not None and obs.az_max_rad is not None:
         frac = np.linspace(0.0, 1.0, VISIBILITY_RAYS)
         lo = obs.az_min_rad[cast] - VISIBILITY_MARGIN_RAD
@@ -243,22 +300,19 @@ def _reached_first(osm_map: OsmMap, obs: Observations, oi: IntArray, fidx: IntAr
         az = np.arctan2(ray[:, 1], ray[:, 0])[:, None]
     k = az.shape[1]
     origins, azimuth, far = np.repeat(cam, k, axis=0), az.reshape(-1), np.repeat(reach, k)
-    # Cast short first: most rays meet a facade within RAY_CASCADE_M, and a long ray
-    # costs more (its box overlaps more edges); only rays that met nothing go on.
-    # The first hit is the same as one long cast.
-    hit, rng = osm_map.first_hit("building", origins, azimuth, np.minimum(far, RAY_CASCADE_M))
-    again = (hit < 0) & (far > RAY_CASCADE_M)
-    if again.any():
-        hit[again], rng[again] = osm_map.first_hit("building", origins[again], azimuth[again],
-                                                   far[again])
+    # One cast at full length: since the fans pair an edge only with the rays that
+    # point into its span, a long ray costs little more than a short one, and a
+    # short first cast plus a second one for the rays that met nothing costs more.
+    hit, rng = osm_map.first_hit("building", origins, azimuth, far)
     if passage:
-        inside = osm_map.candidates("building", cam, 0.0)
+        # the last of overlapping footprints, as the rows of a radius-0 query did
+        inside, feature = osm_map.covering("building", cam)
         home = np.full(len(cast), -1, dtype=np.int64)
-        home[inside.obs_index] = inside.feature_index
+        np.maximum.at(home, inside, feature)
         hit = skip_home_walls(osm_map, origins, azimuth, far, hit, rng, np.repeat(home, k))
     hits = np.full((len(obs), k), -1, dtype=np.int64)
     hits[cast] = hit.reshape(len(cast), k)
-    out: BoolArray = np.any(hits[oi] == fidx[:, None], axis=1)
+    out: BoolArray = np.any(hits[src] == fidx[:, None], axis=1)
     if wanted is not None:
         out &= wanted
     return out
@@ -278,20 +332,32 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
     candidates are queried around every depth hypothesis of each observation
     (:func:`pgg.grounding.likelihood.bleed_observations`) and the rows carry
     ``depth_sample``.
+
+    With ``visibility_stride_s`` > 0 the extents and rays come from one view per
+    track and interval (:func:`view_rows`); every depth hypothesis of an
+    observation shares its view.
     """
+    view = (view_rows(obs.track_index, obs.t_s, config.visibility_stride_s)
+            if config.visibility_stride_s > 0.0 and obs.camera_enu is not None else None)
     if (config.depth_bleed and obs.camera_enu is not None and len(obs)
             and (kind == "path" or config.bleed_buildings)):
         n = len(obs)
-        rows = _candidate_rows(osm_map, kind, bleed_observations(obs, config), config)
+        hyp = bleed_observations(obs, config)
+        rows = _candidate_rows(osm_map, kind, hyp, config,
+                               None if view is None else np.tile(view, len(hyp) // n))
         return CandidateRows(rows.obs_index % n, rows.key, rows.distance_m, rows.offset_enu,
                              rows.half_width_m, rows.occluded, rows.bearing_miss,
                              rows.obs_index // n, rows.wedge_coverage, rows.leaked)
-    return _candidate_rows(osm_map, kind, obs, config)
+    return _candidate_rows(osm_map, kind, obs, config, view)
 
 
 def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Observations,
-                    config: AssociationConfig) -> CandidateRows:
-    """:func:`candidate_rows` for the points of ``obs`` as they are."""
+                    config: AssociationConfig, view: IntArray | None = None) -> CandidateRows:
+    """:func:`candidate_rows` for the points of ``obs`` as they are.
+
+    ``view`` (N,): the observation whose camera (extents) and rays (occlusion) stand
+    for each observation's; None: its own.
+    """
     radius = search_radius_m(obs, config)
     cands = osm_map.candidates(kind, obs.point_enu, radius)
     feats = osm_map.features(kind)
@@ -304,14 +370,15 @@ def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obs
     if config.visibility and kind == "building" and obs.camera_enu is not None and len(fidx):
         cam = obs.camera_enu[oi]
         if obs.az_min_rad is not None and obs.az_max_rad is not None:
-            f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
+            f_min, f_max = _extents(osm_map, kind, fidx, oi if view is None else view[oi],
+                                    obs.camera_enu, view is not None)
             widen = (pose_margin_rad(obs.point_enu[oi] - cam, obs.cov_enu[oi])
                      if config.bearing_margin and obs.cov_enu is not None else 0.0)
             miss = ~bearing_overlap(obs.az_min_rad[oi] - widen, obs.az_max_rad[oi] + widen,
                                     f_min, f_max)
         # a candidate already missed by the bearing test needs no ray
         seen = _reached_first(osm_map, obs, oi, fidx, radius, None if miss is None else ~miss,
-                              config.passage)
+                              config.passage, view)
         # A candidate inside the bearing interval that no ray reaches first is hidden
         # behind another footprint (one outside it is already penalised as a miss).
         occ = ~seen if miss is None else (~seen & ~miss)
@@ -319,7 +386,8 @@ def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obs
     if (config.path_wedge and kind == "path" and obs.camera_enu is not None
             and obs.az_min_rad is not None and obs.az_max_rad is not None and len(fidx)):
         cam = obs.camera_enu[oi]
-        f_min, f_max = osm_map.angular_extent(kind, fidx, cam)
+        f_min, f_max = _extents(osm_map, kind, fidx, oi if view is None else view[oi],
+                                obs.camera_enu, view is not None)
         # The box is widened by the way's half width at the mask's depth; the observed
         # range is the mask's near ground (or nearer, bled), so this shrink is lenient.
         ray = obs.point_enu[oi] - cam

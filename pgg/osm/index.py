@@ -290,6 +290,23 @@ class EdgeIndex:
         return (qi[order].astype(np.int64) + base, fi[order], np.sqrt(dist2[order]),
                 off[order])
 
+    def covering(self, points: FloatArray) -> tuple[IntArray, IntArray]:
+        """(point, feature) pairs of the polygonal features that cover each point.
+
+        A point covered by a polygon lies inside it or on its boundary. The pairs
+        are sorted by point, then feature.
+
+        Args:
+            points: (N, 2) ENU metres.
+
+        Returns:
+            ``(obs, feature)`` int64 (M,) each.
+        """
+        pq, pa = self.area_tree.query(shapely.points(points), predicate="intersects")
+        obs, feature = pq.astype(np.int64), self.area_ids[pa]
+        order = np.lexsort((feature, obs))
+        return obs[order], feature[order]
+
     # -- rays --------------------------------------------------------------------
 
     def first_hit(self, origins: FloatArray, azimuth: FloatArray, max_range: FloatArray,

@@ -162,6 +162,23 @@ class OsmMap:
             obs, feat, dist, off = obs[keep], feat[keep], dist[keep], off[keep]
         return Candidates(obs_index=obs, feature_index=feat, distance_m=dist, offset_enu=off)
 
+    def covering(self, kind: Literal["building", "path"], points_enu: npt.ArrayLike,
+                 ) -> tuple[IntArray, IntArray]:
+        """Polygonal features of ``kind`` that cover each point (inside or on the boundary).
+
+        The same features as :meth:`candidates` with radius 0 for points off every
+        line feature, at a fraction of its cost (no distances).
+
+        Args:
+            kind: ``"building"`` or ``"path"``.
+            points_enu: (N, 2) query points, ENU metres.
+
+        Returns:
+            ``(point_index, feature_index)`` int64 (M,) each, sorted by point, then
+            feature.
+        """
+        return self._edges(kind).covering(_points(points_enu, "points_enu"))
+
     def first_hit(self, kind: Literal["building", "path"], origins: npt.ArrayLike,
                   azimuth_rad: npt.ArrayLike, max_range_m: float | npt.ArrayLike,
                   ) -> tuple[IntArray, FloatArray]:

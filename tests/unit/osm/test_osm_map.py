@@ -223,3 +223,32 @@ def test_clip_map(vaduz: OsmMap) -> None:
     expected = int(np.count_nonzero(shapely.intersects(vaduz.buildings.geoms, box)))
     assert len(sub.buildings) == expected
     assert set(sub.buildings.keys) <= set(vaduz.buildings.keys)
+
+
+def test_covering_hand_worked() -> None:
+    # two overlapping squares and a way; points: in both, on a boundary, in one, outside
+    # (on the way: a line covers nothing here)
+    buildings = FeatureSet.from_tags(
+        "building", [osm_key("way", 1), osm_key("way", 2)],
+        [shapely.box(0, 0, 10, 10), shapely.box(5, 0, 15, 10)], [{"building": "yes"}] * 2)
+    paths = FeatureSet.from_tags("path", [osm_key("way", 3)],
+                                 [shapely.LineString([(0, 20), (10, 20)])],
+                                 [{"highway": "footway"}])
+    m = OsmMap.from_features(EnuFrame(47.14, 9.52), buildings, paths)
+    pts = [[7.0, 5.0], [0.0, 5.0], [2.0, 2.0], [20.0, 5.0], [5.0, 20.0]]
+    obs, feat = m.covering("building", pts)
+    assert list(zip(obs.tolist(), feat.tolist(), strict=True)) == [(0, 0), (0, 1), (1, 0),
+                                                                   (2, 0)]
+    assert len(m.covering("path", pts)[0]) == 0
+
+
+def test_covering_matches_a_zero_radius_query(vaduz: OsmMap) -> None:
+    # the footprints a radius-0 candidate query finds (inside, or on a wall)
+    pts = np.concatenate([_query_points(vaduz, "building", 400, 5),
+                          shapely.get_coordinates(vaduz.buildings.geoms[:50])])
+    c = vaduz.candidates("building", pts, 0.0)
+    obs, feat = vaduz.covering("building", pts)
+    assert np.array_equal(obs, c.obs_index[np.lexsort((c.feature_index, c.obs_index))])
+    assert set(zip(obs.tolist(), feat.tolist(), strict=True)) == set(
+        zip(c.obs_index.tolist(), c.feature_index.tolist(), strict=True))
+    assert len(obs) > 100
