@@ -6,6 +6,13 @@ State ``x = [east_m, v_east_mps, north_m, v_north_mps]`` (filterpy's
 Filters take state and return state (:func:`kalman_step`), so the state can live
 in the state store between windows; :func:`smooth_track` runs a whole track
 (filter + RTS) when a recording is finalized.
+
+Smoothing is robust (:func:`robust_inliers`): stereo depth now and then bleeds
+onto a nearer occluder and moves a point metres along its ray, often for a
+third of the samples and sometimes for the first ones of a track, where an
+online gate has no reference yet. The smoother therefore re-decides, from the
+whole track, which observations belong to the person: those near a running
+median of the positions, then near the smoothed trajectory itself.
 """
 
 from __future__ import annotations
@@ -59,6 +66,21 @@ class KalmanConfig:
             track that went wrong recovers within a second.
         gate_after_n: the gate applies only once a track has folded in this many
             observations (before that its prediction is no reference).
+        outlier_k: robust smoothing (:func:`robust_inliers`): an observation more
+            than this many robust sigmas (or ``outlier_floor_m``, whichever is
+            larger) from the track's robust trajectory is left out of the
+            smoother. 3: a Gaussian inlier is left out with probability
+            exp(-4.5) ~ 1 %. None: every observation is smoothed (the paper's).
+        outlier_floor_m: smallest rejection radius (m). A person is ~0.5 m wide
+            and the detection's point may fall anywhere on the body, so nearer
+            points are never outliers; a bled depth moves a point by at least
+            20 % of its range (1 m at 5 m).
+        outlier_window_s: half-width (s) of the running median that is the first
+            robust reference. 0.5: a walker (<= 2 m/s) moves about a body width
+            either side, and a 20 Hz track has ~20 samples in it, so a median
+            stays on the person while fewer than half of them are outliers.
+        outlier_passes: smoothing passes that re-decide the outliers against the
+            smoothed trajectory after the running-median pass.
     """
 
     sigma_pos_m: float = 10.0
@@ -67,10 +89,14 @@ class KalmanConfig:
     gate_chi2: float | None = 13.8
     gate_max_gap_s: float = 1.0
     gate_after_n: int = 3
+    outlier_k: float | None = 3.0
+    outlier_floor_m: float = 0.5
+    outlier_window_s: float = 0.5
+    outlier_passes: int = 2
 
     def __post_init__(self) -> None:
         for name in ("sigma_pos_m", "accel_sigma_mps2", "init_speed_sigma_mps",
-                     "gate_max_gap_s"):
+                     "gate_max_gap_s", "outlier_floor_m", "outlier_window_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")
@@ -78,6 +104,12 @@ class KalmanConfig:
                                                and self.gate_chi2 > 0.0):
             raise InvalidInput("gate_chi2", f"must be None or a finite number > 0, "
                                             f"got {self.gate_chi2!r}")
+        if self.outlier_k is not None and not (math.isfinite(self.outlier_k)
+                                               and self.outlier_k > 0.0):
+            raise InvalidInput("outlier_k", f"must be None or a finite number > 0, "
+                                            f"got {self.outlier_k!r}")
+        if self.outlier_passes < 0:
+            raise InvalidInput("outlier_passes", f"must be >= 0, got {self.outlier_passes}")
 
 
 @dataclass(frozen=True)
@@ -338,6 +370,8 @@ class SpeedTrack:
         t_s: (T,) times (s).
         x: (T, 4) smoothed states; P: (T, 4, 4) their covariances.
         speed_kmh: (T,) smoothed speed; speed_sigma_kmh: (T,) its 1-sigma.
+        inliers: bool (N,) over the N observations given to :func:`smooth_track`:
+            which of them are the T smoothed ones (the rest were outliers).
     """
 
     t_s: FloatArray
@@ -345,6 +379,7 @@ class SpeedTrack:
     P: FloatArray
     speed_kmh: FloatArray
     speed_sigma_kmh: FloatArray
+    inliers: npt.NDArray[np.bool_]
 
     @property
     def mean_speed_kmh(self) -> float:
@@ -352,9 +387,94 @@ class SpeedTrack:
         return float(self.speed_kmh.mean())
 
 
+def _rts(t: FloatArray, z: FloatArray, R: FloatArray, config: KalmanConfig
+         ) -> tuple[FloatArray, FloatArray]:
+    xs, Ps, Fs, Qs = filter_track(t, z, R, config)
+    xs_s, Ps_s, _, _ = rts_smoother(xs, Ps, Fs, Qs)
+    return xs_s, Ps_s
+
+
+#: Fewest samples in a running-median window (a median of one or two is no reference).
+_MIN_WINDOW = 5
+#: Lower quartile of the residual distances: the robust sigma's quantile.
+_SIGMA_QUANTILE = 0.25
+
+
+def running_median(t_s: FloatArray, z: FloatArray, half_s: float) -> FloatArray:
+    """Component-wise median (T, 2) of the positions within ``+-half_s`` of each time.
+
+    A window with fewer than 5 samples (sparse or short tracks) takes the
+    5 nearest by index instead.
+    """
+    n = len(t_s)
+    k = np.arange(n)
+    lo = np.minimum(np.searchsorted(t_s, t_s - half_s, "left"),
+                    np.clip(k - _MIN_WINDOW // 2, 0, max(n - _MIN_WINDOW, 0)))
+    hi = np.maximum(np.searchsorted(t_s, t_s + half_s, "right"),
+                    np.minimum(lo + _MIN_WINDOW, n))
+    width = int((hi - lo).max())
+    idx = lo[:, None] + np.arange(width)[None, :]  # (T, W), padded past hi with NaN
+    inside = idx < hi[:, None]
+    windows = np.where(inside[:, :, None], z[np.minimum(idx, n - 1)], np.nan)
+    out: FloatArray = np.nanmedian(windows, axis=1)
+    return out
+
+
+def _inside(d: FloatArray, config: KalmanConfig) -> npt.NDArray[np.bool_]:
+    """Distances within ``max(k sigma, floor)``, sigma from the lower quartile of ``d``.
+
+    For 2-D Gaussian residuals ``d`` is Rayleigh: its q-quantile is
+    ``sigma sqrt(-2 ln(1 - q))``. The lower quartile stays among the inliers while
+    outliers are fewer than ~3/4 of the samples (the median only below 1/2).
+    """
+    assert config.outlier_k is not None
+    sigma = float(np.quantile(d, _SIGMA_QUANTILE)) / math.sqrt(-2.0 * math.log1p(-_SIGMA_QUANTILE))
+    inside: npt.NDArray[np.bool_] = d <= max(config.outlier_k * sigma, config.outlier_floor_m)
+    return inside
+
+
+def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
+                   config: KalmanConfig | None = None) -> npt.NDArray[np.bool_]:
+    """Which observations of a track are the person's (bool (T,)), for smoothing.
+
+    First pass: distance of each position from the running median
+    (``outlier_window_s``); then ``outlier_passes`` times: smooth the current
+    inliers and take each position's distance from the smoothed trajectory
+    (interpolated in time at the others). An observation is an inlier within
+    ``max(outlier_k sigma, outlier_floor_m)``, sigma being the track's robust
+    residual scale (:func:`_inside`): it is learned from the track, since the
+    positions' covariances ``R`` also hold the pose error, which is common to
+    the track's points and does not separate them. All True when ``outlier_k``
+    is None, for tracks under 5 samples, or when fewer than 2 would remain.
+
+    Args:
+        t_s: (T,) strictly increasing times (s).
+        z: (T, 2) positions, east/north (m).
+        R: (T, 2, 2) position covariances (m^2) for the smoothing passes, or None.
+        config: filter parameters.
+    """
+    cfg = config or KalmanConfig()
+    t, zz = _check_track(t_s, z)
+    rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
+    every = np.ones(len(t), dtype=bool)
+    if cfg.outlier_k is None or len(t) < _MIN_WINDOW:
+        return every
+    use = _inside(np.hypot(*(zz - running_median(t, zz, cfg.outlier_window_s)).T), cfg)
+    for _ in range(cfg.outlier_passes):
+        if use.sum() < 2:
+            break
+        xs, _ = _rts(t[use], zz[use], rr[use], cfg)
+        pos = np.column_stack([np.interp(t, t[use], xs[:, 0]), np.interp(t, t[use], xs[:, 2])])
+        use = _inside(np.hypot(*(zz - pos).T), cfg)
+    return use if use.sum() >= 2 else every
+
+
 def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
                  config: KalmanConfig | None = None) -> SpeedTrack:
-    """Filter then RTS-smooth a whole track and return its speeds.
+    """Filter then RTS-smooth a whole track's inliers and return their speeds.
+
+    Observations :func:`robust_inliers` rejects are left out: the result holds
+    the times (and states) of the others only (all, with ``outlier_k`` None).
 
     Args:
         t_s: (T,) strictly increasing times (s).
@@ -365,7 +485,12 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
     Raises:
         InvalidInput: empty track, non-increasing times, NaN or bad shapes.
     """
-    xs, Ps, Fs, Qs = filter_track(t_s, z, R, config)
-    xs_s, Ps_s, _, _ = rts_smoother(xs, Ps, Fs, Qs)
+    cfg = config or KalmanConfig()
+    t, zz = _check_track(t_s, z)
+    if len(t) == 0:
+        raise InvalidInput("t_s", "a track needs at least one observation")
+    rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
+    use = robust_inliers(t, zz, rr, cfg)
+    xs_s, Ps_s = _rts(t[use], zz[use], rr[use], cfg)
     speed, sigma = speed_kmh(xs_s, Ps_s)
-    return SpeedTrack(np.asarray(t_s, np.float64).reshape(-1), xs_s, Ps_s, speed, sigma)
+    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use)

@@ -492,7 +492,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
 
     A new track takes its name from ``pseudonyms`` (the gallery's, per state key).
     Observations the innovation gate rejects are counted in
-    ``skipped["person_outliers"]``.
+    ``skipped["person_outliers"]`` and leave the online state as it was; the
+    history keeps every observation for the robust smoother at the end.
     """
     # kalman_step's input checks, for all rows at once; a row that fails them takes
     # kalman_step itself below, which raises just as before.
@@ -522,10 +523,13 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
             updated = gated_predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman,
                                            cfg.kalman.gate_chi2 if gated else None)
             if updated is None:
+                # An outlier (bled depth) for the online state; the history keeps it,
+                # as the smoother re-decides from the whole track (a gate that
+                # locked onto bled samples early rejects the person's own).
                 rejected += 1
-                continue  # an outlier (bled depth): neither filtered nor smoothed
-            track = PersonTrack(KalmanState(*updated, t, old.n + 1), track.t_s, track.z_enu,
-                                track.r_enu, track.pseudonym)
+            else:
+                track = PersonTrack(KalmanState(*updated, t, old.n + 1), track.t_s,
+                                    track.z_enu, track.r_enu, track.pseudonym)
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
         track.t_s.append(t)
@@ -615,11 +619,44 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
     return facts
 
 
+#: Fastest a person is taken to move between two sightings (m/s): a run; walkers
+#: keep under 2 m/s. Two tracks of one pseudonym farther apart than this allows
+#: (plus their position uncertainty) cannot be one history.
+MAX_PERSON_SPEED_MPS = 3.0
+
+
+def person_segments(tracks: Sequence[PersonTrack]) -> list[list[PersonTrack]]:
+    """Tracks of one pseudonym as physically consistent histories, in time order.
+
+    The tracks are taken by first time; a track continues the current history
+    when it starts after the history's last observation, no farther from it
+    than ``MAX_PERSON_SPEED_MPS`` times the gap plus 3 sigma of the two
+    positions (their covariances). Otherwise (overlap in time: one person cannot
+    be two tracks at once; or a jump no walker makes) it starts a new history:
+    re-ID merged two persons, and smoothing them as one would draw a sprint
+    between them.
+    """
+    segments: list[list[PersonTrack]] = []
+    for track in sorted((tr for tr in tracks if tr.t_s), key=lambda tr: tr.t_s[0]):
+        if segments:
+            last = segments[-1][-1]
+            gap_s = track.t_s[0] - last.t_s[-1]
+            jump = float(np.hypot(*np.subtract(track.z_enu[0], last.z_enu[-1])))
+            slack = 3.0 * math.sqrt(float(np.trace(track.r_enu[0]) + np.trace(last.r_enu[-1])))
+            if gap_s > 0.0 and jump <= MAX_PERSON_SPEED_MPS * gap_s + slack:
+                segments[-1].append(track)
+                continue
+        segments.append([track])
+    return segments
+
+
 def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
     """RTS-smoothed speeds of every person with at least two observations.
 
     The tracks of one re-identified person (one pseudonym) are smoothed as one
-    history, in time order.
+    history, in time order, where they are physically consistent
+    (:func:`person_segments`); inconsistent ones are smoothed apart and the
+    person's speed is the mean over all smoothed samples.
     """
     cfg = config or GroundingConfig()
     by_person: dict[str, list[PersonTrack]] = {}
@@ -627,17 +664,23 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
         by_person.setdefault(track.pseudonym, []).append(track)
     facts = []
     for pseudonym, tracks in by_person.items():
-        merged = sorted((row for track in tracks
-                         for row in zip(track.t_s, track.z_enu, track.r_enu, strict=True)),
-                        key=lambda row: row[0])
-        # One observation per instant (two tracks of one person can't both be right).
-        rows = [row for k, row in enumerate(merged) if k == 0 or row[0] > merged[k - 1][0]]
-        if len(rows) < 2:
+        speeds: list[FloatArray] = []
+        sigmas: list[FloatArray] = []
+        n_obs = 0
+        for segment in person_segments(tracks):
+            rows = [row for track in segment
+                    for row in zip(track.t_s, track.z_enu, track.r_enu, strict=True)]
+            if len(rows) < 2:
+                continue
+            smooth = smooth_track([row[0] for row in rows], [row[1] for row in rows],
+                                  np.asarray([row[2] for row in rows]), cfg.kalman)
+            speeds.append(smooth.speed_kmh)
+            sigmas.append(smooth.speed_sigma_kmh)
+            n_obs += len(rows)
+        if not speeds:
             continue
-        smooth = smooth_track([row[0] for row in rows], [row[1] for row in rows],
-                              np.asarray([row[2] for row in rows]), cfg.kalman)
         facts.append(Fact(kind="person", track_id=pseudonym,
-                          speed_kmh=smooth.mean_speed_kmh,
-                          speed_sigma_kmh=float(np.mean(smooth.speed_sigma_kmh)),
-                          n_observations=len(rows)))
+                          speed_kmh=float(np.concatenate(speeds).mean()),
+                          speed_sigma_kmh=float(np.concatenate(sigmas).mean()),
+                          n_observations=n_obs))
     return facts

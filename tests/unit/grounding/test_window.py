@@ -155,8 +155,11 @@ def test_partial_state_equals_full_state() -> None:
 
 
 def test_person_depth_outlier_is_gated() -> None:
-    """A person box whose depth bled onto something nearer is not folded in."""
-    from pgg.grounding.kalman import KalmanConfig
+    """A person box whose depth bled onto something nearer is not folded into the
+    online state; the history keeps it and the robust smoother leaves it out."""
+    import numpy as np
+
+    from pgg.grounding.kalman import KalmanConfig, smooth_track
 
     box = [480.0, 300.0, 520.0, 500.0]  # straight ahead; the depth says where
     frames = []
@@ -170,7 +173,10 @@ def test_person_depth_outlier_is_gated() -> None:
         frame["detections"] = [det]
     gated, state = ground_window(_map(), parse_window(window), RecordingState())
     assert gated.skipped["person_outliers"] == 1
-    assert len(state.persons["person:p1"].t_s) == 11
+    track = state.persons["person:p1"]
+    assert track.state.n == 11 and len(track.t_s) == 12
+    smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu))
+    assert np.flatnonzero(~smooth.inliers).tolist() == [8]
     open_cfg = GroundingConfig(kalman=KalmanConfig(gate_chi2=None))
     ungated, state2 = ground_window(_map(), parse_window(window), RecordingState(), open_cfg)
     assert ungated.skipped["person_outliers"] == 0

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from test_window import _map, _window
 
-from pgg.grounding.window import GALLERY, RecordingState, finalize, ground_window
+from pgg.grounding.window import GALLERY, PersonTrack, RecordingState, finalize, ground_window
 from pgg.schemas import parse_window
 from pgg.state.records import decode_state, encode_state
 
@@ -87,3 +87,33 @@ def test_a_recording_stored_before_the_gallery_continues_its_numbering() -> None
     assert [f.track_id for f in result.facts if f.kind == "person"] == ["Person_05"]
     assert state.n_persons == 5
     assert np.isclose(np.linalg.norm(state.gallery.identities[0].embedding), 1.0, atol=1e-6)
+
+
+def _walk(x0: float, t0: float, n: int, v_mps: float = 1.25) -> PersonTrack:
+    """A track walking East at ``v_mps`` from (x0, 0), sampled at 20 Hz, exact positions."""
+    from pgg.grounding.kalman import kalman_init
+
+    t = [t0 + 0.05 * k for k in range(n)]
+    z = [(x0 + v_mps * (tk - t0), 0.0) for tk in t]
+    r = [np.eye(2) * 0.01 for _ in t]
+    return PersonTrack(kalman_init(t[0], z[0], r[0]), t, z, r, "Person_01")
+
+
+def test_re_id_never_joins_what_no_walker_could_be() -> None:
+    """Two tracks bound to one pseudonym: A walks 0 -> 3.75 m in 3 s; B is seen 0.5 s
+    later 100 m away (200 m/s), or overlapping A in time. Each is then smoothed apart and
+    the speed is theirs, 4.5 km/h; one merged history would show a sprint between them."""
+    from pgg.grounding.window import person_segments
+
+    a = _walk(0.0, 0.0, 60)
+    far = _walk(100.0, 3.5, 60)
+    overlapping = _walk(3.0, 2.0, 60)
+    near = _walk(3.75 + 0.6, 3.5, 60)  # 0.6 m in 0.55 s: a walker
+    assert [len(s) for s in person_segments([far, a])] == [1, 1]
+    assert [len(s) for s in person_segments([a, overlapping])] == [1, 1]
+    assert person_segments([near, a]) == [[a, near]]
+    for b in (far, overlapping, near):
+        state = RecordingState(persons={"person:a": a, "person:b": b})
+        (fact,) = finalize(state)
+        assert fact.track_id == "Person_01" and fact.n_observations == 120
+        assert fact.speed_kmh is not None and abs(fact.speed_kmh - 4.5) < 0.3

@@ -1,0 +1,95 @@
+"""Robust smoothing: bled stereo depths along the ray are left out of the RTS smoother."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from test_kalman import reference_filter_smoother
+
+from pgg.errors import InvalidInput
+from pgg.grounding import KalmanConfig, smooth_track
+from pgg.grounding.kalman import robust_inliers, running_median
+
+PLAIN = KalmanConfig(outlier_k=None)
+
+
+def bled_walker(seed: int, bled_first: int = 0, frac: float = 0.25, n: int = 120,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A 5 km/h walker 20 m from a camera at the origin, seen at 20 Hz for 6 s, 0.1 m noise;
+    a fraction of depths (and the first ``bled_first``) bled: the point moves along its
+    ray to 0.3-0.8 of its range, as a mask bleeding onto a nearer occluder does.
+
+    Returns t (n,), z (n, 2), R (n, 2, 2) and the bled mask (n,).
+    """
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.05
+    truth = np.column_stack([-7.0 + 5.0 / 3.6 * t, np.full(n, 20.0)])
+    z = truth + rng.normal(scale=0.1, size=(n, 2))
+    bled = rng.random(n) < frac
+    bled[:bled_first] = True
+    z[bled] *= rng.uniform(0.3, 0.8, (int(bled.sum()), 1))  # along the ray from the origin
+    R = np.tile(np.eye(2) * 0.1**2, (n, 1, 1))
+    return t, z, R, bled
+
+
+def test_running_median_by_hand() -> None:
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 5.0])
+    z = np.column_stack([[0.0, 10.0, 1.0, 2.0, 3.0, 50.0], np.zeros(6)])
+    med = running_median(t, z, 0.15)
+    # every window holds under 5 samples, so each takes 5 by index, centred and
+    # clipped at the ends: k = 0..2 -> samples 0..4 (0, 10, 1, 2, 3): median 2;
+    # k = 3..5 -> samples 1..5 (10, 1, 2, 3, 50): median 3
+    assert med[:, 0].tolist() == [2.0, 2.0, 2.0, 3.0, 3.0, 3.0]
+    wide = running_median(t, z, 10.0)
+    assert wide[:, 0].tolist() == [2.5] * 6  # all six
+
+
+def test_rejection_radius_by_hand() -> None:
+    """Distances 1, 1, 1, 1, 3.9, 4.0: lower quartile 1 -> sigma = 1 / sqrt(-2 ln 0.75)
+    = 1.3182 m -> radius 3 sigma = 3.9547 m: 3.9 stays, 4.0 goes."""
+    t = np.arange(6) * 0.05
+    z = np.zeros((6, 2))
+    z[:, 1] = [1.0, -1.0, 1.0, -1.0, 3.9, -4.0]
+    cfg = KalmanConfig(outlier_passes=0, outlier_window_s=1.0)
+    # the median of the six (1, -1, 1, -1, 3.9, -4) is 0: distances are |z|
+    assert robust_inliers(t, z, config=cfg).tolist() == [True] * 5 + [False]
+    floor = KalmanConfig(outlier_passes=0, outlier_window_s=1.0, outlier_floor_m=4.5)
+    assert robust_inliers(t, z, config=floor).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("bled_first", [0, 2])
+def test_bled_depths_are_found_and_the_speed_recovered(seed: int, bled_first: int) -> None:
+    """A quarter of the depths bled, or the track's first two (where an online gate has
+    no reference yet); the running median holds while fewer than half of a window's
+    samples are bled."""
+    t, z, R, bled = bled_walker(seed, bled_first)
+    use = robust_inliers(t, z, R)
+    assert not (use & bled).any()  # every bled point is out
+    assert (~use & ~bled).sum() <= 2  # and hardly an inlier
+    sm = smooth_track(t, z, R)
+    assert sm.inliers.tolist() == use.tolist()
+    # the same as the textbook smoother on the true inliers alone (independent code)
+    _, _, xsm, _ = reference_filter_smoother(t[use], z[use], R[use], 1.0, 4.0)
+    np.testing.assert_allclose(sm.x, xsm, rtol=1e-8, atol=1e-8)
+    np.testing.assert_array_equal(sm.t_s, t[use])
+    assert abs(sm.mean_speed_kmh - 5.0) < 0.3
+    plain = smooth_track(t, z, R, PLAIN)
+    assert abs(plain.mean_speed_kmh - 5.0) > 0.9  # what the bled depths did before
+    assert plain.inliers.all() and len(plain.t_s) == len(t)
+
+
+def test_clean_or_short_tracks_lose_nothing() -> None:
+    t, z, R, _ = bled_walker(7, frac=0.0)
+    assert robust_inliers(t, z, R).all()
+    assert robust_inliers(t[:4], z[:4] * [[1], [0.3], [1], [1]], R[:4]).all()  # < 5: all
+    assert robust_inliers(t, z, R, PLAIN).all()
+
+
+def test_robust_config_validated() -> None:
+    for bad in ({"outlier_k": 0.0}, {"outlier_k": math.inf}, {"outlier_floor_m": -1.0},
+                {"outlier_window_s": 0.0}, {"outlier_passes": -1}):
+        with pytest.raises(InvalidInput):
+            KalmanConfig(**bad)  # type: ignore[arg-type]
