@@ -356,8 +356,14 @@ class Renderer:
         group = fi * len(self.path_width) + feat
         if cfg.path_box == "mask":
             i, way, group = self._spill_masks(fi, feat, rng)
-            return self._mask_boxes(fi[i], way, group, self.path_width[feat[i]], u[i], v[i],
-                                    z[i], dist[i], p[i, 0]), visible
+            # An area way's samples lie on its outline, the edge of its ground: they
+            # bound its mask but widen it by nothing (its ground is inside the polygon),
+            # each standing for the 1 m of ground just inside the edge.
+            area = self.map.paths.is_area[feat[i]]
+            across = np.where(area, 0.0, self.path_width[feat[i]])
+            ground = np.where(area, PATH_SAMPLE_M, across) * PATH_SAMPLE_M
+            return self._mask_boxes(fi[i], way, group, across, ground, u[i], v[i], z[i],
+                                    dist[i], p[i, 0]), visible
         ahead = np.where(feat == cam.way[fi], cfg.own_path_ahead_m, cfg.path_ahead_m)
         # A mask's centroid: the pixel-area-weighted median (area ~ 1 / z^2) of the
         # way's visible ground samples beyond `ahead` (all samples if none is).
@@ -445,26 +451,29 @@ class Renderer:
         return sample, way, group
 
     def _mask_boxes(self, fi: IntArray, feat: IntArray, group: IntArray, width: FloatArray,
-                    u: FloatArray, v: FloatArray, z: FloatArray, dist: FloatArray,
-                    side: FloatArray) -> Sightings:
+                    ground_m2: FloatArray, u: FloatArray, v: FloatArray, z: FloatArray,
+                    dist: FloatArray, side: FloatArray) -> Sightings:
         """Path detections as a segmenter reports them: the box of the way's visible
         ground and the median depth under its mask.
 
-        Each 1 m ground sample of the way (width ``w``) covers ~``f^2 w h / z^3``
-        pixels (h: camera height; foreshortening), so the mask's median depth is
-        the ``w / z^3``-weighted median of the samples' z: near ground dominates.
-        The box spans the samples' pixels widened by the way's half width
-        ``f w / 2z``. pgg (like the paper) grounds the box *centre* at that depth,
+        Each ground sample standing for ``A`` m^2 of ground (a 1 m stretch of a way
+        of width ``w``: ``A = w``) covers ~``f^2 A h / z^3`` pixels (h: camera
+        height; foreshortening), so the mask's median depth is the
+        ``A / z^3``-weighted median of the samples' z: near ground dominates.
+        The box spans the samples' pixels widened by the ground's half width
+        across ``f w / 2z`` (0 on an area way's outline: its edge). pgg (like the
+        paper) grounds the box *centre* at that depth,
         so a way seen obliquely, curving or cut off by the image edge is grounded
         off its surface, towards the image centre: the systematic error of real
         path masks, which no number of frames averages away.
 
         Args: parallel (N,) arrays of the visible samples: frame, the mask's label
-        (feature index), the mask's group key (one per frame and mask), the sample's
-        way width (m), pixels u, v, optical z (m), horizontal range (m), optical x (m).
+        (feature index), the mask's group key (one per frame and mask), the width (m)
+        and area (``ground_m2``, m^2) of the ground the sample stands for, pixels u,
+        v, optical z (m), horizontal range (m), optical x (m).
         """
         cfg, f = self.cfg, self.cfg.focal_px
-        row = _weighted_median_rows(group, z, width / np.maximum(z, 0.5) ** 3)
+        row = _weighted_median_rows(group, z, ground_m2 / np.maximum(z, 0.5) ** 3)
         half = f * width / 2.0 / np.maximum(z, 0.5)
         order = np.argsort(group, kind="stable")
         g = group[order]

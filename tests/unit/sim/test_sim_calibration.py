@@ -45,7 +45,10 @@ def test_mask_box_spans_its_way_and_depth_is_on_it(vaduz: OsmMap) -> None:
                 u = cam.cx_px + cam.fx_px * right[ok] / fwd[ok]
                 v = cam.cy_px + cam.fy_px * 1.2 / fwd[ok]  # camera 1.2 m above the ground
                 x0, y0, x1, y1 = d.bbox_xyxy_px
-                inside = (u >= x0 - 1) & (u <= x1 + 1) & (v >= y0 - 1) & (v <= y1 + 1)
+                # 1 px, plus what the pose's rounding (~1 cm, 1e-5 rad) moves a near
+                # point: an area's outline bounds its box exactly (no width to pad it)
+                tol = 1.0 + cam.fx_px * 0.02 / fwd[ok]
+                inside = (u >= x0 - tol) & (u <= x1 + tol) & (v >= y0 - tol) & (v <= y1 + tol)
                 # the box holds the way's ground; the depth is one of its points' z
                 assert inside.any(), window.window_id
                 assert fwd[ok][inside].min() - 1.0 <= d.depth_m <= fwd[ok][inside].max() + 1.0
@@ -94,3 +97,31 @@ def test_clutter_hides_far_facades(vaduz: OsmMap) -> None:
     assert n_clut < 0.8 * n_open
     for a, b in zip(open_view.truth, cluttered.truth, strict=True):
         assert set(b["buildings_visible"]) <= set(a["buildings_visible"])
+
+
+def test_area_mask_box_stays_within_its_polygon(vaduz: OsmMap) -> None:
+    """An area way's ground is its polygon: the box spans its outline's pixels (plus
+    the pad), never a made-up width beyond it (on the ground: u = cx + f x / z)."""
+    rec = simulate(vaduz, ScenarioConfig.noiseless(path_spill_prob=0.0), seed=8, minutes=1.0)
+    index = {int(k): i for i, k in enumerate(vaduz.paths.keys)}
+    checked = 0
+    for window, truth in zip(rec.windows, rec.truth, strict=True):
+        cam = window.camera
+        for frame in window.frames[::6]:
+            p = frame.pose
+            body = vaduz.frame.from_geodetic([p.lat_deg], [p.lon_deg], [p.alt_m])[0, :2]
+            c, s = np.cos(p.yaw_rad), np.sin(p.yaw_rad)
+            centre = body + cam.body_from_camera.translation_m[0] * np.array([c, s])
+            for d in (d for d in frame.detections if d.label == "path"):
+                geom = vaduz.paths.geoms[index[id_to_key(
+                    truth["detections"][str(d.track_id)]["osm_id"])]]
+                if geom.geom_type != "Polygon":
+                    continue
+                pts = shapely.get_coordinates(shapely.segmentize(geom.exterior, 0.5)) - centre
+                fwd, right = pts @ np.array([c, s]), pts @ np.array([s, -c])
+                ok = fwd > 0.5
+                u = cam.cx_px + cam.fx_px * right[ok] / fwd[ok]
+                x0, _, x1, _ = d.bbox_xyxy_px
+                assert x0 >= max(u.min(), 0.0) - 1.0 and x1 <= min(u.max(), cam.width_px) + 1.0
+                checked += 1
+    assert checked > 10
