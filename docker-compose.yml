@@ -80,8 +80,6 @@ services:
     environment:
       PGG_SERVICE: grounding
       PGG_PORT: "8081"
-      # uvicorn worker processes (stateless stage: one per CPU it may use).
-      WEB_CONCURRENCY: ${PGG_GROUNDING_WORKERS:-2}
       PGG_MAP:
     expose:
       - "8081"

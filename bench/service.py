@@ -230,17 +230,23 @@ class LoadResult:
         self.errors[what] = self.errors.get(what, 0) + 1
 
 
-async def run_load(url: str, work: Workload, robots: int, seconds: float, pace_s: float,
-                   prefix: str, keep_timings: bool = False) -> LoadResult:
-    """``robots`` concurrent robots posting their windows for ``seconds``."""
+async def run_load(urls: list[str], work: Workload, robots: int, seconds: float,
+                   pace_s: float, prefix: str, keep_timings: bool = False) -> LoadResult:
+    """``robots`` concurrent robots posting their windows for ``seconds``; robot i posts
+    to gateway ``urls[i % len(urls)]`` (a fixed assignment, as a load balancer's
+    connection would be)."""
     out = LoadResult()
-    limits = httpx.Limits(max_connections=robots, max_keepalive_connections=robots)
+    per = -(-robots // len(urls))
+    limits = httpx.Limits(max_connections=per, max_keepalive_connections=per)
     headers = {"content-type": "application/json"}
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60.0) as client:
+    async with contextlib.AsyncExitStack() as stack:
+        clients = [await stack.enter_async_context(
+            httpx.AsyncClient(base_url=u, limits=limits, timeout=60.0)) for u in urls]
         t_start = time.perf_counter()
         deadline = t_start + seconds
 
         async def robot(i: int) -> None:
+            client = clients[i % len(clients)]
             bodies = robot_windows(work, f"{prefix}{i}", i)
             slot = t_start + (pace_s * i / robots if pace_s > 0 else 0.0)
             while True:
@@ -298,27 +304,44 @@ def redis_memory(redis_url: str) -> dict[str, Any]:
 # --------------------------------------------------------------------------- topology
 
 
-def start_topology(topology: str, log_dir: Path, redis_url: str, workers: int = 1,
+def start_topology(topology: str, log_dir: Path, redis_url: str, replicas: int = 1,
                    ) -> dict[str, Child]:
     """The services of ``topology``; on failure stops what it started.
 
-    The gateway and the grounding service (where the CPU goes) run ``workers``
-    uvicorn worker processes each; perception and augmentation run one.
+    The gateway and the grounding service (where the CPU goes) run ``replicas``
+    single-worker processes each, on their own ports (``gateway0``, ``grounding0``,
+    ...; gateway i calls grounding i); perception and augmentation run one. The load
+    generator spreads its robots over the gateways, as a Kubernetes Service spreads
+    connections over pods. (uvicorn's ``--workers`` share one listening socket, and
+    a burst of keep-alive connections then lands on one worker: measured here, one
+    of two workers took every connection.)
     """
     children: dict[str, Child] = {}
     try:
         env = {"PGG_REDIS_URL": redis_url}
         if topology == "multi":
-            for stage in STAGES:
-                children[stage] = start_service(
-                    stage, log_dir=log_dir, workers=workers if stage == "grounding" else 1)
+            for stage in ("perception", "augmentation"):
+                children[stage] = start_service(stage, log_dir=log_dir)
                 env[f"PGG_{stage.upper()}_URL"] = children[stage].url
-        children["gateway"] = start_service("gateway", env, log_dir=log_dir, workers=workers)
+            for i in range(replicas):
+                children[f"grounding{i}"] = start_service("grounding", name=f"grounding{i}",
+                                                          log_dir=log_dir)
+        for i in range(replicas):
+            own = dict(env)
+            if topology == "multi":
+                own["PGG_GROUNDING_URL"] = children[f"grounding{i}"].url
+            children[f"gateway{i}"] = start_service("gateway", own, name=f"gateway{i}",
+                                                    log_dir=log_dir)
     except BaseException:
         for c in children.values():
             c.stop()
         raise
     return children
+
+
+def gateway_urls(children: dict[str, Child]) -> list[str]:
+    """The gateways' base URLs, in replica order."""
+    return [c.url for name, c in sorted(children.items()) if name.startswith("gateway")]
 
 
 def run_topology(topology: str, args: argparse.Namespace, work: Workload,
@@ -328,8 +351,9 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
     rds = start_redis(log_dir)
     children: dict[str, Child] = {}
     try:
-        children = start_topology(topology, log_dir, rds.url, args.workers)
-        gateway = children["gateway"].url
+        children = start_topology(topology, log_dir, rds.url, args.replicas)
+        gateways = gateway_urls(children)
+        gateway = gateways[0]
         used_before = redis_memory(rds.url)["used_memory"]
         floor = measure_floor(work, rds.url, args.floor_windows)
         with RssSampler([*children.values(), rds]) as rss:
@@ -337,12 +361,12 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
             serial = asyncio.run(_count_load(gateway, work, args.serial_windows, "serial"))
             cpu0 = cpu_seconds([*children.values(), rds])
             sys0 = _busy_s()
-            load = asyncio.run(run_load(gateway, work, args.robots, args.seconds, args.pace,
+            load = asyncio.run(run_load(gateways, work, args.robots, args.seconds, args.pace,
                                         "robot"))
             cpu1 = cpu_seconds([*children.values(), rds])
             sys1 = _busy_s()
             capacity = len(load.latencies) / load.elapsed_s if load.elapsed_s else 0.0
-            fleet = [fleet_point(gateway, work, capacity, f, args.fleet_robots,
+            fleet = [fleet_point(gateways, work, capacity, f, args.fleet_robots,
                                  args.fleet_seconds) for f in args.fleet]
             for c in children.values():
                 c.check_alive()
@@ -357,7 +381,7 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
         cpu_ms = {k: round((cpu1[k] - cpu0[k]) / max(ok, 1) * 1e3, 2) for k in cpu1 if k in cpu0}
         result_bytes = mem["bytes_by_kind"]["result"] / max(mem["keys_by_kind"]["result"], 1)
         out: dict[str, Any] = {
-            "topology": topology, "workers": args.workers, "robots": args.robots,
+            "topology": topology, "replicas": args.replicas, "robots": args.robots,
             "seconds": args.seconds,
             "pace_s": args.pace, "windows": ok,
             "windows_per_s": round(ok / load.elapsed_s, 2) if load.elapsed_s else 0.0,
@@ -395,7 +419,7 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
         rds.stop()
 
 
-def fleet_point(url: str, work: Workload, capacity_wps: float, fraction: float,
+def fleet_point(urls: list[str], work: Workload, capacity_wps: float, fraction: float,
                 robots: int, seconds: float) -> dict[str, Any]:
     """Paced load offering ``fraction`` of the closed-loop capacity: a fleet whose robots
     each send a window every ``robots / rate`` seconds (open loop, as real robots do).
@@ -407,7 +431,7 @@ def fleet_point(url: str, work: Workload, capacity_wps: float, fraction: float,
     # (the staggered first interval then skews the served rate by <= 10 %).
     robots = max(2, min(robots, int(rate * seconds / 5.0)))
     pace = robots / rate
-    res = asyncio.run(run_load(url, work, robots, seconds, pace, f"fleet{fraction:g}-"))
+    res = asyncio.run(run_load(urls, work, robots, seconds, pace, f"fleet{fraction:g}-"))
     served = len(res.latencies) / res.elapsed_s if res.elapsed_s else 0.0
     lat = percentiles(res.latencies)
     return {"fraction_of_capacity": fraction, "offered_windows_per_s": round(rate, 2),
@@ -589,7 +613,7 @@ def markdown(results: list[dict[str, Any]], work: Workload,
              f"{os.cpu_count()} CPUs.", ""]
     for r in results:
         lines += [f"### topology `{r['topology']}`: {r['robots']} robots, "
-                  f"{_mode(r['pace_s'])}, {r['workers']} worker(s) per CPU-bound service, "
+                  f"{_mode(r['pace_s'])}, {r['replicas']} gateway/grounding replica(s), "
                   f"{r['seconds']} s", "",
                   "| target | wanted | measured | |", "|---|---|---|---|"]
         lines += [f"| {n} | {w} | {m} | {'PASS' if ok else 'FAIL'} |"
@@ -658,9 +682,9 @@ def main(argv: list[str] | None = None) -> int:
                          "(comma-separated; empty: none)")
     ap.add_argument("--fleet-robots", type=int, default=64,
                     help="robots of each paced load (64)")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1,
-                    help="uvicorn workers of the gateway and the grounding service "
-                         "(default: one per CPU)")
+    ap.add_argument("--replicas", type=int, default=os.cpu_count() or 1,
+                    help="single-worker processes of the gateway and of the grounding "
+                         "service (default: one per CPU)")
     ap.add_argument("--recordings", type=int, default=None,
                     help="distinct simulated recordings (4; quick 2)")
     ap.add_argument("--minutes", type=float, default=None,
