@@ -324,9 +324,9 @@ def test_two_gateways_racing_leave_the_state_of_one_clean_pass(
 def test_worker_processes_share_the_state_of_one_clean_pass(
         stages: dict[str, Child], recording: list[Window], embedded: Embedded,
         clean_pass: Doc, redis_session: Any) -> None:
-    """A grounding service and a REST gateway with two uvicorn workers each (what
-    bench/service.py runs): windows of one recording land on either worker, in turn
-    and racing, and the state equals one clean pass."""
+    """A grounding service and a REST gateway with two uvicorn workers each
+    (``uvicorn --workers 2``): windows of one recording land on either worker, in
+    turn and racing, and the state equals one clean pass."""
     grounding = start_service("grounding", name="grounding-w2", workers=2)
     env = {**_gateway_env(stages, redis_session.url, 0), "PGG_GROUNDING_URL": grounding.url}
     del env["PGG_GRPC_PORT"]  # gRPC is one listener per port: not with several workers
