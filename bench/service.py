@@ -7,13 +7,18 @@ and the services as separate uvicorn processes on loopback:
   grounding, perception and augmentation services — the deployed topology;
 * ``embedded``: the gateway alone, grounding in-process, state in Redis.
 
+The gateway and the grounding service run ``--replicas`` single-worker processes
+each (default: one per CPU), and the robots are spread over the gateways.
+
 Windows are detections-only, as the simulator makes them (3 s at 20 Hz, every frame
 with its detections) on the bundled map. A few distinct recordings are simulated and
 serialized once (not timed); each robot posts its own copy (its own robot and
 recording ids) in ``seq`` order, starting a fresh recording when it runs out. The
 load generator (asyncio + httpx, HTTP/1.1 keep-alive, one connection per robot) runs
 N robots closed-loop (next window as soon as the previous one answered) or paced at
-one window per ``--pace`` seconds each (fleet mode), for ``--seconds``.
+one window per ``--pace`` seconds each (fleet mode), for ``--seconds``. After the
+closed loop, ``--fleet`` paced loads at fractions of its windows/s find the highest
+served rate whose p99 meets the target.
 
 In the same run it measures:
 
@@ -31,7 +36,8 @@ In the same run it measures:
 Prints JSON, then a markdown table with the targets (unless ``--json``).
 
 Usage: ``python bench/service.py [--quick] [--robots N] [--seconds S] [--pace S]
-[--topology multi|embedded|both] [--json] [--no-profile]``.
+[--topology multi|embedded|both] [--replicas N] [--fleet F,F,...] [--json]
+[--no-profile]``.
 """
 
 # ruff: noqa: E402  (thread limits must be set before numpy is imported)
