@@ -21,7 +21,7 @@ IMPROVEMENTS: tuple[str, ...] = (
     "mahalanobis", "heavy_tail", "null_hypothesis", "visibility", "path_areas", "own_path",
     "depth_bleed", "window_tempering", "path_wedge", "mask_leak", "ground_height",
     "exclusive_masks", "facade_foot", "passage",
-    "bearing_margin",
+    "bearing_margin", "surface_extent",
 )
 
 #: Typical carriageway/path width in metres per ``highway`` value, used by
@@ -131,6 +131,19 @@ class AssociationConfig:
             (at least the heading margin) before the overlap test, so a near facade
             seen from a camera 2 m off is not called a bearing miss
             (:func:`pgg.grounding.osm_link.pose_margin_rad`).
+        surface_extent: a path detection of surface S is a point on S's visible
+            ground, so given S its density is about one over that ground's area, and
+            the distance kernel alone (0 anywhere inside a polygon) misses the
+            factor: a plaza the camera stands on would explain every point that
+            falls on it as well as a street does. Each path candidate gets the
+            likelihood factor ``1 / rho``, ``rho = max(1, A / (w_ref 2R))``: ``A``
+            its surface within ``R`` of the camera (the observed range: a mask's
+            median depth is the middle of the ground it shows) -- ``min(area, pi
+            R^2)`` for an area way, ``width * min(length, 2R)`` for a line way --
+            over that of a reference way ``extent_ref_width_m`` wide crossing the
+            disc. Ordinary ways are not touched; a large area way costs up to ``pi
+            R / (2 w_ref)``: nothing for a point 5 m away, x1/4.7 at 24 m
+            (:func:`pgg.grounding.osm_link.extent_ratios`).
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
@@ -190,6 +203,8 @@ class AssociationConfig:
             (``facade_foot``). Larger: a floating foot costs less.
         foot_hidden_span_m: how high (m) a hidden foot may float: a parked car,
             a van or a garden wall hides up to about 3 m of a facade.
+        extent_ref_width_m: width (m) of ``surface_extent``'s reference way: a
+            two-lane street; a surface no wider than it is not penalised.
         visibility_stride_s: a cost setting, not an improvement. The geometry of
             the view tests -- the candidates' angular extents (``visibility``'s
             bearing test, ``path_wedge``'s coverage) and ``visibility``'s occlusion
@@ -250,6 +265,8 @@ class AssociationConfig:
     foot_hidden_span_m: float = 3.0
     passage: bool = True
     bearing_margin: bool = True
+    surface_extent: bool = True
+    extent_ref_width_m: float = 8.0
     visibility_stride_s: float = 0.25
 
     def __post_init__(self) -> None:
@@ -267,7 +284,8 @@ class AssociationConfig:
                     "window_obs_eff": self.window_obs_eff,
                     "height_sigma_m": self.height_sigma_m,
                     "height_null_span_m": self.height_null_span_m,
-                    "foot_hidden_span_m": self.foot_hidden_span_m}
+                    "foot_hidden_span_m": self.foot_hidden_span_m,
+                    "extent_ref_width_m": self.extent_ref_width_m}
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise InvalidInput(name, f"must be a finite number > 0, got {value!r}")

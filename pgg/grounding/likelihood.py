@@ -299,6 +299,8 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
         ll = ll + math.log(config.wedge_penalty) * (1.0 - rows.wedge_coverage)
     if config.mask_leak and rows.leaked is not None:
         ll = ll + math.log(config.mask_leak_prob) * rows.leaked
+    if config.surface_extent and rows.log_extent is not None:
+        ll = ll - rows.log_extent
     ll = np.maximum(ll, ll_floor[oi])
     null_q = np.full(n, config.null_sigmas ** 2)
     ll_null = np.maximum(null_weight + log_kernel(null_q, config), ll_floor)

@@ -145,6 +145,10 @@ class CandidateRows:
         leaked: bool (M,) the row's distance (and coverage) were measured to a way
             touching the candidate, whose ground the candidate's mask leaked onto
             (``mask_leak``), or None.
+        log_extent: float64 (M,) >= 0: log of the ratio of the visible ground of the
+            candidate's surface within the detection's reach to that of a reference
+            way crossing it (``surface_extent``,
+            :func:`pgg.grounding.osm_link.extent_ratios`), or None.
     """
 
     obs_index: IntArray
@@ -157,6 +161,7 @@ class CandidateRows:
     depth_sample: IntArray | None = None
     wedge_coverage: FloatArray | None = None
     leaked: BoolArray | None = None
+    log_extent: FloatArray | None = None
 
     def __post_init__(self) -> None:
         m = len(self.obs_index) if isinstance(self.obs_index, np.ndarray) else -1
@@ -184,6 +189,10 @@ class CandidateRows:
             if m and not (float(self.wedge_coverage.min()) >= 0.0
                           and float(self.wedge_coverage.max()) <= 1.0):
                 raise InvalidInput("candidates.wedge_coverage", "must lie in [0, 1]")
+        if self.log_extent is not None:
+            _check(self.log_extent, "candidates.log_extent", (m,), np.float64)
+            if m and not float(self.log_extent.min()) >= 0.0:
+                raise InvalidInput("candidates.log_extent", "must be >= 0")
 
     def __len__(self) -> int:
         return len(self.obs_index)
@@ -201,7 +210,8 @@ class CandidateRows:
               bearing_miss: npt.ArrayLike | None = None,
               depth_sample: npt.ArrayLike | None = None,
               wedge_coverage: npt.ArrayLike | None = None,
-              leaked: npt.ArrayLike | None = None) -> CandidateRows:
+              leaked: npt.ArrayLike | None = None,
+              log_extent: npt.ArrayLike | None = None) -> CandidateRows:
         """Convert array-likes to the right dtypes and build (shapes are still checked)."""
         def b(a: npt.ArrayLike | None) -> BoolArray | None:
             return None if a is None else np.asarray(a, dtype=np.bool_).reshape(-1)
@@ -218,4 +228,6 @@ class CandidateRows:
                    else np.asarray(depth_sample, dtype=np.int64).reshape(-1),
                    None if wedge_coverage is None
                    else np.asarray(wedge_coverage, dtype=np.float64).reshape(-1),
-                   b(leaked))
+                   b(leaked),
+                   None if log_extent is None
+                   else np.asarray(log_extent, dtype=np.float64).reshape(-1))

@@ -50,6 +50,8 @@ WEDGE_SIGMAS = 2.0
 PASSAGE_STEP_M = 0.01
 #: Times a ray may leave its home footprint (a concave one is crossed again).
 PASSAGE_PASSES = 2
+#: Smallest reach (m) of ``surface_extent``'s visible-ground disc (a point at the camera).
+MIN_REACH_M = 1.0
 #: Slack (in strides) of :func:`view_rows`' interval boundaries against rounding.
 _STRIDE_EPS = 1e-6
 
@@ -129,6 +131,62 @@ def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]
     while len(_TOUCHING) > _TOUCHING_MAPS:
         _TOUCHING.popitem(last=False)
     return ptr, b
+
+
+#: Surface sizes of the last few path feature sets (``surface_extent``).
+_SIZES: OrderedDict[int, tuple[FeatureSet, FloatArray, FloatArray, FloatArray]] = OrderedDict()
+
+
+def path_sizes(paths: FeatureSet) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(area_m2, length_m, width_m)`` (F,) of each way's surface, cached per feature set.
+
+    An area way's polygon area (length and width NaN); a line way's centre-line
+    length and full width (:func:`path_half_widths_m`), area NaN.
+    """
+    hit = _SIZES.get(id(paths))
+    if hit is not None and hit[0] is paths:
+        _SIZES.move_to_end(id(paths))
+        return hit[1], hit[2], hit[3]
+    is_area = np.asarray(paths.is_area, dtype=np.bool_)
+    geoms = np.asarray(paths.geoms)
+    area = np.where(is_area, shapely.area(geoms), np.nan).astype(np.float64)
+    length = np.where(is_area, np.nan, shapely.length(geoms)).astype(np.float64)
+    width = np.where(is_area, np.nan, 2.0 * path_half_widths_m(paths)).astype(np.float64)
+    _SIZES[id(paths)] = (paths, area, length, width)
+    while len(_SIZES) > _TOUCHING_MAPS:
+        _SIZES.popitem(last=False)
+    return area, length, width
+
+
+def extent_ratios(area_m2: FloatArray, length_m: FloatArray, width_m: FloatArray,
+                  reach_m: FloatArray, ref_width_m: float) -> FloatArray:
+    """Visible surface of each candidate over a reference way's, at least 1 (``surface_extent``).
+
+    Given that a detection is of surface S, its grounded point lies anywhere on
+    S's visible ground, so its density is about 1 / (that area). A path mask's
+    median depth is the middle of the ground it shows, so that ground lies within
+    about the observed range ``R`` (``reach_m``) of the camera: an area way shows
+    at most ``min(area, pi R^2)`` of itself, a line way ``width * min(length,
+    2R)``; the reference is a way ``ref_width_m`` wide crossing that disc,
+    ``ref_width_m * 2R``. A plaza the camera stands on then explains a point 24 m
+    away 4.7 times worse than a street does (``pi R / (2 ref_width_m)``), a point
+    5 m away as well.
+
+    Args:
+        area_m2: (M,) polygon area of area ways, NaN for line ways.
+        length_m, width_m: (M,) length and full width (m) of line ways, NaN for areas.
+        reach_m: (M,) ``R`` (m), > 0.
+        ref_width_m: the reference way's width (m), > 0.
+
+    Returns:
+        float64 (M,) ``max(1, A / (ref_width_m * 2R))``.
+    """
+    span = 2.0 * reach_m
+    seen = np.where(np.isnan(area_m2),
+                    np.nan_to_num(width_m) * np.minimum(np.nan_to_num(length_m), span),
+                    np.minimum(np.nan_to_num(area_m2), math.pi * reach_m ** 2))
+    out: FloatArray = np.maximum(1.0, seen / (ref_width_m * span))
+    return out
 
 
 def wedge_coverage(az_min: FloatArray, az_max: FloatArray, f_min: FloatArray,
@@ -347,7 +405,8 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
                                None if view is None else np.tile(view, len(hyp) // n))
         return CandidateRows(rows.obs_index % n, rows.key, rows.distance_m, rows.offset_enu,
                              rows.half_width_m, rows.occluded, rows.bearing_miss,
-                             rows.obs_index // n, rows.wedge_coverage, rows.leaked)
+                             rows.obs_index // n, rows.wedge_coverage, rows.leaked,
+                             rows.log_extent)
     return _candidate_rows(osm_map, kind, obs, config, view)
 
 
@@ -408,6 +467,7 @@ def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obs
     off = cands.offset_enu.astype(np.float64)
     key = feats.keys[fidx]
     leaked: BoolArray | None = None
+    way = fidx
     if (config.mask_leak and kind == "path" and obs.camera_enu is not None
             and obs.az_min_rad is not None and len(fidx)):
         # Each measured row (way j) also stands for every way touching j.
@@ -416,13 +476,29 @@ def _candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obs
         src = np.repeat(np.arange(len(fidx)), deg)
         pos = np.arange(len(src)) - np.repeat(np.cumsum(deg) - deg, deg) + ptr[fidx][src]
         oi = np.concatenate([oi, oi[src]])
-        key = np.concatenate([key, feats.keys[nb[pos]]])
+        way = np.concatenate([fidx, nb[pos]])
+        key = feats.keys[way]
         dist, off = np.concatenate([dist, dist[src]]), np.concatenate([off, off[src]])
         half = None if half is None else np.concatenate([half, half[src]])
         cover = None if cover is None else np.concatenate([cover, cover[src]])
         leaked = np.concatenate([np.zeros(len(fidx), np.bool_), np.ones(len(src), np.bool_)])
+    extent: FloatArray | None = None
+    if config.surface_extent and kind == "path" and obs.camera_enu is not None and len(way):
+        # Each row is scored as way ``way`` (a leaked row as the touching way); only
+        # areas and ways wider than the reference can be penalised.
+        area, length, width = path_sizes(feats)
+        extent = np.zeros(len(way))
+        big = np.flatnonzero(~(width <= config.extent_ref_width_m)[way])
+        if len(big):
+            ray = obs.point_enu[oi[big]] - obs.camera_enu[oi[big]]
+            # The mask's median depth is the middle of the ground it shows: that
+            # ground lies within about the observed range of the camera.
+            reach = np.maximum(np.hypot(ray[:, 0], ray[:, 1]), MIN_REACH_M)
+            w = way[big]
+            extent[big] = np.log(extent_ratios(area[w], length[w], width[w], reach,
+                                               config.extent_ref_width_m))
     return CandidateRows(oi.astype(np.int64), key, dist, off, half, occ, miss,
-                         wedge_coverage=cover, leaked=leaked)
+                         wedge_coverage=cover, leaked=leaked, log_extent=extent)
 
 
 def associate(osm_map: OsmMap, kind: Literal["building", "path"],
