@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import replace
-from typing import Literal
+from typing import Generic, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +33,7 @@ from pgg.osm import FeatureSet, OsmMap
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
+T = TypeVar("T")
 
 TWO_PI = 2.0 * math.pi
 #: Slack (m) of the occlusion test: a wall closer than the target by less than
@@ -92,9 +93,30 @@ def bearing_overlap(a_min: FloatArray, a_max: FloatArray, b_min: FloatArray,
     return out
 
 
-#: Touching-way tables of the last few path feature sets (a service holds one map).
-_TOUCHING: OrderedDict[tuple[int, float], tuple[FeatureSet, IntArray, IntArray]] = OrderedDict()
-_TOUCHING_MAPS = 4
+class _PerFeatureSet(Generic[T]):
+    """Values computed once per path feature set (by identity) and parameter, for the
+    last few sets (a service holds one map; tests load several)."""
+
+    def __init__(self, size: int = 4) -> None:
+        self._items: OrderedDict[tuple[int, Hashable], tuple[FeatureSet, T]] = OrderedDict()
+        self._size = size
+
+    def get(self, paths: FeatureSet, param: Hashable, compute: Callable[[], T]) -> T:
+        """The cached value for ``(paths, param)``, else ``compute()`` (then cached)."""
+        key = (id(paths), param)
+        hit = self._items.get(key)
+        if hit is not None and hit[0] is paths:
+            self._items.move_to_end(key)
+            return hit[1]
+        value = compute()
+        self._items[key] = (paths, value)
+        while len(self._items) > self._size:
+            self._items.popitem(last=False)
+        return value
+
+
+_TOUCHING: _PerFeatureSet[tuple[IntArray, IntArray]] = _PerFeatureSet()
+_SIZES: _PerFeatureSet[tuple[FloatArray, FloatArray, FloatArray]] = _PerFeatureSet()
 
 
 def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]:
@@ -108,11 +130,10 @@ def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]
     Returns:
         ``(ptr (F + 1,), nb (E,))`` int64, symmetric, no way touching itself.
     """
-    key = (id(paths), gap_m)
-    hit = _TOUCHING.get(key)
-    if hit is not None and hit[0] is paths:
-        _TOUCHING.move_to_end(key)
-        return hit[1], hit[2]
+    return _TOUCHING.get(paths, gap_m, lambda: _touching(paths, gap_m))
+
+
+def _touching(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]:
     n = len(paths.keys)
     if n:
         surface = np.where(paths.is_area, paths.geoms,
@@ -127,14 +148,7 @@ def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]
         a = b = np.zeros(0, dtype=np.int64)
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(a, minlength=n), out=ptr[1:])
-    _TOUCHING[key] = (paths, ptr, b)
-    while len(_TOUCHING) > _TOUCHING_MAPS:
-        _TOUCHING.popitem(last=False)
     return ptr, b
-
-
-#: Surface sizes of the last few path feature sets (``surface_extent``).
-_SIZES: OrderedDict[int, tuple[FeatureSet, FloatArray, FloatArray, FloatArray]] = OrderedDict()
 
 
 def path_sizes(paths: FeatureSet) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -143,18 +157,15 @@ def path_sizes(paths: FeatureSet) -> tuple[FloatArray, FloatArray, FloatArray]:
     An area way's polygon area (length and width NaN); a line way's centre-line
     length and full width (:func:`path_half_widths_m`), area NaN.
     """
-    hit = _SIZES.get(id(paths))
-    if hit is not None and hit[0] is paths:
-        _SIZES.move_to_end(id(paths))
-        return hit[1], hit[2], hit[3]
+    return _SIZES.get(paths, None, lambda: _sizes(paths))
+
+
+def _sizes(paths: FeatureSet) -> tuple[FloatArray, FloatArray, FloatArray]:
     is_area = np.asarray(paths.is_area, dtype=np.bool_)
     geoms = np.asarray(paths.geoms)
     area = np.where(is_area, shapely.area(geoms), np.nan).astype(np.float64)
     length = np.where(is_area, np.nan, shapely.length(geoms)).astype(np.float64)
     width = np.where(is_area, np.nan, 2.0 * path_half_widths_m(paths)).astype(np.float64)
-    _SIZES[id(paths)] = (paths, area, length, width)
-    while len(_SIZES) > _TOUCHING_MAPS:
-        _SIZES.popitem(last=False)
     return area, length, width
 
 
