@@ -14,7 +14,7 @@ from fastapi import Depends, FastAPI, Response
 from pgg.pipeline import AugmentRequest, AugmentResponse, LocalAugmentation
 from services.augmentation.settings import AugmentationSettings
 from services.common.app import base_app
-from services.common.body import json_body, json_body_openapi
+from services.common.body import json_body, json_body_openapi, json_response
 from services.common.problems import problem_responses
 
 
@@ -29,8 +29,6 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
               openapi_extra=json_body_openapi(AugmentRequest))
     async def augment(req: Annotated[AugmentRequest, Depends(json_body(AugmentRequest))],
                       ) -> Response:
-        out = await stage.augment(req.window, req.facts, req.counts)
-        # serialized once: FastAPI would validate the returned model again first
-        return Response(out.model_dump_json(), media_type="application/json")
+        return json_response(await stage.augment(req.window, req.facts, req.counts))
 
     return app

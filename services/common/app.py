@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import AsyncIterator, Callable, Mapping
-from contextlib import AbstractAsyncContextManager, asynccontextmanager
+from contextlib import AbstractAsyncContextManager, asynccontextmanager, nullcontext
 from typing import Any
 
 from fastapi import FastAPI
@@ -28,11 +28,7 @@ def base_app(service: str, title: str, settings: ServiceSettings, *,
     @asynccontextmanager
     async def started(app: FastAPI) -> AsyncIterator[None]:
         """The service's own lifespan, then the GC tuned for what start-up built."""
-        if lifespan is None:
-            tune_gc(settings.gc_threshold)
-            yield
-            return
-        async with lifespan(app):
+        async with lifespan(app) if lifespan is not None else nullcontext():
             tune_gc(settings.gc_threshold)
             yield
 

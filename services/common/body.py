@@ -15,7 +15,7 @@ import email.message
 from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
-from fastapi import Request
+from fastapi import Request, Response
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 from pydantic.json_schema import GenerateJsonSchema, JsonSchemaValue, models_json_schema
@@ -77,6 +77,13 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
 
     parse.__name__ = f"json_body_{model.__name__}"
     return parse
+
+
+def json_response(model: BaseModel) -> Response:
+    """``model`` as a JSON response, serialized once: returned as a model, FastAPI would
+    validate it against the route's ``response_model`` again first (and re-validating a
+    window re-normalizes its quaternions)."""
+    return Response(model.model_dump_json(), media_type="application/json")
 
 
 def json_body_openapi(model: type[BaseModel]) -> dict[str, Any]:

@@ -13,7 +13,6 @@ from functools import lru_cache
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
-from pydantic import BaseModel
 
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import GroundingConfig
@@ -31,7 +30,7 @@ from pgg.pipeline import (
 )
 from pgg.state.records import decode_state, encode_state
 from services.common.app import base_app
-from services.common.body import json_body, json_body_openapi
+from services.common.body import json_body, json_body_openapi, json_response
 from services.common.problems import problem_responses
 from services.grounding.settings import GroundingSettings
 
@@ -47,11 +46,6 @@ def _stage(request: Request) -> LocalGrounding:
 
 
 StageDep = Annotated[LocalGrounding, Depends(_stage)]
-
-
-def _json(model: BaseModel) -> Response:
-    """A response model serialized once (FastAPI would validate it again first)."""
-    return Response(model.model_dump_json(), media_type="application/json")
 
 
 def create_app(settings: GroundingSettings | None = None) -> FastAPI:
@@ -76,7 +70,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
         out = GroundResponse(window_id=result.window_id, facts=result.facts,
                              counts=result.counts, skipped=result.skipped,
                              records=records_to_wire(encode_state(new_state)))
-        return _json(out)
+        return json_response(out)
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
               responses=problem_responses(413, 422),
@@ -84,7 +78,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
                     stage: StageDep) -> Response:
         state = decode_state(records_from_wire(req.records))
-        return _json(FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
+        return json_response(FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
                                                            config=_config(req.model))))
 
     @app.get("/v1/maps", response_model=MapInfo, tags=["maps"])

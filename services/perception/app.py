@@ -13,7 +13,7 @@ from fastapi import Depends, FastAPI, Response
 from pgg.perception.stage import ImagePerception
 from pgg.schemas import Window
 from services.common.app import base_app
-from services.common.body import json_body, json_body_openapi
+from services.common.body import json_body, json_body_openapi, json_response
 from services.common.problems import problem_responses
 from services.perception.settings import PerceptionSettings
 
@@ -27,8 +27,6 @@ def create_app(settings: PerceptionSettings | None = None) -> FastAPI:
     @app.post("/v1/perceive", response_model=Window, tags=["perception"],
               responses=problem_responses(413, 422), openapi_extra=json_body_openapi(Window))
     async def perceive(window: Annotated[Window, Depends(json_body(Window))]) -> Response:
-        # Serialized directly: re-validating the output would re-normalize quaternions.
-        out = await stage.perceive(window)
-        return Response(out.model_dump_json(), media_type="application/json")
+        return json_response(await stage.perceive(window))
 
     return app
