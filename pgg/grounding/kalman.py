@@ -456,6 +456,12 @@ def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None
     cfg = config or KalmanConfig()
     t, zz = _check_track(t_s, z)
     rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
+    return _inliers(t, zz, rr, cfg)
+
+
+def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig
+             ) -> npt.NDArray[np.bool_]:
+    """:func:`robust_inliers` of a checked track and its (T, 2, 2) noise."""
     every = np.ones(len(t), dtype=bool)
     if cfg.outlier_k is None or len(t) < _MIN_WINDOW:
         return every
@@ -490,7 +496,7 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
     if len(t) == 0:
         raise InvalidInput("t_s", "a track needs at least one observation")
     rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
-    use = robust_inliers(t, zz, rr, cfg)
+    use = _inliers(t, zz, rr, cfg)
     xs_s, Ps_s = _rts(t[use], zz[use], rr[use], cfg)
     speed, sigma = speed_kmh(xs_s, Ps_s)
     return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use)
