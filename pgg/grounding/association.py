@@ -74,7 +74,7 @@ def _first_of_run(sorted_values: IntArray) -> npt.NDArray[np.bool_]:
 
 
 def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
-                 config: AssociationConfig) -> BeliefBatch:
+                 config: AssociationConfig, weight: FloatArray | None = None) -> BeliefBatch:
     """Fold N observations and their M candidate rows into T track beliefs.
 
     Args:
@@ -83,6 +83,11 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
         rows: M candidate rows; ``rows.obs_index`` indexes ``obs``. Zero rows is
             fine: every tracked candidate then gets the out-of-range likelihood.
         config: association parameters (must match how ``batch`` was created).
+        weight: (N,) how many observations each one stands for (>= 1; the
+            subsample of :func:`pgg.grounding.osm_link.stride_sample`): its
+            log-likelihoods count that many times and a track's count for
+            ``window_tempering`` and ``n_updates`` is the sum of its weights.
+            None: 1 each.
 
     Returns:
         The new states. Tracks without observations are returned unchanged.
@@ -97,12 +102,20 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
         raise InvalidInput("observations.track_index", f"must be < {t} (tracks in batch)")
     if m and int(rows.obs_index.max()) >= n:
         raise InvalidInput("candidates.obs_index", f"must be < {n} (observations)")
+    if weight is not None and (weight.shape != (n,) or not (weight >= 1.0).all()
+                               or not np.isfinite(weight).all()):
+        raise InvalidInput("weight", f"must be ({n},) finite values >= 1")
     ll, ll_floor, ll_null = log_likelihoods(obs, rows, config)
     tix = obs.track_index
-    count = np.bincount(tix, minlength=t)
+    seen = np.bincount(tix, minlength=t)
+    count = seen if weight is None else np.rint(
+        np.bincount(tix, weights=weight, minlength=t)).astype(np.int64)
+    w: FloatArray | None = weight
     if config.window_tempering and n:
         # A track's frames in one update share their errors: worth window_obs_eff at most.
-        w = np.minimum(1.0, config.window_obs_eff / np.maximum(count, 1))[tix]
+        temper = np.minimum(1.0, config.window_obs_eff / np.maximum(count, 1))[tix]
+        w = temper if weight is None else temper * weight
+    if w is not None:
         ll, ll_floor, ll_null = ll * w[rows.obs_index], ll_floor * w, ll_null * w
     floor_gain = np.bincount(tix, weights=ll_floor, minlength=t)  # log L(radius) per update
     delta = ll - ll_floor[rows.obs_index]  # a row's gain over "not in range", >= 0
@@ -157,7 +170,7 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
         total = total + np.exp(null - top)
     log_z = top + np.log(np.where(total > 0.0, total, 1.0))
     sizes = np.bincount(new_track, minlength=t)
-    touched = count > 0
+    touched = seen > 0
     # an untouched, unpruned track is already normalized: keep it bit for bit
     log_z = np.where(touched | (sizes != np.diff(batch.offsets)), log_z, 0.0)
 
@@ -181,9 +194,11 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
 
 
 def update_beliefs(beliefs: Sequence[TrackBelief], obs: Observations, rows: CandidateRows,
-                   config: AssociationConfig) -> list[TrackBelief]:
+                   config: AssociationConfig, weight: FloatArray | None = None,
+                   ) -> list[TrackBelief]:
     """:func:`update_batch` on a list of per-track beliefs (``obs.track_index`` indexes it)."""
-    return update_batch(BeliefBatch.pack(beliefs, config), obs, rows, config).unpack()
+    return update_batch(BeliefBatch.pack(beliefs, config), obs, rows, config,
+                        weight).unpack()
 
 
 @dataclass(frozen=True)

@@ -218,6 +218,20 @@ class AssociationConfig:
             0: every observation its own view, as before the setting (on the
             bundled sample 19.6 instead of 17.6 ms of CPU a window; the accuracy
             benchmark's F1s are the same to 3 decimals at 0, 0.25, 0.5 and 1 s).
+        association_stride_s: a cost setting, not an improvement. Each track's
+            building and path observations (and the robot's own poses) are
+            thinned to one per cell of this many seconds of the clock before the
+            candidate queries; the kept one stands for the cell's others (its
+            log-likelihood counts that many times, so ``window_tempering`` and
+            ``n_updates`` see the full count;
+            :func:`pgg.grounding.osm_link.stride_sample`). At 20 Hz and 0.1 s two
+            frames from cameras ~0.13 m apart share one cell: their points differ
+            by stereo noise the heavy tail and tempering already discount. 0:
+            every observation (the paper model's value: its product of Gaussians
+            counts each frame). On the bundled sample the default model went
+            16.3 -> 14.8 ms of CPU a window; the accuracy benchmark moves by at
+            most 0.003 F1 per map (0.2 s: Andorra's building association 0.970,
+            on its floor).
     """
 
     model: ModelName = "default"
@@ -268,6 +282,7 @@ class AssociationConfig:
     surface_extent: bool = True
     extent_ref_width_m: float = 8.0
     visibility_stride_s: float = 0.25
+    association_stride_s: float = 0.1
 
     def __post_init__(self) -> None:
         if self.model not in ("paper", "default"):
@@ -311,9 +326,10 @@ class AssociationConfig:
         if not (math.isfinite(self.mask_leak_gap_m) and self.mask_leak_gap_m >= 0.0):
             raise InvalidInput("mask_leak_gap_m", f"must be a finite number >= 0, got "
                                                   f"{self.mask_leak_gap_m!r}")
-        if not (math.isfinite(self.visibility_stride_s) and self.visibility_stride_s >= 0.0):
-            raise InvalidInput("visibility_stride_s", f"must be a finite number >= 0, got "
-                                                      f"{self.visibility_stride_s!r}")
+        for name in ("visibility_stride_s", "association_stride_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+                raise InvalidInput(name, f"must be a finite number >= 0, got {value!r}")
         if not (0.0 < self.bleed_prob < 1.0):
             raise InvalidInput("bleed_prob", f"must be in (0, 1), got {self.bleed_prob!r}")
         if not (0.0 < self.bleed_factor_min <= self.bleed_factor_max < 1.0):
@@ -330,7 +346,8 @@ class AssociationConfig:
     def paper(cls, **overrides: float | int) -> AssociationConfig:
         """The paper's filter: Gaussian, sigma 10 m, no improvement."""
         off: dict[str, object] = dict.fromkeys(IMPROVEMENTS, False)
-        return cls(model="paper", **{"radius_m": 30.0, **off, **overrides})  # type: ignore[arg-type]
+        return cls(model="paper", **{"radius_m": 30.0, "association_stride_s": 0.0, **off,
+                                     **overrides})  # type: ignore[arg-type]
 
     @classmethod
     def default(cls, **overrides: float | int) -> AssociationConfig:

@@ -101,6 +101,16 @@ class Observations:
     def __len__(self) -> int:
         return len(self.track_index)
 
+    def subset(self, index: IntArray) -> Observations:
+        """The observations at ``index`` (int64, in that order)."""
+        def pick(a: FloatArray | None) -> FloatArray | None:
+            return None if a is None else a[index]
+
+        return Observations(self.track_index[index], self.t_s[index], self.point_enu[index],
+                            pick(self.cov_enu), pick(self.camera_enu), pick(self.az_min_rad),
+                            pick(self.az_max_rad), pick(self.height_m),
+                            pick(self.camera_height_m), self.height_is_foot)
+
     @classmethod
     def build(cls, track_index: npt.ArrayLike, t_s: npt.ArrayLike, point_enu: npt.ArrayLike,
               cov_enu: npt.ArrayLike | None = None, camera_enu: npt.ArrayLike | None = None,

@@ -521,10 +521,51 @@ def associate(osm_map: OsmMap, kind: Literal["building", "path"],
     a path's frames share a mask error for a whole window, a facade's errors (depth
     bleed, a clutter cut) change from frame to frame and the heavy tail covers them.
     """
+    sample = stride_sample(obs.track_index, obs.t_s, config.association_stride_s)
+    weight = None
+    if sample is not None:
+        keep, weight = sample
+        obs = obs.subset(keep)
     rows = candidate_rows(osm_map, kind, obs, config)
     if kind == "building" and config.window_tempering and not config.temper_buildings:
         config = replace(config, window_tempering=False)
-    return update_beliefs(beliefs, obs, rows, config)
+    return update_beliefs(beliefs, obs, rows, config, weight)
+
+
+def stride_sample(track_index: IntArray, t_s: FloatArray, stride_s: float,
+                  ) -> tuple[IntArray, FloatArray] | None:
+    """One observation per track and ``stride_s`` cell of the clock (``association_stride_s``).
+
+    The cells are ``floor(t / stride_s)`` of the observations' own clock, the same
+    for every track, so tracks seen in the same frames keep the same frames. A
+    cell's observation is its earliest (the lowest index among equal times) and
+    stands for all of the track's observations in that cell.
+
+    Args:
+        track_index: (N,) track of each observation.
+        t_s: (N,) observation times (s).
+        stride_s: cell length (s), >= 0.
+
+    Returns:
+        ``(keep, weight)``: int64 indices of the kept observations in their input
+        order and how many observations each stands for (>= 1, summing to N); None
+        when nothing would be dropped (``stride_s`` 0, or one observation per cell).
+    """
+    n = len(track_index)
+    if stride_s <= 0.0 or n < 2:
+        return None
+    cell = np.floor(t_s / stride_s + _STRIDE_EPS)
+    order = np.lexsort((np.arange(n), t_s, cell, track_index))
+    track, c = track_index[order], cell[order]
+    head = np.ones(n, dtype=bool)
+    head[1:] = (track[1:] != track[:-1]) | (c[1:] != c[:-1])
+    starts = np.flatnonzero(head)
+    if len(starts) == n:
+        return None
+    keep = order[starts]
+    weight = np.diff(np.append(starts, n)).astype(np.float64)
+    back = np.argsort(keep)
+    return keep[back].astype(np.int64), weight[back]
 
 
 def own_path_update(osm_map: OsmMap, belief: TrackBelief, t_s: npt.ArrayLike,
