@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +39,8 @@ _POS_POS = np.ix_(_POS, _POS)
 _EYE4 = np.eye(4)
 _STATE = struct.Struct("<BxxxId4d10d")
 _TRIU = np.triu_indices(4)
+#: Index of each (i, j) of a symmetric 4x4 in its row-major upper triangle.
+_SYM = np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]])
 
 
 @dataclass(frozen=True)
@@ -201,12 +202,10 @@ def predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArray, R: 
                    config: KalmanConfig) -> tuple[FloatArray, FloatArray]:
     """One constant-velocity predict over ``dt_s`` then a position update, unchecked.
 
-    The same as :func:`gated_predict_update` without a gate.
-
-    filterpy's functional ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)``
-    (Joseph form) with their operations in the same order, so the results are the
-    same to the bit; the products with the 0/1 matrix ``H`` are exact row/column
-    picks here. Callers check their inputs (:func:`kalman_step` does).
+    The same as :func:`gated_predict_update` without a gate: filterpy's functional
+    ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)`` (Joseph form), written
+    out for the constant-velocity ``F`` and the 0/1 ``H``, so it equals filterpy's
+    to rounding. Callers check their inputs (:func:`kalman_step` does).
 
     Args:
         x: (4,) state; P: (4, 4) its covariance.
@@ -223,39 +222,69 @@ def gated_predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArra
                          R: FloatArray, config: KalmanConfig, gate_chi2: float | None,
                          ) -> tuple[FloatArray, FloatArray] | None:
     """:func:`predict_update`, or None when the innovation ``y^T S^-1 y`` exceeds
-    ``gate_chi2`` (the prediction is computed once for both; None: no gate)."""
-    F = transition(dt_s)
-    x = np.dot(F, x)
-    P = np.dot(np.dot(F, P), F.T) + process_noise(dt_s, config)
-    # H picks rows/columns 0 and 2: the step-2 slices are those picks, as views
-    y = z - x[::2]  # innovation z - H x
-    S = P[::2, ::2] + R  # H P H^T + R
-    S_inv = cast(FloatArray, np.linalg.inv(S))
-    if gate_chi2 is not None and _exceeds(y, S, S_inv, gate_chi2):
+    ``gate_chi2`` (the prediction is computed once for both; None: no gate).
+
+    Scalar arithmetic on Python floats: a window folds in about a hundred person
+    observations one at a time, and for 4x4 matrices numpy's per-call overhead
+    is most of the cost (about 3x slower than this).
+    """
+    dt = float(dt_s)
+    x0, x1, x2, x3 = x.tolist()
+    a = P.tolist()
+    # predict: F = I + dt (e <- v_e, n <- v_n); F P F^T + Q, Q per axis (process_noise)
+    for row in (0, 2):
+        a[row] = [p + dt * v for p, v in zip(a[row], a[row + 1], strict=True)]
+    for r in a:
+        r[0] += dt * r[1]
+        r[2] += dt * r[3]
+    var = config.accel_sigma_mps2 ** 2
+    q00, q01, q11 = .25 * dt**4 * var, .5 * dt**3 * var, dt**2 * var
+    for i in (0, 2):
+        a[i][i] += q00
+        a[i][i + 1] += q01
+        a[i + 1][i] += q01
+        a[i + 1][i + 1] += q11
+    x0 += dt * x1
+    x2 += dt * x3
+    # update: H picks e and n
+    (r00, r01), (r10, r11) = R.tolist()
+    z0, z1 = z.tolist()
+    y0, y1 = z0 - x0, z1 - x2
+    s00, s01, s10, s11 = a[0][0] + r00, a[0][2] + r01, a[2][0] + r10, a[2][2] + r11
+    det = s00 * s11 - s01 * s10
+    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+    if gate_chi2 is not None and _exceeds(
+            y0 * (i00 * y0 + i01 * y1) + y1 * (i10 * y0 + i11 * y1),
+            (s00, s01, s10, s11), (y0, y1), gate_chi2):
         return None
-    K = np.dot(P[:, ::2], S_inv)  # P H^T S^-1
-    x = x + np.dot(K, y)
-    I_KH = _EYE4.copy()
-    I_KH[:, ::2] -= K  # I - K H
-    P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(np.dot(K, R), K.T)
-    return x, P
+    K = [(r[0] * i00 + r[2] * i10, r[0] * i01 + r[2] * i11) for r in a]  # P H^T S^-1
+    x_new = np.array([x0 + K[0][0] * y0 + K[0][1] * y1, x1 + K[1][0] * y0 + K[1][1] * y1,
+                      x2 + K[2][0] * y0 + K[2][1] * y1, x3 + K[3][0] * y0 + K[3][1] * y1])
+    # (I - K H) P: filterpy's Joseph form (I - K H) P (I - K H)^T + K R K^T is the
+    # same matrix for this optimal gain; the upper triangle, mirrored, keeps P
+    # symmetric to the bit.
+    up = [a[i][j] - k0 * a[j][0] - k1 * a[j][2]
+          for i, (k0, k1) in enumerate(K) for j in range(i, 4)]
+    return x_new, np.array(up)[_SYM]
 
 
 #: Relative band around the gate within which :func:`_exceeds` re-checks with a solve.
 _GATE_BAND = 1e-6
 
 
-def _exceeds(y: FloatArray, S: FloatArray, S_inv: FloatArray, gate_chi2: float) -> bool:
+def _exceeds(chi2: float, S: tuple[float, float, float, float], y: tuple[float, float],
+             gate_chi2: float) -> bool:
     """Whether ``y^T S^-1 y > gate_chi2``, as ``y @ np.linalg.solve(S, y)`` decides.
 
-    The product with the inverse (needed for the gain anyway) differs from the
-    solve only by rounding, so it decides every innovation outside a narrow band
-    around the gate; inside the band the solve decides, as it always has.
+    ``chi2``, the closed-form 2x2 product with the inverse (needed for the gain
+    anyway), differs from the solve only by rounding, so it decides every
+    innovation outside a narrow band around the gate; inside the band the solve
+    decides. ``S`` is ``(s00, s01, s10, s11)``.
     """
-    chi2 = float(y @ np.dot(S_inv, y))
     if abs(chi2 - gate_chi2) > _GATE_BAND * gate_chi2:
         return chi2 > gate_chi2
-    return float(y @ np.linalg.solve(S, y)) > gate_chi2
+    yy = np.array(y)
+    return float(yy @ np.linalg.solve(np.array(S).reshape(2, 2), yy)) > gate_chi2
 
 
 def _measurement_noise(R: FloatArray | None, n: int, config: KalmanConfig) -> FloatArray:

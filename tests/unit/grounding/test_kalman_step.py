@@ -1,4 +1,7 @@
-"""The written-out CV step against filterpy's functional predict/update, bit for bit."""
+"""The written-out CV step against filterpy's functional predict/update.
+
+Q is filterpy's bit for bit; the step equals filterpy's to rounding (relative
+1e-12 of the covariance's scale)."""
 
 from __future__ import annotations
 
@@ -39,8 +42,10 @@ def test_predict_update_equals_filterpy(seed: int) -> None:
     x_ref, P_ref = predict(x, P, transition(dt), process_noise(dt, cfg))
     x_ref, P_ref = update(x_ref, P_ref, z, R, H)
     x_new, P_new = predict_update(x, P, dt, z, R, cfg)
-    np.testing.assert_array_equal(x_new, x_ref)
-    np.testing.assert_array_equal(P_new, P_ref)
+    scale = float(np.abs(P_ref).max())
+    np.testing.assert_allclose(x_new, x_ref, rtol=1e-12, atol=1e-12 * np.abs(x_ref).max())
+    np.testing.assert_allclose(P_new, P_ref, rtol=1e-12, atol=1e-12 * scale)
+    np.testing.assert_array_equal(P_new, P_new.T)  # the Joseph form keeps P symmetric
 
 
 @pytest.mark.parametrize("seed", range(10))
@@ -55,4 +60,7 @@ def test_gate_decides_as_the_solve(seed: int) -> None:
         exact = float(y @ np.linalg.solve(S, y))
         for gate in (exact, np.nextafter(exact, 0.0), np.nextafter(exact, np.inf),
                      exact * (1 + 1e-7), exact * (1 - 1e-7), 13.8):
-            assert _exceeds(y, S, np.linalg.inv(S), float(gate)) == (exact > gate)
+            s_inv = np.linalg.inv(S)
+            chi2 = float(y @ s_inv @ y)
+            assert _exceeds(chi2, tuple(S.ravel().tolist()), (float(y[0]), float(y[1])),
+                            float(gate)) == (exact > gate)
