@@ -42,7 +42,7 @@ import math
 import struct
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -260,9 +260,48 @@ def _fold(ident: Identity, track: str, vec: npt.NDArray[np.float64] | None, t_s:
             emb = _as_f32_tuple(mixed / norm) if norm > 0.0 else _as_f32_tuple(vec)
         else:
             emb = _as_f32_tuple(vec)
-    return replace(ident, embedding=emb, n_updates=ident.n_updates + 1,
-                   first_t_s=min(ident.first_t_s, t_s), last_t_s=max(ident.last_t_s, t_s),
-                   last_track=track)
+    return Identity(ident.pseudonym, emb, ident.n_updates + 1, min(ident.first_t_s, t_s),
+                    max(ident.last_t_s, t_s), track)
+
+
+class _Book:
+    """A gallery being updated in place, one observation at a time (the rules of
+    :func:`assign`); :meth:`gallery` freezes it again."""
+
+    def __init__(self, gallery: Gallery) -> None:
+        self.identities = list(gallery.identities)
+        self.tracks = dict(gallery.tracks)
+        self.index = {ident.pseudonym: k for k, ident in enumerate(self.identities)}
+        self.next_index = gallery.next_index
+
+    def assign(self, track: str, embedding: npt.ArrayLike | None, t_s: float,
+               cfg: ReidConfig) -> str:
+        if not isinstance(track, str) or not track:
+            raise InvalidInput("track", "must be a non-empty string")
+        if not math.isfinite(t_s):
+            raise InvalidInput("t_s", "must be finite")
+        t_s = float(t_s)
+        vec = _unit(embedding, "embedding")
+        bound = self.tracks.get(track)
+        if bound is not None:
+            chosen = self.index[bound]
+        else:
+            chosen = -1 if vec is None else _best_match(self.identities, track, vec, t_s, cfg)
+        if chosen < 0:
+            pseudonym = f"Person_{self.next_index:02d}"
+            self.index[pseudonym] = len(self.identities)
+            self.identities.append(Identity(pseudonym, () if vec is None
+                                            else _as_f32_tuple(vec), 1, t_s, t_s, track))
+            self.next_index += 1
+        else:
+            ident = _fold(self.identities[chosen], track, vec, t_s, cfg.momentum)
+            self.identities[chosen] = ident
+            pseudonym = ident.pseudonym
+        self.tracks[track] = pseudonym
+        return pseudonym
+
+    def gallery(self) -> Gallery:
+        return Gallery(tuple(self.identities), self.tracks, self.next_index)
 
 
 def assign(gallery: Gallery, track: str, embedding: npt.ArrayLike | None, t_s: float,
@@ -282,32 +321,9 @@ def assign(gallery: Gallery, track: str, embedding: npt.ArrayLike | None, t_s: f
     Raises:
         InvalidInput: an empty track name, a non-finite time or embedding.
     """
-    cfg = cfg or ReidConfig()
-    if not isinstance(track, str) or not track:
-        raise InvalidInput("track", "must be a non-empty string")
-    if not math.isfinite(t_s):
-        raise InvalidInput("t_s", "must be finite")
-    t_s = float(t_s)
-    vec = _unit(embedding, "embedding")
-    names = [ident.pseudonym for ident in gallery.identities]
-    if track in gallery.tracks:
-        k = names.index(gallery.tracks[track])
-        chosen = k
-    else:
-        chosen = -1
-        if vec is not None:
-            chosen = _best_match(gallery.identities, track, vec, t_s, cfg)
-    if chosen < 0:
-        pseudonym = f"Person_{gallery.next_index:02d}"
-        ident = Identity(pseudonym, () if vec is None else _as_f32_tuple(vec), 1, t_s, t_s,
-                         track)
-        return pseudonym, Gallery((*gallery.identities, ident),
-                                  {**gallery.tracks, track: pseudonym}, gallery.next_index + 1)
-    idents = list(gallery.identities)
-    idents[chosen] = _fold(idents[chosen], track, vec, t_s, cfg.momentum)
-    pseudonym = idents[chosen].pseudonym
-    return pseudonym, Gallery(tuple(idents), {**gallery.tracks, track: pseudonym},
-                              gallery.next_index)
+    book = _Book(gallery)
+    pseudonym = book.assign(track, embedding, t_s, cfg or ReidConfig())
+    return pseudonym, book.gallery()
 
 
 def _best_match(identities: Sequence[Identity], track: str, vec: npt.NDArray[np.float64],
@@ -348,6 +364,7 @@ def assign_many(gallery: Gallery,
             raise InvalidInput(f"rows[{i}].t_s", "must be finite")
     order = sorted(range(len(rows)), key=lambda i: float(rows[i][2]))
     out = [""] * len(rows)
+    book = _Book(gallery)
     start = 0
     while start < len(order):
         stop = start
@@ -355,9 +372,10 @@ def assign_many(gallery: Gallery,
             stop += 1
         group = order[start:stop]
         # Bound tracks first, judged at the start of this time step.
-        group.sort(key=lambda i: rows[i][0] not in gallery.tracks)
+        bound = set(book.tracks)
+        group.sort(key=lambda i: rows[i][0] not in bound)
         for i in group:
             track, emb, t_s = rows[i]
-            out[i], gallery = assign(gallery, track, emb, t_s, cfg)
+            out[i] = book.assign(track, emb, t_s, cfg)
         start = stop
-    return out, gallery
+    return out, book.gallery()
