@@ -72,8 +72,15 @@ def half_widths_m(usage: Sequence[str], width_m: FloatArray, lanes: IntArray,
 
 
 def path_half_widths_m(paths: FeatureSet) -> FloatArray:
-    """:func:`half_widths_m` of a path feature set, float64 (F,)."""
-    return half_widths_m(paths.usage, paths.width_m, paths.lanes, paths.is_area)
+    """:func:`half_widths_m` of a path feature set, float64 (F,), computed once per
+    set (read-only)."""
+    return _HALF_WIDTHS.get(paths, None, lambda: _frozen(
+        half_widths_m(paths.usage, paths.width_m, paths.lanes, paths.is_area)))
+
+
+def _frozen(values: FloatArray) -> FloatArray:
+    values.setflags(write=False)
+    return values
 
 
 def bearing_overlap(a_min: FloatArray, a_max: FloatArray, b_min: FloatArray,
@@ -117,6 +124,7 @@ class _PerFeatureSet(Generic[T]):
 
 _TOUCHING: _PerFeatureSet[tuple[IntArray, IntArray]] = _PerFeatureSet()
 _SIZES: _PerFeatureSet[tuple[FloatArray, FloatArray, FloatArray]] = _PerFeatureSet()
+_HALF_WIDTHS: _PerFeatureSet[FloatArray] = _PerFeatureSet()
 
 
 def touching_paths(paths: FeatureSet, gap_m: float) -> tuple[IntArray, IntArray]:
