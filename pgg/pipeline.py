@@ -5,7 +5,8 @@ call into the core) or *remote* (an ``httpx.AsyncClient`` to that stage's
 service), chosen by :class:`PipelineConfig` alone; the results are identical
 either way. State lives in a :class:`pgg.state.StateStore`; a window is read,
 computed in Python and committed atomically, exactly once by ``window_id``
-(:func:`pgg.state.apply.apply_window`).
+(:func:`pgg.state.apply.apply_records`: the stored record bytes go to the
+grounding stage as they are, so a remote one forwards them undecoded).
 
 The stage protocols, local stages, limits and wire models live in
 :mod:`pgg.stages`; the httpx clients of the remote stages in
@@ -16,6 +17,7 @@ re-exported here.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,8 +66,8 @@ from pgg.stages import (
     state_facts,
 )
 from pgg.state import RecordingKey, StateStore, store_from_url
-from pgg.state.apply import apply_window
-from pgg.state.records import decode_state
+from pgg.state.apply import apply_records
+from pgg.state.records import decode_state, decode_trackers
 
 # --------------------------------------------------------------------------- pipeline
 
@@ -120,9 +122,11 @@ class Pipeline:
         seen = await self.perception.perceive(window)
         t1 = time.perf_counter()
 
-        async def compute(state: RecordingState) -> tuple[bytes, RecordingState]:
+        # The records go to the grounding stage as read and come back as it encodes
+        # them: the remote stage forwards them undecoded (the local one decodes).
+        async def compute(records: Mapping[str, bytes]) -> tuple[bytes, dict[str, bytes]]:
             t2 = time.perf_counter()
-            result, new_state = await self.grounding.ground(seen, state)
+            result, new_records = await self.grounding.ground_records(seen, records)
             t3 = time.perf_counter()
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
             t4 = time.perf_counter()
@@ -133,11 +137,11 @@ class Pipeline:
                                       facts=result.facts, counts=result.counts,
                                       skipped=result.skipped, augmentation=augmented.report,
                                       timings_ms={k: round(v, 3) for k, v in timings.items()})
-            return grounded.model_dump_json().encode(), new_state
+            return grounded.model_dump_json().encode(), new_records
 
-        body, duplicate = await apply_window(
+        body, duplicate = await apply_records(
             self.store, key, seen, compute, touched_tracks(seen, self.config),
-            more=lambda state: tracker_tracks(seen, state, self.config))
+            more=lambda records: tracker_tracks(seen, decode_trackers(records), self.config))
         return Submitted(body, duplicate)
 
     async def process(self, window: Window) -> GroundedResult:

@@ -30,7 +30,7 @@ from pgg.stages import (
     records_from_wire,
     records_to_wire,
 )
-from pgg.state.records import decode_state, encode_state
+from pgg.state.records import META, check_records, decode_state, encode_state
 
 
 class RemoteStage:
@@ -117,11 +117,29 @@ class RemoteGrounding(RemoteStage):
 
     async def ground(self, window: Window, state: RecordingState,
                      ) -> tuple[WindowResult, RecordingState]:
-        req = GroundRequest(model=self.model, window=window,
-                            records=records_to_wire(encode_state(state)))
+        result, records = await self.ground_records(window, encode_state(state))
+        return result, decode_state(records)
+
+    async def ground_records(self, window: Window, records: Mapping[str, bytes],
+                             ) -> tuple[WindowResult, dict[str, bytes]]:
+        """The service's answer, its records passed through undecoded but checked.
+
+        Raises:
+            PggError: the service's records are not base64, lack ``"_meta"`` or are
+                not framed as state records (:func:`check_records`): a broken or
+                mismatched grounding service, reported naming it and its URL.
+        """
+        req = GroundRequest(model=self.model, window=window, records=records_to_wire(records))
         out = GroundResponse.model_validate_json(await self.call("POST", "/v1/ground", req))
-        result = WindowResult(out.window_id, out.facts, out.counts, out.skipped)
-        return result, decode_state(records_from_wire(out.records))
+        try:
+            new = records_from_wire(out.records)
+            if META not in new:
+                raise PggError(f"the state records lack {META!r}")
+            check_records(new)
+        except PggError as exc:
+            raise PggError(f"{self.name} stage at {self.url} returned bad state records: "
+                           f"{exc}") from exc
+        return WindowResult(out.window_id, out.facts, out.counts, out.skipped), new
 
     async def facts(self, state: RecordingState, *, smoothed: bool) -> list[Fact]:
         req = FactsRequest(model=self.model, records=records_to_wire(encode_state(state)),

@@ -35,6 +35,7 @@ from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
 from pgg.perception.stage import ImagePerception
 from pgg.schemas import AugmentationReport, Fact, Window
+from pgg.state.records import decode_state, encode_state
 
 MAP_FORMATS: dict[str, str] = {
     "osm": ".osm", "osm.gz": ".osm.gz", "osm.bz2": ".osm.bz2", "pbf": ".osm.pbf",
@@ -219,10 +220,18 @@ class PerceptionStage(Protocol):
 
 
 class GroundingStage(Protocol):
-    """Projection + OSM association + person speeds; holds the map."""
+    """Projection + OSM association + person speeds; holds the map.
+
+    :meth:`ground_records` is :meth:`ground` on the state's records
+    (:mod:`pgg.state.records`): ``encode_state`` of the new state for
+    ``decode_state(records)``, so a stage that only forwards records (the remote
+    one) need not decode them.
+    """
 
     async def ground(self, window: Window, state: RecordingState,
                      ) -> tuple[WindowResult, RecordingState]: ...
+    async def ground_records(self, window: Window, records: Mapping[str, bytes],
+                             ) -> tuple[WindowResult, dict[str, bytes]]: ...
     async def facts(self, state: RecordingState, *, smoothed: bool) -> list[Fact]: ...
     async def map_info(self) -> MapInfo: ...
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo: ...
@@ -330,6 +339,18 @@ class LocalGrounding:
                      ) -> tuple[WindowResult, RecordingState]:
         """Ground on the current map (``config`` overrides the stage's own, per request)."""
         return ground_window(self._map, window, state, config or self._config)
+
+    async def ground_records(self, window: Window, records: Mapping[str, bytes], *,
+                             config: GroundingConfig | None = None,
+                             ) -> tuple[WindowResult, dict[str, bytes]]:
+        """:meth:`ground` on the partial state's records; the new state's records out.
+
+        Raises:
+            PggError: a record that does not decode.
+        """
+        result, new_state = ground_window(self._map, window, decode_state(records),
+                                          config or self._config)
+        return result, encode_state(new_state)
 
     async def facts(self, state: RecordingState, *, smoothed: bool,
                     config: GroundingConfig | None = None) -> list[Fact]:

@@ -111,6 +111,21 @@ class TrackBelief:
         return (head + self.keys.astype("<i8").tobytes()
                 + self.log_belief.astype("<f8").tobytes())
 
+    @staticmethod
+    def check_bytes(data: bytes) -> None:
+        """Check the framing of :meth:`to_bytes` output (format version, length)
+        without decoding the arrays; :meth:`from_bytes` starts with this.
+
+        Raises:
+            InvalidInput: truncated data or unknown format version.
+        """
+        if len(data) < _HEADER.size:
+            raise InvalidInput("belief", f"{len(data)} bytes is shorter than the header")
+        fmt, k = data[0], data[1]
+        if fmt != _FORMAT or len(data) != _HEADER.size + 16 * k:
+            raise InvalidInput("belief", f"format {fmt} with {len(data)} bytes is not a "
+                                         f"version-{_FORMAT} belief of {k} keys")
+
     @classmethod
     def from_bytes(cls, data: bytes) -> TrackBelief:
         """Inverse of :meth:`to_bytes`.
@@ -118,12 +133,8 @@ class TrackBelief:
         Raises:
             InvalidInput: truncated data or unknown format version.
         """
-        if len(data) < _HEADER.size:
-            raise InvalidInput("belief", f"{len(data)} bytes is shorter than the header")
-        fmt, k, n_updates, version, last_t, null, floor = _HEADER.unpack_from(data)
-        if fmt != _FORMAT or len(data) != _HEADER.size + 16 * k:
-            raise InvalidInput("belief", f"format {fmt} with {len(data)} bytes is not a "
-                                         f"version-{_FORMAT} belief of {k} keys")
+        cls.check_bytes(data)
+        _, k, n_updates, version, last_t, null, floor = _HEADER.unpack_from(data)
         body = np.frombuffer(data, dtype="<i8", count=k, offset=_HEADER.size)
         logb = np.frombuffer(data, dtype="<f8", count=k, offset=_HEADER.size + 8 * k)
         return cls(body.astype(np.int64), logb.astype(np.float64),

@@ -156,6 +156,19 @@ class Gallery:
         body = b"".join(parts)
         return body + _U32.pack(zlib.crc32(body))
 
+    @staticmethod
+    def check_bytes(data: bytes, field: str = "gallery") -> None:
+        """Check the framing of :meth:`to_bytes` output (length, CRC-32, magic, format)
+        without decoding the identities; :meth:`from_bytes` does this first.
+
+        Raises:
+            InvalidInput: naming ``field``, for truncated or corrupt bytes.
+        """
+        try:
+            _frame(bytes(data))
+        except (struct.error, ValueError) as exc:
+            raise InvalidInput(field, f"corrupt re-ID gallery: {exc}") from exc
+
     @classmethod
     def from_bytes(cls, data: bytes, field: str = "gallery") -> Gallery:
         """Inverse of :meth:`to_bytes`.
@@ -193,17 +206,25 @@ class _Reader:
         return self.take(n).decode("utf-8")
 
 
-def _decode(data: bytes) -> Gallery:
+def _frame(data: bytes) -> bytes:
+    """The body of an encoded gallery whose length, checksum, magic and format hold."""
     if len(data) < _HEADER.size + _U32.size:
         raise ValueError(f"{len(data)} bytes is shorter than header and checksum")
     (crc,) = _U32.unpack_from(data, len(data) - _U32.size)
     body = data[:-_U32.size]
     if zlib.crc32(body) != crc:
         raise ValueError("checksum mismatch")
-    rd = _Reader(body)
-    magic, fmt, _reserved, next_index, n_ident, n_tracks = _HEADER.unpack(rd.take(_HEADER.size))
+    magic, fmt = _HEADER.unpack_from(body)[:2]
     if magic != _MAGIC or fmt != _FORMAT:
         raise ValueError(f"magic {magic!r} format {fmt} is not a format-{_FORMAT} gallery")
+    return body
+
+
+def _decode(data: bytes) -> Gallery:
+    rd = _Reader(_frame(data))
+    body = rd.data
+    _magic, _fmt, _reserved, next_index, n_ident, n_tracks = _HEADER.unpack(
+        rd.take(_HEADER.size))
     identities = []
     for _ in range(n_ident):
         pseudonym = rd.text()

@@ -2,13 +2,14 @@
 
 Only this package talks to Redis. :func:`store_from_url` picks the implementation
 from configuration; :func:`pgg.state.apply.apply_window` applies one window exactly
-once with optimistic concurrency.
+once with optimistic concurrency (:func:`~pgg.state.apply.apply_records` on the
+stored bytes, for a compute step that only forwards them).
 """
 
 from __future__ import annotations
 
 from pgg.errors import InvalidInput
-from pgg.state.apply import apply_window, key_for
+from pgg.state.apply import apply_records, apply_window, key_for
 from pgg.state.memory import MemoryStore
 from pgg.state.records import decode_state, encode_state
 from pgg.state.store import (
@@ -32,6 +33,7 @@ __all__ = [
     "Snapshot",
     "StateStore",
     "VersionConflict",
+    "apply_records",
     "apply_window",
     "decode_state",
     "encode_state",

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import asyncio
 import random
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
+from typing import TypeVar
 
 from pgg.errors import Conflict, InvalidInput
 from pgg.grounding.window import RecordingState
@@ -27,6 +28,12 @@ GroundFn = Callable[[RecordingState], Awaitable[tuple[bytes, RecordingState]]]
 It may run more than once per window (once per commit attempt), so it must not
 have side effects beyond its return value.
 """
+Records = Mapping[str, bytes]
+RecordsFn = Callable[[Records], Awaitable[tuple[bytes, Records]]]
+"""The compute step on stored bytes: the partial state's records in, ``(result
+bytes, the new partial state's records)`` out, each record as :func:`encode_state`
+encodes it (``"_meta"`` included). Same rules as :data:`GroundFn`."""
+_View = TypeVar("_View")
 _BACKOFF_CAP_S = 0.05
 
 
@@ -72,7 +79,47 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
         Conflict: the window is late, or the state kept changing for every retry.
         UpstreamUnavailable: the store is unreachable (nothing was written, or all of
             it was: a commit is atomic).
+        PggError: a stored record does not decode.
     """
+    async def step(state: RecordingState) -> tuple[bytes, Records]:
+        result, new_state = await ground(state)
+        return result, encode_state(new_state)
+
+    return await _apply(store, key, window, decode_state, step, names, max_retries, more)
+
+
+async def apply_records(store: StateStore, key: RecordingKey, window: Window,
+                        ground: RecordsFn, names: Sequence[str], max_retries: int = 8,
+                        more: Callable[[Records], Sequence[str]] | None = None,
+                        ) -> tuple[bytes, bool]:
+    """:func:`apply_window` on the stored bytes: ``ground`` and ``more`` get the records
+    as read, undecoded, and ``ground``'s records are committed as they are.
+
+    For a compute step that only forwards records (a remote grounding stage), this
+    saves decoding and re-encoding the state around it; every guarantee of
+    :func:`apply_window` holds (exactly once by ``window_id``, late windows
+    rejected, version-checked atomic commit of the records that changed). The
+    caller checks records that come from elsewhere
+    (:func:`pgg.state.records.check_records`) before returning them.
+
+    Args and Returns: as :func:`apply_window`, with ``ground`` a :data:`RecordsFn`.
+
+    Raises:
+        InvalidInput, Conflict, UpstreamUnavailable: as :func:`apply_window`.
+    """
+    def as_read(records: Records) -> Records:
+        return records
+
+    return await _apply(store, key, window, as_read, ground, names, max_retries, more)
+
+
+async def _apply(store: StateStore, key: RecordingKey, window: Window,
+                 view: Callable[[Records], _View],
+                 ground: Callable[[_View], Awaitable[tuple[bytes, Records]]],
+                 names: Sequence[str], max_retries: int,
+                 more: Callable[[_View], Sequence[str]] | None) -> tuple[bytes, bool]:
+    """The read -> compute -> commit loop; ``view`` makes what ``more`` and ``ground``
+    see of the records read (decoded once per read)."""
     if key_for(window) != key:
         raise InvalidInput("recording_id", f"window belongs to {window.robot_id!r}/"
                                            f"{window.recording_id!r}, not {key.robot_id!r}/"
@@ -88,13 +135,12 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
                 return snap.cached_result, True
             if window.seq <= snap.hwm_seq:
                 raise _late(window.seq, snap.hwm_seq)
-            state = decode_state(snap.tracks)
+            state = view(snap.tracks)
             extra = set(more(state)) - set(wanted) if more is not None else set()
             if not extra:
                 break
             wanted = sorted({*wanted, *extra})
-        result, new_state = await ground(state)
-        records = encode_state(new_state)
+        result, records = await ground(state)
         versions = {n: snap.versions.get(n, 0) for n in {*wanted, *records}}
         changed = {n: b for n, b in records.items() if snap.tracks.get(n) != b}
         outcome = await store.commit(key, window.window_id, window.seq, versions, changed,

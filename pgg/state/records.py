@@ -74,8 +74,9 @@ def encode_person(track: PersonTrack) -> bytes:
                      np.ascontiguousarray(r_body, "<f8").tobytes()])
 
 
-def decode_person(data: bytes) -> PersonTrack:
-    """Inverse of :func:`encode_person`.
+def _person_layout(data: bytes) -> tuple[int, int, int, int, int]:
+    """``(P, T, r_enu width, lower-triangle floats, pseudonym offset)`` of a person
+    record whose header and length agree (see the module doc).
 
     Raises:
         InvalidInput: truncated data or an unknown format.
@@ -89,6 +90,16 @@ def decode_person(data: bytes) -> PersonTrack:
     if fmt != _FORMAT or len(data) != head + n_name + 8 * n * (3 + width):
         raise InvalidInput("person", f"format {fmt} with {len(data)} bytes is not a "
                                      f"version-{_FORMAT} person of {n} observations")
+    return n_name, n, width, n_lower, head
+
+
+def decode_person(data: bytes) -> PersonTrack:
+    """Inverse of :func:`encode_person`.
+
+    Raises:
+        InvalidInput: truncated data or an unknown format.
+    """
+    n_name, n, width, n_lower, head = _person_layout(data)
     state = KalmanState.from_bytes(data[_PERSON.size:_PERSON.size + _KALMAN_BYTES])
     if n_lower:
         state.P[_TRIL] = np.frombuffer(data, "<f8", n_lower, _PERSON.size + _KALMAN_BYTES)
@@ -122,6 +133,11 @@ def encode_state(state: RecordingState) -> dict[str, bytes]:
     return out
 
 
+def _check_meta(data: bytes) -> None:
+    if len(data) != _META.size or data[0] != _FORMAT:
+        raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
+
+
 def decode_state(records: Mapping[str, bytes]) -> RecordingState:
     """Inverse of :func:`encode_state`; a missing ``"_meta"`` means a fresh recording.
 
@@ -132,8 +148,7 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
     for name, data in records.items():
         try:
             if name == META:
-                if len(data) != _META.size or data[0] != _FORMAT:
-                    raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
+                _check_meta(data)
                 _, state.n_persons, state.windows_applied = _META.unpack(data)
             elif name == GALLERY:
                 state.gallery = Gallery.from_bytes(data, GALLERY)
@@ -146,3 +161,51 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
         except (InvalidInput, UnicodeDecodeError) as exc:
             raise PggError(f"state record {name!r} does not decode: {exc}") from exc
     return state
+
+
+def decode_trackers(records: Mapping[str, bytes]) -> RecordingState:
+    """The partial state of only the ``"_tracker:<label>"`` records in ``records``.
+
+    What :func:`pgg.grounding.window.tracker_tracks` reads, for a caller that keeps
+    the other records as bytes.
+
+    Raises:
+        PggError: a tracker record that does not decode.
+    """
+    return decode_state({n: b for n, b in records.items() if n.startswith(TRACKER_PREFIX)})
+
+
+def check_records(records: Mapping[str, bytes]) -> None:
+    """Check that each record is framed as :func:`encode_state` frames it, without
+    decoding it: the format byte and the length its header implies for every kind,
+    the person pseudonym's and Kalman state's headers, the gallery's CRC-32.
+
+    These are the framing checks of :func:`decode_state` (a truncated, padded,
+    mis-versioned or, for the gallery, altered record fails both the same way) at a
+    few microseconds per record, so that records kept as bytes (passed between the
+    store and a remote grounding stage) are still checked at the boundary. Values
+    inside a well-framed record (finite floats, unique keys) are checked only where
+    the record is decoded: by the grounding stage, when a later window reads it.
+
+    Raises:
+        PggError: naming the first record that is not framed right, as
+            :func:`decode_state` would.
+    """
+    for name, data in records.items():
+        try:
+            if name == META:
+                _check_meta(data)
+            elif name == GALLERY:
+                Gallery.check_bytes(data, GALLERY)
+            elif name.startswith(TRACKER_PREFIX):
+                TrackerState.check_bytes(data)
+            elif name.startswith(PERSON_PREFIX):
+                n_name, _, _, _, head = _person_layout(data)
+                if data[_PERSON.size] != 1:
+                    raise InvalidInput("kalman_state",
+                                       f"expected {_KALMAN_BYTES} bytes of version 1")
+                data[head:head + n_name].decode()
+            else:
+                TrackBelief.check_bytes(data)
+        except (InvalidInput, UnicodeDecodeError) as exc:
+            raise PggError(f"state record {name!r} does not decode: {exc}") from exc

@@ -152,6 +152,22 @@ class TrackerState:
             self.status.astype(np.uint8).tobytes(),
             self.activated.astype(np.uint8).tobytes()])
 
+    @staticmethod
+    def check_bytes(data: bytes) -> None:
+        """Check the framing of :meth:`to_bytes` output (format version, length)
+        without decoding the arrays; :meth:`from_bytes` starts with this.
+
+        Raises:
+            InvalidInput: truncated data or unknown format version.
+        """
+        if len(data) < _HEADER.size:
+            raise InvalidInput("tracker_state", f"{len(data)} bytes is shorter than the "
+                                                f"{_HEADER.size}-byte header")
+        fmt, k = _HEADER.unpack_from(data)[:2]
+        if fmt != _FORMAT or len(data) != _HEADER.size + _PER_TRACK * k:
+            raise InvalidInput("tracker_state", f"format {fmt} with {len(data)} bytes is not "
+                                                f"a version-{_FORMAT} state of {k} tracks")
+
     @classmethod
     def from_bytes(cls, data: bytes) -> TrackerState:
         """Inverse of :meth:`to_bytes`.
@@ -159,13 +175,8 @@ class TrackerState:
         Raises:
             InvalidInput: truncated data, unknown format version or an invalid state.
         """
-        if len(data) < _HEADER.size:
-            raise InvalidInput("tracker_state", f"{len(data)} bytes is shorter than the "
-                                                f"{_HEADER.size}-byte header")
-        fmt, k, frame, next_id, last_t = _HEADER.unpack_from(data)
-        if fmt != _FORMAT or len(data) != _HEADER.size + _PER_TRACK * k:
-            raise InvalidInput("tracker_state", f"format {fmt} with {len(data)} bytes is not "
-                                                f"a version-{_FORMAT} state of {k} tracks")
+        cls.check_bytes(data)
+        _, k, frame, next_id, last_t = _HEADER.unpack_from(data)
         off = _HEADER.size
 
         def take(dtype: str, count: int) -> npt.NDArray[np.generic]:

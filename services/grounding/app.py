@@ -28,7 +28,7 @@ from pgg.pipeline import (
     records_from_wire,
     records_to_wire,
 )
-from pgg.state.records import decode_state, encode_state
+from pgg.state.records import decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
 from services.common.problems import problem_responses
@@ -65,11 +65,11 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
               openapi_extra=json_body_openapi(GroundRequest))
     async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
                      stage: StageDep) -> Response:
-        state = decode_state(records_from_wire(req.records))
-        result, new_state = await stage.ground(req.window, state, config=_config(req.model))
+        result, records = await stage.ground_records(req.window, records_from_wire(req.records),
+                                                     config=_config(req.model))
         out = GroundResponse(window_id=result.window_id, facts=result.facts,
                              counts=result.counts, skipped=result.skipped,
-                             records=records_to_wire(encode_state(new_state)))
+                             records=records_to_wire(records))
         return json_response(out)
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],

@@ -1,8 +1,11 @@
-"""Pipeline stages: limits, wire records, remote error mapping, local == remote (in-process)."""
+"""Pipeline stages: limits, wire records, remote error mapping, local == remote (in-process),
+records passed through the gateway byte for byte and checked on the way back."""
 
 from __future__ import annotations
 
 import asyncio
+import base64
+import json
 from collections.abc import Callable
 
 import httpx
@@ -11,6 +14,7 @@ from fastapi import FastAPI
 from svc_helpers import AppClient
 
 from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
+from pgg.grounding.window import GALLERY, TRACKER_PREFIX, touched_tracks
 from pgg.osm.map import OsmMap
 from pgg.pipeline import (
     LocalGrounding,
@@ -27,6 +31,7 @@ from pgg.pipeline import (
 )
 from pgg.schemas import EncodedImage, FrameImages, Window
 from pgg.state import MemoryStore
+from pgg.state.records import META, PERSON_PREFIX
 from services.augmentation.app import create_app as augmentation_app
 from services.common.problems import field_path, slug
 from services.grounding.app import create_app as grounding_app
@@ -157,3 +162,112 @@ def test_local_and_remote_stages_agree_in_process(
     # on this one, which is fine: the stages hold no loop-bound state.
     assert g.app.state.stage is not None
     assert asyncio.run(run(remote=True)) == asyncio.run(run(remote=False))
+
+
+def _without_track_ids(window: Window) -> Window:
+    """The window as a robot without a tracker sends it: the gateway then reads the
+    stored trackers and, in a second read, the tracks they may continue."""
+    frames = [f.model_copy(update={"detections": [d.model_copy(update={"track_id": None})
+                                                  for d in f.detections]})
+              for f in window.frames]
+    return window.model_copy(update={"frames": frames})
+
+
+@pytest.mark.parametrize("track_ids", [True, False])
+def test_remote_grounding_stores_the_local_record_bytes(
+        make_client: Callable[[FastAPI], AppClient], vaduz: OsmMap, walk: list[Window],
+        track_ids: bool) -> None:
+    """The gateway passes the records between the store and the grounding service
+    undecoded; what it stores is byte for byte what the in-process stage stores."""
+    windows = walk if track_ids else [_without_track_ids(w) for w in walk]
+    g = make_client(grounding_app())
+    key = recording_key(walk[0].robot_id, walk[0].recording_id)
+
+    async def run(remote: bool) -> dict[str, bytes]:
+        grounding = (RemoteGrounding("http://g", transport=httpx.ASGITransport(app=g.app))
+                     if remote else LocalGrounding(vaduz))
+        pipe = Pipeline(MemoryStore(), grounding)
+        for w in windows:
+            assert not (await pipe.submit(w)).duplicate
+        stored = await pipe.store.tracks(key)
+        await pipe.close()
+        return stored
+
+    local = asyncio.run(run(remote=False))
+    assert asyncio.run(run(remote=True)) == local
+    kinds = {n.split(":", 1)[0] for n in local}
+    assert {META, GALLERY, "person", "building", "path"} <= kinds
+    assert (f"{TRACKER_PREFIX}person" in local) is not track_ids
+
+
+def _first(records: dict[str, str], prefix: str) -> str:
+    return next(n for n in sorted(records) if n.startswith(prefix))
+
+
+def _truncate_person(records: dict[str, str]) -> None:
+    name = _first(records, PERSON_PREFIX)
+    records[name] = base64.b64encode(base64.b64decode(records[name])[:-8]).decode()
+
+
+def _meta_format_2(records: dict[str, str]) -> None:
+    records[META] = base64.b64encode(b"\x02" + base64.b64decode(records[META])[1:]).decode()
+
+
+def _flip_gallery_byte(records: dict[str, str]) -> None:
+    raw = bytearray(base64.b64decode(records[GALLERY]))
+    raw[10] ^= 0xFF
+    records[GALLERY] = base64.b64encode(bytes(raw)).decode()
+
+
+def _drop_meta(records: dict[str, str]) -> None:
+    del records[META]
+
+
+def _meta_not_base64(records: dict[str, str]) -> None:
+    records[META] = "not base64!"
+
+
+@pytest.mark.parametrize(("corrupt", "match"), [
+    (_truncate_person, r"state record 'person:\S+' does not decode: person: "),
+    (_meta_format_2, r"state record '_meta' does not decode: _meta: expected 20 bytes"),
+    (_flip_gallery_byte, r"state record '_gallery' does not decode: .*checksum mismatch"),
+    (_drop_meta, r"the state records lack '_meta'"),
+    (_meta_not_base64, r"records\._meta: not valid base64"),
+])
+def test_corrupt_records_from_the_grounding_service_are_rejected_and_nothing_is_stored(
+        make_client: Callable[[FastAPI], AppClient], walk: list[Window],
+        corrupt: Callable[[dict[str, str]], None], match: str) -> None:
+    g = make_client(grounding_app())
+    inner = httpx.ASGITransport(app=g.app)
+
+    async def corrupting(request: httpx.Request) -> httpx.Response:
+        resp = await inner.handle_async_request(request)
+        body = json.loads(await resp.aread())
+        if request.url.path == "/v1/ground":
+            corrupt(body["records"])
+        return httpx.Response(resp.status_code, json=body)
+
+    store = MemoryStore()
+    key = recording_key(walk[0].robot_id, walk[0].recording_id)
+    healthy = Pipeline(store, RemoteGrounding("http://g", transport=inner))
+    broken = Pipeline(store, RemoteGrounding("http://g",
+                                             transport=httpx.MockTransport(corrupting)))
+
+    async def scenario() -> None:
+        await healthy.submit(walk[0])
+        before = await store.tracks(key)
+        names = sorted({*before, *touched_tracks(walk[1])})
+        versions = (await store.read(key, walk[1].window_id, names)).versions
+        with pytest.raises(PggError, match=match) as info:
+            await broken.submit(walk[1])
+        assert type(info.value) is PggError  # a 500, not the caller's 422
+        assert info.value.message.startswith("grounding stage at http://g returned bad state "
+                                             "records: ")
+        after = await store.read(key, walk[1].window_id, names)
+        assert await store.tracks(key) == before
+        assert after.versions == versions and after.cached_result is None
+        assert not (await healthy.submit(walk[1])).duplicate  # the window was not applied
+        await healthy.grounding.close()
+        await broken.grounding.close()
+
+    asyncio.run(scenario())

@@ -1,4 +1,5 @@
-"""RecordingKey, MemoryStore TTLs, store_from_url and apply_window's edge cases.
+"""RecordingKey, MemoryStore TTLs, store_from_url, apply_window's edge cases and
+apply_records on undecoded bytes.
 
 The behaviour both stores share is tested once for both in
 tests/integration/test_state_redis.py.
@@ -17,7 +18,7 @@ from pgg.grounding.belief import TrackBelief
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.window import RecordingState
 from pgg.schemas import Window
-from pgg.state import MemoryStore, RecordingKey, apply_window, store_from_url
+from pgg.state import MemoryStore, RecordingKey, apply_records, apply_window, store_from_url
 from pgg.state.redis_store import RedisStore
 from pgg.state.store import (
     CommitOutcome,
@@ -205,3 +206,38 @@ def test_duplicate_outcome_from_commit_is_returned_as_duplicate() -> None:
             return Duplicate(b"theirs")
 
     assert asyncio.run(apply_window(Raced(), KEY, _window(), _count, [])) == (b"theirs", True)
+
+
+def test_apply_records_passes_the_bytes_through_and_commits_only_changed_ones() -> None:
+    """``ground`` and ``more`` see the stored bytes as read; the bytes ``ground``
+    returns are stored as they are, those equal to the stored ones not rewritten."""
+    store = MemoryStore()
+    seen: list[dict[str, bytes]] = []
+    asked: list[dict[str, bytes]] = []
+
+    async def step(records: Mapping[str, bytes]) -> tuple[bytes, Mapping[str, bytes]]:
+        seen.append(dict(records))
+        n = len(seen)
+        return f"r{n}".encode(), {**records, "_meta": bytes([n]) * 20, "building:b": b"\x07",
+                                  f"path:p{n}": b"\x01\x02"}
+
+    def more(records: Mapping[str, bytes]) -> list[str]:
+        asked.append(dict(records))
+        return ["path:p1"] if "building:b" in records else []
+
+    async def scenario() -> tuple[Any, ...]:
+        first = await apply_records(store, KEY, _window(seq=0), step, ["building:b"], more=more)
+        second = await apply_records(store, KEY, _window(seq=1), step, ["building:b"],
+                                     more=more)
+        again = await apply_records(store, KEY, _window(seq=1), step, ["building:b"])
+        snap = await store.read(KEY, "w-next", ["_meta", "building:b", "path:p1", "path:p2"])
+        return first, second, again, snap
+
+    first, second, again, snap = asyncio.run(scenario())
+    assert (first, second, again) == ((b"r1", False), (b"r2", False), (b"r2", True))
+    assert seen == [{}, {"_meta": b"\x01" * 20, "building:b": b"\x07", "path:p1": b"\x01\x02"}]
+    assert asked == [{}, {"_meta": b"\x01" * 20, "building:b": b"\x07"}, seen[1]]
+    assert snap.tracks == {"_meta": b"\x02" * 20, "building:b": b"\x07",
+                           "path:p1": b"\x01\x02", "path:p2": b"\x01\x02"}
+    # Written once each: "building:b" and "path:p1" came back unchanged the second time.
+    assert snap.versions == {"_meta": 2, "building:b": 1, "path:p1": 1, "path:p2": 1}

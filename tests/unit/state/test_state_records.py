@@ -1,4 +1,5 @@
-"""encode_state / decode_state: exact round trips, the documented sizes, corrupt data."""
+"""encode_state / decode_state: exact round trips, the documented sizes, corrupt data;
+check_records rejects what decode_state rejects for framing, without decoding."""
 
 from __future__ import annotations
 
@@ -10,10 +11,24 @@ import pytest
 from pgg.errors import PggError
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import PersonTrack, RecordingState, ground_window
+from pgg.grounding.window import (
+    GALLERY,
+    TRACKER_PREFIX,
+    PersonTrack,
+    RecordingState,
+    ground_window,
+)
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.sim.walk import WalkConfig, walk_windows
-from pgg.state.records import META, decode_person, decode_state, encode_person, encode_state
+from pgg.state.records import (
+    META,
+    check_records,
+    decode_person,
+    decode_state,
+    decode_trackers,
+    encode_person,
+    encode_state,
+)
 
 
 def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> PersonTrack:
@@ -104,16 +119,75 @@ def test_empty_state_is_only_meta_and_missing_meta_is_fresh() -> None:
     assert (fresh.n_persons, fresh.windows_applied, fresh.beliefs, fresh.persons) == (0, 0, {}, {})
 
 
-@pytest.mark.parametrize(("name", "data"), [
+def _untracked_walk_records() -> dict[str, bytes]:
+    """Records of every kind: a walk grounded without track ids (ByteTrack, re-ID)."""
+    osm_map = load_map(BUNDLED_MAP)
+    windows, _ = walk_windows(osm_map, WalkConfig(seed=5, n_windows=2))
+    state = RecordingState()
+    for window in windows:
+        bare = [f.model_copy(update={"detections": [d.model_copy(update={"track_id": None})
+                                                    for d in f.detections]})
+                for f in window.frames]
+        _, state = ground_window(osm_map, window.model_copy(update={"frames": bare}), state)
+    return encode_state(state)
+
+
+RECORDS = _untracked_walk_records()
+PERSON = next(n for n in sorted(RECORDS) if n.startswith("person:"))
+BUILDING = next(n for n in sorted(RECORDS) if n.startswith("building:"))
+TRACKER = f"{TRACKER_PREFIX}person"
+PSEUDONYM = 8 + 128 + (48 if RECORDS[PERSON][1] & 2 else 0)  # header, Kalman, P's lower
+
+
+def _with(name: str, edit: int | slice, value: bytes = b"") -> tuple[str, bytes]:
+    """``RECORDS[name]`` with the byte at ``edit`` flipped, or the ``edit`` slice
+    replaced by ``value``."""
+    data = bytearray(RECORDS[name])
+    if isinstance(edit, int):
+        data[edit] ^= 0xFF
+    else:
+        data[edit] = value
+    return name, bytes(data)
+
+
+CORRUPT = [
     (META, b"\x01" * 7),
     (META, b"\x02" + bytes(19)),
     ("person:p", b"\x01" * 20),
     ("person:p", encode_person(_person(2))[:-8]),
     ("building:b", b"\x01" * 39),
-])
+    _with(PERSON, 0),  # person format
+    _with(PERSON, 8),  # Kalman state format
+    _with(PERSON, slice(-1, None)),  # truncated
+    _with(PERSON, slice(PSEUDONYM, PSEUDONYM + 1), b"\xff"),  # pseudonym not UTF-8
+    _with(BUILDING, 1),  # key count
+    _with(BUILDING, slice(None, 0), b"\x00"),  # a byte too many
+    _with(TRACKER, 0),
+    _with(TRACKER, slice(-394, None)),  # a track short
+    _with(GALLERY, 12),  # CRC mismatch
+    _with(GALLERY, slice(None, 4), b"PGRX"),
+]
+
+
+@pytest.mark.parametrize(("name", "data"), CORRUPT)
 def test_corrupt_records_raise_pgg_error_naming_the_record(name: str, data: bytes) -> None:
     with pytest.raises(PggError, match=name):
         decode_state({name: data})
+    with pytest.raises(PggError, match=f"state record {name!r} does not decode") as info:
+        check_records({**RECORDS, name: data})
+    assert type(info.value) is PggError
+
+
+def test_check_records_accepts_what_encode_state_writes_and_decode_trackers_reads_them() -> None:
+    kinds = {n.split(":", 1)[0] for n in RECORDS}
+    assert {META, GALLERY, "_tracker", "person", "building", "path"} <= kinds
+    check_records(RECORDS)
+    check_records({})
+    trackers = decode_trackers(RECORDS)
+    assert set(trackers.trackers) >= {"person", "building"}
+    assert trackers.trackers == decode_state(RECORDS).trackers
+    assert not (trackers.beliefs or trackers.persons or trackers.gallery)
+    assert trackers.windows_applied == 0  # "_meta" is left out
 
 
 def test_encode_rejects_inconsistent_history() -> None:
