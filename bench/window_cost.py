@@ -16,7 +16,13 @@ The stages are timed by wrapping the functions ``ground_window`` calls through i
 module namespace, so nothing in ``pgg`` changes to be measured. The wrappers add a
 few microseconds per call; ``total`` is measured without them.
 
-Usage: ``python bench/window_cost.py [--repeat N] [--windows N] [--json]``.
+``batched`` (``--batch 1,4,16``): the sample replayed as B robots at once, each
+step's B windows grounded together by :func:`pgg.grounding.window.ground_windows`
+(one association update for all, as the grounding service does for concurrent
+requests): CPU milliseconds per window of the default model, B = 1 being
+:func:`ground_window` itself.
+
+Usage: ``python bench/window_cost.py [--repeat N] [--windows N] [--batch 1,4,16] [--json]``.
 """
 
 # ruff: noqa: E402  (thread limits must be set before numpy is imported)
@@ -51,14 +57,14 @@ def _stage_of(name: str, args: tuple[Any, ...]) -> str:
         return "projection"
     if name == "_associate":
         return str(args[1])  # kind
-    return {"own_path_update": "own_path", "_persons": "persons",
+    return {"own_path_updates": "own_path", "_persons": "persons",
             "facts_for": "facts"}[name]
 
 
 @contextmanager
 def _timed(spent: dict[str, float]) -> Iterator[None]:
     """Wrap the stage functions of :mod:`pgg.grounding.window`; add CPU seconds to ``spent``."""
-    names = ("project_pixels", "bearing_interval", "_associate", "own_path_update",
+    names = ("project_pixels", "bearing_interval", "_associate", "own_path_updates",
              "_persons", "facts_for")
     saved = {n: getattr(win, n) for n in names}
 
@@ -109,11 +115,34 @@ def measure(osm_map: OsmMap, windows: list[Window], model: str, repeat: int
     return out
 
 
+def measure_batched(osm_map: OsmMap, windows: list[Window], batch: int, repeat: int) -> float:
+    """Best-of-``repeat`` CPU ms per window, ``batch`` recordings grounded together."""
+    cfg = win.GroundingConfig()
+    best = float("inf")
+    for _ in range(repeat):
+        states = [win.RecordingState() for _ in range(batch)]
+        t0 = time.process_time()
+        for w in windows:
+            states_in = states
+            if batch == 1:
+                states[0] = win.ground_window(osm_map, w, states[0], cfg)[1]
+                continue
+            states = []
+            for out in win.ground_windows(osm_map, [(w, st) for st in states_in], cfg):
+                if isinstance(out, Exception):
+                    raise out
+                states.append(out[1])
+        best = min(best, time.process_time() - t0)
+    return 1e3 * best / (len(windows) * batch)
+
+
 def main() -> None:
     """Parse arguments, measure both models, print JSON and a table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=3, help="replays per model (best of)")
     parser.add_argument("--windows", type=int, default=0, help="only the first N (0: all)")
+    parser.add_argument("--batch", default="1,4,16",
+                        help="comma-separated batch sizes for the batched replay ('' skips)")
     parser.add_argument("--json", action="store_true", help="print the JSON only")
     args = parser.parse_args()
     recording = read_recording(SAMPLE)
@@ -127,6 +156,9 @@ def main() -> None:
                                                           args.repeat).items()}
                    for m in MODELS},
     }
+    batches = [int(b) for b in args.batch.split(",") if b.strip()]
+    result["batched"] = {str(b): round(measure_batched(osm_map, windows, b, args.repeat), 3)
+                         for b in batches}
     print(json.dumps(result))
     if args.json:
         return
@@ -137,6 +169,12 @@ def main() -> None:
     for m in MODELS:
         row = result["models"][m]
         print(f"| {m} | " + " | ".join(f"{row[c]:.2f}" for c in cols) + " |")
+    if batches:
+        print()
+        print("| default, windows grounded together | " + " | ".join(map(str, batches)) + " |")
+        print("|---" * (len(batches) + 1) + "|")
+        print("| CPU ms per window | " + " | ".join(f"{result['batched'][str(b)]:.2f}"
+                                               for b in batches) + " |")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ from pgg.grounding.osm_link import (
     half_widths_m,
     occluded,
     own_path_update,
+    own_path_updates,
     path_half_widths_m,
 )
 
@@ -68,6 +69,7 @@ __all__ = [
     "log_likelihoods",
     "occluded",
     "own_path_update",
+    "own_path_updates",
     "path_half_widths_m",
     "smooth_track",
     "speed_kmh",

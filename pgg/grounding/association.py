@@ -132,7 +132,8 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
     gain = np.concatenate([np.zeros(n_old), r_gain])
     if len(all_key):
         codes = _pair_codes(all_track, all_key)
-        order = np.argsort(codes)
+        # stable: a group's rows are summed in input order, whatever else is batched
+        order = np.argsort(codes, kind="stable")
         start = np.flatnonzero(_first_of_run(codes[order]))
         g_track = all_track[order][start]
         g_key = all_key[order][start]

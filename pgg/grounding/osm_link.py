@@ -592,8 +592,25 @@ def own_path_update(osm_map: OsmMap, belief: TrackBelief, t_s: npt.ArrayLike,
         config: association parameters.
         cov_enu: (N, 2, 2) pose covariances (m^2), or None.
     """
+    return own_path_updates(osm_map, [belief], [t_s], [robot_enu], config,
+                            None if cov_enu is None else [cov_enu])[0]
+
+
+def own_path_updates(osm_map: OsmMap, beliefs: Sequence[TrackBelief],
+                     t_s: Sequence[npt.ArrayLike], robot_enu: Sequence[npt.ArrayLike],
+                     config: AssociationConfig,
+                     cov_enu: Sequence[npt.ArrayLike] | None = None) -> list[TrackBelief]:
+    """:func:`own_path_update` of several robot-path tracks (one per window) in one
+    association update: track k from ``t_s[k]``, ``robot_enu[k]``, ``cov_enu[k]``."""
     if not config.own_path:
-        return belief
-    t = np.asarray(t_s, dtype=np.float64).reshape(-1)
-    obs = Observations.build(np.zeros(len(t), np.int64), t, robot_enu, cov_enu)
-    return associate(osm_map, "path", [belief], obs, config)[0]
+        return list(beliefs)
+    times = [np.asarray(t, dtype=np.float64).reshape(-1) for t in t_s]
+    track = np.repeat(np.arange(len(times), dtype=np.int64), [len(t) for t in times])
+    obs = Observations.build(track, np.concatenate(times) if times else np.zeros(0),
+                             np.concatenate([np.asarray(p, np.float64).reshape(-1, 2)
+                                             for p in robot_enu]) if times else
+                             np.zeros((0, 2)),
+                             None if cov_enu is None else
+                             np.concatenate([np.asarray(c, np.float64).reshape(-1, 2, 2)
+                                             for c in cov_enu]))
+    return associate(osm_map, "path", beliefs, obs, config)

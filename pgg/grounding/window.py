@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from pgg.errors import Conflict, InvalidInput
+from pgg.errors import Conflict, InvalidInput, PggError
 from pgg.geo import (
     CameraModel,
     bearing_interval,
@@ -43,7 +43,7 @@ from pgg.grounding.kalman import (
     speed_kmh,
 )
 from pgg.grounding.observations import Observations
-from pgg.grounding.osm_link import associate, own_path_update
+from pgg.grounding.osm_link import associate, own_path_updates
 from pgg.grounding.reid import Gallery, ReidConfig, assign_many
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
@@ -194,6 +194,92 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
             ``frames[i].detections[j].bbox_xyxy_px``) or other bad geometry.
     """
     cfg = config or GroundingConfig()
+    work = _prepare(osm_map, window, state, cfg)
+    _associate_all(osm_map, [work], cfg)
+    return _finish(osm_map, work, cfg)
+
+
+def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
+                   config: GroundingConfig | None = None,
+                   ) -> list[tuple[WindowResult, RecordingState] | PggError]:
+    """:func:`ground_window` of several windows (of any recordings) at once.
+
+    Each window is prepared (tracked, projected) on its own, then the building,
+    path and own-path association of all of them runs as one vectorized update
+    (the per-call cost of the candidate queries, visibility tests and belief
+    updates is most of a window's), then each window's persons, counts and facts.
+    The results are those of :func:`ground_window` on each window, to the bit:
+    every step of the association is per observation or per track, and its
+    reductions keep each track's order (a test checks it).
+
+    Two windows of one recording are grounded independently, each from the
+    state it comes with (as two concurrent :func:`ground_window` calls would be).
+
+    Returns:
+        Per item, its ``(result, new state)``, or the :class:`PggError` that
+        :func:`ground_window` raises for it; one window's error costs the others
+        nothing.
+    """
+    cfg = config or GroundingConfig()
+    out: list[tuple[WindowResult, RecordingState] | PggError | None] = [None] * len(items)
+    works: list[tuple[int, _Work]] = []
+    for i, (window, state) in enumerate(items):
+        try:
+            works.append((i, _prepare(osm_map, window, state, cfg)))
+        except PggError as exc:
+            out[i] = exc
+    try:
+        _associate_all(osm_map, [w for _, w in works], cfg)
+    except PggError:
+        # Not expected (the inputs were checked when prepared); each window on its
+        # own then says which one it was.
+        for i, _ in works:
+            try:
+                out[i] = ground_window(osm_map, *items[i], cfg)
+            except PggError as exc:
+                out[i] = exc
+        return [r for r in out if r is not None]
+    for i, work in works:
+        try:
+            out[i] = _finish(osm_map, work, cfg)
+        except PggError as exc:
+            out[i] = exc
+    return [r for r in out if r is not None]
+
+
+@dataclass
+class _Work:
+    """One window between the phases of :func:`ground_windows`.
+
+    ``labels`` ... ``heights`` are per kept detection (those with a depth), or
+    empty/None when the window has none.
+    """
+
+    window: Window
+    state: RecordingState
+    t_f: FloatArray
+    rot_f: FloatArray
+    pos_f: FloatArray
+    sig_pos_f: FloatArray
+    flat: _Flat
+    skipped: dict[str, int]
+    beliefs: dict[str, TrackBelief]
+    persons: dict[str, PersonTrack]
+    touched: dict[str, str] = field(default_factory=dict)
+    keep: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
+    labels: list[str] = field(default_factory=list)
+    tracks: list[str] = field(default_factory=list)
+    t_obs: FloatArray = field(default_factory=lambda: np.zeros(0))
+    point: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    cov: FloatArray = field(default_factory=lambda: np.zeros((0, 3, 3)))
+    cam: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    az: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    heights: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
+             cfg: GroundingConfig) -> _Work:
+    """Track, check and project one window's detections (everything before association)."""
     window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
     state = replace(state, trackers=trackers)
     camera, mount = camera_rig(window.camera)
@@ -210,86 +296,102 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
     if unconfirmed:
         skipped["unconfirmed_track"] = unconfirmed
-    beliefs = dict(state.beliefs)
-    persons = dict(state.persons)
-    touched: dict[str, str] = {}
+    work = _Work(window, state, t_f, rot_f, pos_f, sig_pos_f, flat, skipped,
+                 dict(state.beliefs), dict(state.persons))
+    if not len(flat.label):
+        return work
+    _check_boxes(flat, camera)
+    keep = np.flatnonzero(~np.isnan(flat.depth))
+    fi = flat.frame[keep]
+    bbox = flat.bbox[keep]
+    pixels = flat.point[keep]
+    source: Literal["stereo", "given"] = (
+        "stereo" if camera.stereo_baseline_m is not None else "given")
+    proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+                          flat.depth[keep], depth_source=source,
+                          sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
+                          sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
+                          sigma_depth_m=(flat.depth_sigma[keep]
+                                         if np.isfinite(flat.depth_sigma).any() else None))
+    az = bearing_interval(camera, mount, rot_f[fi], bbox)
+    labels = [flat.label[i] for i in keep]
+    # Heights above the robot's own ground level (ground_height): the pose's
+    # altitude minus the body height. A pose error moves point and ground together.
+    ground_up = pos_f[fi, 2] - cfg.body_height_m
+    cam_up = proj.camera_enu[:, 2] - ground_up
+    heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
+    is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
+    if cfg.association.facade_foot and is_bldg.any():
+        heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
+                                           bbox[is_bldg], flat.depth[keep][is_bldg],
+                                           cam_up[is_bldg])
+    work.keep, work.labels, work.tracks = keep, labels, [flat.track[i] for i in keep]
+    work.t_obs, work.point, work.cov = t_f[fi], proj.point_enu, proj.cov_enu
+    work.cam, work.az, work.heights = proj.camera_enu, az, heights
+    return work
 
-    if len(flat.label):
-        _check_boxes(flat, camera)
-        keep = np.flatnonzero(~np.isnan(flat.depth))
-        fi = flat.frame[keep]
-        bbox = flat.bbox[keep]
-        pixels = flat.point[keep]
-        source: Literal["stereo", "given"] = (
-            "stereo" if camera.stereo_baseline_m is not None else "given")
-        proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
-                              flat.depth[keep], depth_source=source,
-                              sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
-                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
-                              sigma_depth_m=(flat.depth_sigma[keep]
-                                             if np.isfinite(flat.depth_sigma).any() else None))
-        az = bearing_interval(camera, mount, rot_f[fi], bbox)
-        labels = [flat.label[i] for i in keep]
-        # Heights above the robot's own ground level (ground_height): the pose's
-        # altitude minus the body height. A pose error moves point and ground together.
-        ground_up = pos_f[fi, 2] - cfg.body_height_m
-        cam_up = proj.camera_enu[:, 2] - ground_up
-        heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
-        is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
-        if cfg.association.facade_foot and is_bldg.any():
-            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
-                                               bbox[is_bldg], flat.depth[keep][is_bldg],
-                                               cam_up[is_bldg])
-        tracks = [flat.track[i] for i in keep]
-        for kind in ("building", "path"):
-            rows = np.array([i for i, lab in enumerate(labels) if lab == kind], np.int64)
+
+def _associate_all(osm_map: OsmMap, works: Sequence[_Work], cfg: GroundingConfig) -> None:
+    """The building, path and own-path association of ``works``, one update per kind."""
+    for kind in ("building", "path"):
+        parts = []
+        for work in works:
+            rows = np.array([i for i, lab in enumerate(work.labels) if lab == kind], np.int64)
             if len(rows):
-                _associate(osm_map, kind, rows, tracks, t_f[fi], proj.point_enu,
-                           proj.cov_enu, proj.camera_enu, az, beliefs, cfg, touched,
-                           heights if kind == "path" or cfg.association.facade_foot
-                           else None)
+                parts.append((work, rows))
+        if parts:
+            _associate(osm_map, kind, parts, cfg,
+                       kind == "path" or cfg.association.facade_foot)
+    if cfg.association.own_path and works:
+        # The robot changes ways as it moves: each window grounds the way under it
+        # from that window's poses alone (60 poses at 20 Hz are plenty).
+        robot_key = f"path:{ROBOT_PATH_TRACK}"
+        prior = TrackBelief.new(cfg.association)
+        # Pose covariance; the floor keeps it positive definite for a perfect fix.
+        covs = [(np.maximum(w.sig_pos_f, 0.05) ** 2)[:, None, None] * np.eye(2)[None]
+                for w in works]
+        beliefs = own_path_updates(osm_map, [prior] * len(works),
+                                  [w.t_f for w in works], [w.pos_f[:, :2] for w in works],
+                                  cfg.association, covs)
+        for work, belief in zip(works, beliefs, strict=True):
+            work.beliefs[robot_key] = belief
+            work.touched[robot_key] = "path"
+
+
+def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
+            ) -> tuple[WindowResult, RecordingState]:
+    """Persons, counts and facts of one associated window, and its new state."""
+    state, flat, persons, touched = work.state, work.flat, work.persons, work.touched
+    gallery = state.gallery
+    seen_at: dict[str, FloatArray] = {}
+    if len(work.labels):
+        labels, tracks = work.labels, work.tracks
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
-        gallery = state.gallery
         if person_rows:
             gallery, names = _pseudonyms(state, [tracks[i] for i in person_rows],
-                                         [flat.embedding[i] for i in keep[person_rows]],
-                                         t_f[fi][person_rows], cfg)
+                                         [flat.embedding[i] for i in work.keep[person_rows]],
+                                         work.t_obs[person_rows], cfg)
             pseudonyms = dict(zip([f"person:{tracks[i]}" for i in person_rows], names,
                                   strict=True))
-            _persons(person_rows, tracks, t_f[fi], proj.point_enu, proj.cov_enu, persons,
-                     pseudonyms, cfg, touched, skipped)
-        seen_at = _mean_points(labels, tracks, proj.point_enu[:, :2])
-    else:
-        gallery = state.gallery
-        seen_at = {}
+            _persons(person_rows, tracks, work.t_obs, work.point, work.cov, persons,
+                     pseudonyms, cfg, touched, work.skipped)
+        seen_at = _mean_points(labels, tracks, work.point[:, :2])
     # The gallery numbers the persons; a recording without one has seen none yet.
     n_persons = state.n_persons if gallery is None else gallery.next_index - 1
     for name in touched:
         if name.startswith("person:"):
             seen_at[name] = persons[name].state.x[[0, 2]].copy()  # [e, ve, n, vn]
-    yaw_end = float(np.arctan2(rot_f[-1][1, 0], rot_f[-1][0, 0]))
-    relative = {name: _relative(point, pos_f[-1, :2], yaw_end)
+    rot_end = work.rot_f[-1]
+    yaw_end = float(np.arctan2(rot_end[1, 0], rot_end[0, 0]))
+    relative = {name: _relative(point, work.pos_f[-1, :2], yaw_end)
                 for name, point in seen_at.items()}
-
-    robot_key = f"path:{ROBOT_PATH_TRACK}"
-    if cfg.association.own_path:
-        # The robot changes ways as it moves: each window grounds the way under it
-        # from that window's poses alone (60 poses at 20 Hz are plenty).
-        prior = TrackBelief.new(cfg.association)
-        # Pose covariance; the floor keeps it positive definite for a perfect fix.
-        cov = (np.maximum(sig_pos_f, 0.05) ** 2)[:, None, None] * np.eye(2)[None]
-        beliefs[robot_key] = own_path_update(osm_map, prior, t_f, pos_f[:, :2], cfg.association,
-                                             cov)
-        touched[robot_key] = "path"
-
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
-    facts = facts_for(osm_map, touched, beliefs, persons, relative)
-    new_state = replace(state, beliefs=beliefs, persons=persons, n_persons=n_persons,
-                        gallery=gallery,
-                        windows_applied=state.windows_applied + 1)
-    return WindowResult(window.window_id, facts, counts, skipped), new_state
+    facts = facts_for(osm_map, touched, work.beliefs, persons, relative)
+    new_state = replace(state, beliefs=work.beliefs, persons=persons, n_persons=n_persons,
+                        gallery=gallery, windows_applied=state.windows_applied + 1)
+    return WindowResult(work.window.window_id, facts, counts, work.skipped), new_state
 
 
 def foot_heights(camera: CameraModel, body_from_camera_rot: FloatArray,
@@ -437,30 +539,49 @@ def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
         raise InvalidInput(f"frames[{f}].detections[{j}].bbox_xyxy_px", exc.reason) from exc
 
 
-def _associate(osm_map: OsmMap, kind: Literal["building", "path"], rows: npt.NDArray[np.int64],
-               tracks: Sequence[str], t_s: FloatArray, point: FloatArray, cov: FloatArray,
-               cam: FloatArray, az: FloatArray, beliefs: dict[str, TrackBelief],
-               cfg: GroundingConfig, touched: dict[str, str],
-               heights: FloatArray | None = None) -> None:
-    """Update the ``kind`` tracks of ``rows``; ``heights`` (D, 2): point and camera
-    height above the local ground (m), for ``ground_height``, or None."""
-    names = [f"{kind}:{tracks[i]}" for i in rows]
-    unique, track_index = np.unique(names, return_inverse=True)
-    obs = Observations.build(track_index.astype(np.int64), t_s[rows], point[rows, :2],
-                             cov[rows, :2, :2], cam[rows, :2], az[rows, 0], az[rows, 1],
-                             None if heights is None else heights[rows, 0],
-                             None if heights is None else heights[rows, 1],
+def _associate(osm_map: OsmMap, kind: Literal["building", "path"],
+               parts: Sequence[tuple[_Work, npt.NDArray[np.int64]]], cfg: GroundingConfig,
+               with_heights: bool) -> None:
+    """Update the ``kind`` tracks of each work's ``rows`` (its detections of that kind),
+    all works in one association update; ``with_heights``: pass the point and camera
+    heights above the local ground (``ground_height``, ``facade_foot``)."""
+    names_of, index, offset = [], [], 0
+    pairs = []
+    for work, rows in parts:
+        names = [f"{kind}:{work.tracks[i]}" for i in rows]
+        unique, track_index = np.unique(names, return_inverse=True)
+        local = track_index.astype(np.int64).reshape(-1)
+        if cfg.association.exclusive_masks and len(unique) > 1:
+            # Observations at one instant are one frame's masks.
+            pairs.append(covisible_pairs(local, work.t_obs[rows]) + offset)
+        names_of.append(unique)
+        index.append(local + offset)
+        offset += len(unique)
+
+    def cat(field: str, col: int | None = None) -> FloatArray:
+        arrays = [getattr(w, field)[rows] for w, rows in parts]
+        out = np.concatenate(arrays)
+        return out if col is None else out[:, col]
+
+    point, cov, cam = cat("point"), cat("cov"), cat("cam")
+    heights = cat("heights") if with_heights else None
+    obs = Observations.build(np.concatenate(index), cat("t_obs"), point[:, :2],
+                             cov[:, :2, :2], cam[:, :2], cat("az", 0), cat("az", 1),
+                             None if heights is None else heights[:, 0],
+                             None if heights is None else heights[:, 1],
                              height_is_foot=kind == "building")
-    prior = [beliefs.get(str(u), TrackBelief.new(cfg.association)) for u in unique]
+    prior = [w.beliefs.get(str(u), TrackBelief.new(cfg.association))
+             for (w, _), unique in zip(parts, names_of, strict=True) for u in unique]
     posterior = associate(osm_map, kind, prior, obs, cfg.association)
     a = cfg.association
-    if a.exclusive_masks and (kind == "path" or a.exclude_buildings) and len(unique) > 1:
-        # Observations at one instant are one frame's masks.
-        posterior = exclude(posterior, covisible_pairs(obs.track_index, obs.t_s),
-                            a.mask_split_prob)
-    for name, belief in zip(unique, posterior, strict=True):
-        beliefs[str(name)] = belief
-        touched[str(name)] = kind
+    if pairs and (kind == "path" or a.exclude_buildings):
+        posterior = exclude(posterior, np.concatenate(pairs), a.mask_split_prob)
+    start = 0
+    for (work, _), unique in zip(parts, names_of, strict=True):
+        for name, belief in zip(unique, posterior[start:start + len(unique)], strict=True):
+            work.beliefs[str(name)] = belief
+            work.touched[str(name)] = kind
+        start += len(unique)
 
 
 def _pseudonyms(state: RecordingState, tracks: Sequence[str],

@@ -27,6 +27,9 @@ ObjArray = npt.NDArray[np.object_]
 
 #: query points handled per batch, bounding the (query, edge) pair arrays' memory.
 CHUNK = 16384
+#: Largest rounding drift (rad) of angular_extent's running sum; beyond it a chain
+#: passes through the origin.
+_UNWRAP_TOL_RAD = 1e-6
 #: Rays in one fan (one tree query); larger fans have larger envelopes.
 FAN_MAX = 8
 #: Largest azimuth step (rad) between consecutive rays of one fan: FAN_MAX steps
@@ -511,7 +514,8 @@ class EdgeIndex:
         edge = np.arange(n_rows) + np.repeat(self.feat_start[feature[pairs]] - starts, counts)
         ox, oy = np.repeat(origins[pairs, 0], counts), np.repeat(origins[pairs, 1], counts)
         th_a = np.arctan2(self.ay[edge] - oy, self.ax[edge] - ox)
-        delta = _wrap(np.arctan2(self.aby[edge] - oy, self.abx[edge] - ox) - th_a)
+        th_b = np.arctan2(self.aby[edge] - oy, self.abx[edge] - ox)
+        delta = _wrap(th_b - th_a)
         chain = self.chain[edge]
         block = np.ones(n_rows, dtype=bool)
         block[1:] = (chain[1:] != chain[:-1]) | (pair_of[1:] != pair_of[:-1])
@@ -523,7 +527,15 @@ class EdgeIndex:
         th0 = (ref + _wrap(th_a[block_start] - ref))[block_id]
         csum = np.cumsum(delta)
         before = (csum[block_start] - delta[block_start])[block_id]
-        th_end = th0 + (csum - before)
+        # The running sum locates each edge end to within rounding, a drift that
+        # depends on everything summed before it in the arrays; the end's own
+        # bearing plus the whole turns the sum says is exact and the same whatever
+        # else is asked. Where a chain runs through the origin itself (a bearing
+        # of a zero vector) the sum is no whole number of turns off: it is kept.
+        summed = th0 + (csum - before)
+        turns = np.rint((summed - th_b) / (2.0 * np.pi))
+        snapped = th_b + 2.0 * np.pi * turns
+        th_end = np.where(np.abs(snapped - summed) < _UNWRAP_TOL_RAD, snapped, summed)
         lo = np.minimum.reduceat(np.minimum(th_end, th0), starts)
         hi = np.maximum.reduceat(np.maximum(th_end, th0), starts)
         winding = np.add.reduceat(delta, block_start)

@@ -2,9 +2,11 @@
 
 ``first_hit`` (fan envelope queries, wedge and side rejection), ``angular_extent``
 (per-chain unwrapping) and ``nearest`` were rewritten for speed; the outputs must
-be the same bit for bit. The reference functions below are the previous code,
-kept verbatim apart from taking the index as an argument: one tree query per ray
-(``edge_tree.query(rays)``), every envelope pair through the orientation tests.
+be the same bit for bit (``angular_extent``: to rounding, as its unwrapping no
+longer drifts with the other pairs of the call). The reference functions below
+are the previous code, kept verbatim apart from taking the index as an argument:
+one tree query per ray (``edge_tree.query(rays)``), every envelope pair through
+the orientation tests.
 They run over random rays, fans like the visibility test's, rays through shared
 corners and along walls, and random points, on two real maps.
 """
@@ -275,7 +277,21 @@ def test_angular_extent_equals_reference(osm: OsmMap, kind: str) -> None:
     inner = shapely.get_coordinates(shapely.point_on_surface(geoms))
     origins[: n // 5] = inner[: n // 5]  # inside the footprint: the full circle
     origins[n // 5: n // 4] = ix.a[ix.feat_start[feat[n // 5: n // 4]]]  # on a vertex
-    _same(ix.angular_extent(feat, origins), _ref_angular_extent(ix, feat, origins))
+    # The reference unwraps with one running sum over every pair in the call, so
+    # its ends drift with what was summed before them; the kernel takes each end's
+    # own bearing plus the whole turns the sum says: equal to rounding.
+    new, ref = ix.angular_extent(feat, origins), _ref_angular_extent(ix, feat, origins)
+    for x, y in zip(new, ref, strict=True):
+        np.testing.assert_array_equal(np.isnan(x), np.isnan(y))
+        np.testing.assert_allclose(x, y, rtol=0.0, atol=1e-9)
+    # ... and each pair's interval is its own, bit for bit, whatever else is asked
+    # (windows grounded together give what each gives alone), unless the origin
+    # lies on the feature's outline (the first quarter: a chain through it)
+    for i in rng.choice(np.arange(n // 4, n), 50, replace=False).tolist():
+        alone = ix.angular_extent(feat[i:i + 1], origins[i:i + 1])
+        _same(alone, (new[0][i:i + 1], new[1][i:i + 1]))
+    half = ix.angular_extent(feat[n // 2:], origins[n // 2:])
+    _same(half, (new[0][n // 2:], new[1][n // 2:]))
 
 
 def test_wrap_equals_reference() -> None:

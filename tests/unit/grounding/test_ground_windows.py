@@ -1,0 +1,101 @@
+"""ground_windows: several windows grounded in one association update, each exactly as alone."""
+
+from __future__ import annotations
+
+import pytest
+
+from pgg.errors import InvalidInput
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window import (
+    GroundingConfig,
+    RecordingState,
+    WindowResult,
+    ground_window,
+    ground_windows,
+)
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.osm.map import OsmMap
+from pgg.schemas import Window
+from pgg.sim import ScenarioConfig, simulate
+from pgg.state.records import encode_state
+
+
+@pytest.fixture(scope="module")
+def vaduz() -> OsmMap:
+    return load_map(BUNDLED_MAP)
+
+
+@pytest.fixture(scope="module")
+def recordings(vaduz: OsmMap) -> list[list[Window]]:
+    # four robots on different routes (one with its own track ids dropped, so
+    # pgg's tracker runs), the same clock
+    recs = [simulate(vaduz, ScenarioConfig(robot_id=f"r{i}"), seed=40 + i, minutes=0.3,
+                     recording_id=f"rec{i}").windows for i in range(4)]
+    recs[3] = [w.model_copy(update={"frames": [
+        f.model_copy(update={"detections": [d.model_copy(update={"track_id": None})
+                                            for d in f.detections]})
+        for f in w.frames]}) for w in recs[3]]
+    return recs
+
+
+def _same(a: tuple[WindowResult, RecordingState], b: tuple[WindowResult, RecordingState],
+          ) -> None:
+    assert [f.model_dump_json() for f in a[0].facts] == [f.model_dump_json() for f in b[0].facts]
+    assert (a[0].window_id, a[0].counts, a[0].skipped) == (b[0].window_id, b[0].counts,
+                                                           b[0].skipped)
+    assert encode_state(a[1]) == encode_state(b[1])  # every belief and filter, bit for bit
+
+
+@pytest.mark.parametrize("model", ["default", "paper"])
+def test_batched_equals_each_window_alone(vaduz: OsmMap, recordings: list[list[Window]],
+                                          model: str) -> None:
+    cfg = GroundingConfig(association=getattr(AssociationConfig, model)())
+    alone = [RecordingState() for _ in recordings]
+    batched = [RecordingState() for _ in recordings]
+    n = min(len(r) for r in recordings)
+    assert n >= 5
+    for k in range(n):
+        outs = ground_windows(vaduz, [(r[k], batched[i]) for i, r in enumerate(recordings)],
+                              cfg)
+        assert len(outs) == len(recordings)
+        for i, r in enumerate(recordings):
+            one = ground_window(vaduz, r[k], alone[i], cfg)
+            out = outs[i]
+            assert not isinstance(out, Exception)
+            _same(out, one)
+            alone[i], batched[i] = one[1], out[1]
+    assert any(s.beliefs for s in alone) and any(s.persons for s in alone)
+
+
+def test_two_windows_of_one_recording_are_independent(vaduz: OsmMap,
+                                                      recordings: list[list[Window]]) -> None:
+    # the same window twice from the same state: each result is the lone one
+    w, state = recordings[0][1], ground_window(vaduz, recordings[0][0], RecordingState())[1]
+    outs = ground_windows(vaduz, [(w, state), (w, state)])
+    one = ground_window(vaduz, w, state)
+    for out in outs:
+        assert not isinstance(out, Exception)
+        _same(out, one)
+
+
+def test_a_bad_window_gets_its_own_error_and_costs_the_others_nothing(
+        vaduz: OsmMap, recordings: list[list[Window]]) -> None:
+    good = [recordings[0][0], recordings[1][0]]
+    frames = list(recordings[2][0].frames)
+    det = frames[1].detections[0].model_copy(update={"bbox_xyxy_px": [5000.0, 5000.0,
+                                                                      5100.0, 5100.0]})
+    frames[1] = frames[1].model_copy(update={"detections": [det, *frames[1].detections[1:]]})
+    bad = recordings[2][0].model_copy(update={"frames": frames})
+    with pytest.raises(InvalidInput) as lone:
+        ground_window(vaduz, bad, RecordingState())
+    outs = ground_windows(vaduz, [(good[0], RecordingState()), (bad, RecordingState()),
+                                  (good[1], RecordingState())])
+    assert isinstance(outs[1], InvalidInput)
+    assert outs[1].field == lone.value.field == "frames[1].detections[0].bbox_xyxy_px"
+    for out, w in ((outs[0], good[0]), (outs[2], good[1])):
+        assert not isinstance(out, Exception)
+        _same(out, ground_window(vaduz, w, RecordingState()))
+
+
+def test_no_windows(vaduz: OsmMap) -> None:
+    assert ground_windows(vaduz, []) == []
