@@ -345,6 +345,23 @@ def start_topology(topology: str, log_dir: Path, redis_url: str, replicas: int =
     return children
 
 
+def batch_totals(children: dict[str, Child]) -> tuple[float, float]:
+    """``(windows, batches)`` grounded so far by the processes that ground in process
+    (``pgg_grounding_batch_windows`` sum and count over the grounding services, or the
+    gateways in embedded mode)."""
+    windows = batches = 0.0
+    for name, child in children.items():
+        if not name.startswith(("grounding", "gateway")):
+            continue
+        text = httpx.get(f"{child.url}/metrics", timeout=10.0).text
+        for line in text.splitlines():
+            if line.startswith("pgg_grounding_batch_windows_sum "):
+                windows += float(line.split()[1])
+            elif line.startswith("pgg_grounding_batch_windows_count "):
+                batches += float(line.split()[1])
+    return windows, batches
+
+
 def gateway_urls(children: dict[str, Child]) -> list[str]:
     """The gateways' base URLs, in replica order."""
     return [c.url for name, c in sorted(children.items()) if name.startswith("gateway")]
@@ -367,10 +384,12 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
             serial = asyncio.run(_count_load(gateway, work, args.serial_windows, "serial"))
             cpu0 = cpu_seconds([*children.values(), rds])
             sys0 = _busy_s()
+            batch0 = batch_totals(children)
             load = asyncio.run(run_load(gateways, work, args.robots, args.seconds, args.pace,
                                         "robot"))
             cpu1 = cpu_seconds([*children.values(), rds])
             sys1 = _busy_s()
+            batch1 = batch_totals(children)
             capacity = len(load.latencies) / load.elapsed_s if load.elapsed_s else 0.0
             fleet = [fleet_point(gateways, work, capacity, f, args.fleet_robots,
                                  args.fleet_seconds) for f in args.fleet]
@@ -403,6 +422,9 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
             "redis_state_bytes_per_track": round(rec_bytes / tracks, 1),
             "cpu_ms_per_window": cpu_ms,
             "cpu_ms_per_window_total": round(sum(cpu_ms.values()), 2),
+            # windows grounded together, on average, during the closed loop
+            "grounding_batch_mean": round((batch1[0] - batch0[0])
+                                          / max(batch1[1] - batch0[1], 1.0), 2),
             # CPU other programs on this machine used during the load phase (contention)
             "foreign_cpu_cores": round(max(0.0, (sys1 - sys0) - sum(
                 cpu1[k] - cpu0[k] for k in cpu1 if k in cpu0)) / load.elapsed_s, 2),
@@ -640,7 +662,8 @@ def markdown(results: list[dict[str, Any]], work: Workload,
                   f"{r['cpu_ms_per_window_total']} ms total on {os.cpu_count()} cores): "
                   + ", ".join(f"{k} {v}" for k, v in r["cpu_ms_per_window"].items())
                   + f"; other programs used {r['foreign_cpu_cores']} cores meanwhile "
-                  f"(load average {r['loadavg_1m']}).", ""]
+                  f"(load average {r['loadavg_1m']}). Windows grounded together: "
+                  f"{r['grounding_batch_mean']} per batch on average.", ""]
         if r["fleet"]:
             lines += ["Fleet (open loop: each robot one window every pace s), offered as a "
                       "fraction of the closed loop's windows/s; highest served rate with p99 "

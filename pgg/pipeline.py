@@ -237,6 +237,7 @@ class PipelineConfig:
     recording_ttl_s: float = 7 * 86400.0
     finished_ttl_s: float = 86400.0
     stage_timeout_s: float = 10.0
+    max_batch: int = 32  # in-process grounding: most windows grounded together
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
     model_dir: str | Path | None = None  # None: the weight-free perception defaults
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
@@ -256,7 +257,7 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     t = cfg.stage_timeout_s
     grounding: GroundingStage = (
         RemoteGrounding(cfg.grounding_url, cfg.model, timeout_s=t) if cfg.grounding_url
-        else LocalGrounding(load_map(cfg.map_path), config))
+        else LocalGrounding(load_map(cfg.map_path), config, max_batch=cfg.max_batch))
     perception: PerceptionStage = (
         RemotePerception(cfg.perception_url, timeout_s=t) if cfg.perception_url
         else LocalPerception(cfg.perception,

@@ -11,7 +11,7 @@ import asyncio
 import base64
 import tempfile
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Protocol
@@ -30,6 +30,7 @@ from pgg.grounding.window import (
     facts_for,
     finalize,
     ground_window,
+    ground_windows,
 )
 from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
@@ -322,13 +323,35 @@ class LocalAugmentation:
 
 
 class LocalGrounding:
-    """In-process grounding on a map that :meth:`replace_map` swaps atomically."""
+    """In-process grounding on a map that :meth:`replace_map` swaps atomically.
 
-    def __init__(self, osm_map: OsmMap, config: GroundingConfig | None = None) -> None:
+    Concurrent calls are grounded together: a call queues its window, and the
+    queue is flushed from the event loop once the calls ready at the same time
+    have joined it (two loop turns later), up to ``max_batch`` windows per
+    :func:`~pgg.grounding.window.ground_windows` call, grouped by config. A lone
+    call waits for nothing; under load the windows that arrived while a batch was
+    computed form the next one. Results and errors are each window's own, the
+    same as :func:`~pgg.grounding.window.ground_window` alone.
+
+    Args:
+        osm_map: the map.
+        config: the stage's grounding config (a call may override it).
+        max_batch: most windows per batch (1: no batching).
+        on_batch: called with each batch's size (metrics); an attribute, settable.
+    """
+
+    def __init__(self, osm_map: OsmMap, config: GroundingConfig | None = None, *,
+                 max_batch: int = 32, on_batch: Callable[[int], None] | None = None) -> None:
+        if not (isinstance(max_batch, int) and max_batch >= 1):
+            raise InvalidInput("max_batch", f"must be an int >= 1, got {max_batch!r}")
         self._map = osm_map
         self._config = config or GroundingConfig()
         self._loaded_at = time.time()
         self._swap = asyncio.Lock()
+        self._max_batch = max_batch
+        self.on_batch = on_batch
+        self._queue: list[_Queued] = []
+        self._flushing = False
 
     @property
     def osm_map(self) -> OsmMap:
@@ -338,7 +361,56 @@ class LocalGrounding:
                      config: GroundingConfig | None = None,
                      ) -> tuple[WindowResult, RecordingState]:
         """Ground on the current map (``config`` overrides the stage's own, per request)."""
-        return ground_window(self._map, window, state, config or self._config)
+        loop = asyncio.get_running_loop()
+        queued = _Queued(window, state, config or self._config, loop.create_future())
+        self._queue.append(queued)
+        if not self._flushing:
+            self._flushing = True
+            # One turn for the callbacks ready now to start their requests, one for
+            # those requests to reach this queue.
+            loop.call_soon(loop.call_soon, self._flush)
+        return await queued.future
+
+    def _flush(self) -> None:
+        self._flushing = False
+        queue, self._queue = self._queue, []
+        groups: dict[int, list[_Queued]] = {}
+        configs: list[GroundingConfig] = []
+        for q in queue:
+            # configs are few (per model); equal ones batch together
+            k = next((i for i, c in enumerate(configs) if c is q.config or c == q.config),
+                     None)
+            if k is None:
+                k = len(configs)
+                configs.append(q.config)
+            groups.setdefault(k, []).append(q)
+        for k, members in groups.items():
+            for start in range(0, len(members), self._max_batch):
+                self._run(configs[k], members[start:start + self._max_batch])
+
+    def _run(self, config: GroundingConfig, batch: list[_Queued]) -> None:
+        live = [q for q in batch if not q.future.done()]  # a cancelled caller
+        if not live:
+            return
+        if self.on_batch is not None:
+            self.on_batch(len(live))
+        outs: list[tuple[WindowResult, RecordingState] | Exception]
+        try:
+            outs = list(ground_windows(self._map, [(q.window, q.state) for q in live], config))
+        except Exception:  # an unexpected failure: each window alone says whose it is
+            outs = []
+            for q in live:
+                try:
+                    outs.append(ground_window(self._map, q.window, q.state, config))
+                except Exception as exc:
+                    outs.append(exc)
+        for q, out in zip(live, outs, strict=True):
+            if q.future.done():
+                continue
+            if isinstance(out, Exception):
+                q.future.set_exception(out)
+            else:
+                q.future.set_result(out)
 
     async def ground_records(self, window: Window, records: Mapping[str, bytes], *,
                              config: GroundingConfig | None = None,
@@ -348,8 +420,7 @@ class LocalGrounding:
         Raises:
             PggError: a record that does not decode.
         """
-        result, new_state = ground_window(self._map, window, decode_state(records),
-                                          config or self._config)
+        result, new_state = await self.ground(window, decode_state(records), config=config)
         return result, encode_state(new_state)
 
     async def facts(self, state: RecordingState, *, smoothed: bool,
@@ -384,6 +455,16 @@ class LocalGrounding:
 
     async def close(self) -> None:
         return None
+
+
+@dataclass(frozen=True)
+class _Queued:
+    """A window waiting in :class:`LocalGrounding`'s queue."""
+
+    window: Window
+    state: RecordingState
+    config: GroundingConfig
+    future: asyncio.Future[tuple[WindowResult, RecordingState]]
 
 
 def _load_bytes(data: bytes, suffix: str) -> OsmMap:

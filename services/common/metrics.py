@@ -17,6 +17,16 @@ LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0
                      2.5, 5.0)
 
 
+#: Buckets of ``pgg_grounding_batch_windows`` (windows grounded together).
+BATCH_BUCKETS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
+
+
+def batch_histogram(registry: CollectorRegistry) -> Histogram:
+    """``pgg_grounding_batch_windows``: how many windows each grounding batch held."""
+    return Histogram("pgg_grounding_batch_windows", "Windows grounded together per batch",
+                     buckets=BATCH_BUCKETS, registry=registry)
+
+
 class ServiceMetrics:
     """The metrics every service exports (``pgg_http_*``, ``pgg_errors_total``)."""
 

@@ -21,6 +21,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from pgg.pipeline import Pipeline, build_pipeline
+from pgg.stages import LocalGrounding
 from services.common.app import base_app
 from services.gateway.grpc_server import start_grpc_server
 from services.gateway.metrics import GatewayMetrics, TimedStore
@@ -67,6 +68,8 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         own = pipeline is None
         pipe = build_pipeline(cfg.pipeline_config()) if pipeline is None else pipeline
         pipe.store = TimedStore(pipe.store, metrics.store_seconds)
+        if isinstance(pipe.grounding, LocalGrounding):
+            pipe.grounding.on_batch = metrics.batch_windows.observe
         app.state.pipeline = pipe
         stop = await on_start(pipe) if on_start is not None else None
         grpc_server = None

@@ -9,13 +9,14 @@ from prometheus_client import Counter, Histogram
 
 from pgg.state import RecordingKey, Snapshot, StateStore
 from pgg.state.store import CommitOutcome
-from services.common.metrics import ServiceMetrics
+from services.common.metrics import ServiceMetrics, batch_histogram
 
 STORE_BUCKETS_S = (0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.5)
 
 
 class GatewayMetrics(ServiceMetrics):
-    """:class:`ServiceMetrics` plus ``pgg_windows_total`` and ``pgg_state_store_seconds``."""
+    """:class:`ServiceMetrics` plus ``pgg_windows_total``, ``pgg_state_store_seconds`` and
+    (in-process grounding) ``pgg_grounding_batch_windows``."""
 
     def __init__(self) -> None:
         super().__init__("gateway")
@@ -24,6 +25,7 @@ class GatewayMetrics(ServiceMetrics):
         self.store_seconds = Histogram("pgg_state_store_seconds",
                                        "State store call latency by operation (s)",
                                        ["op"], buckets=STORE_BUCKETS_S, registry=self.registry)
+        self.batch_windows = batch_histogram(self.registry)
 
 
 class TimedStore:

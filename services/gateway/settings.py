@@ -40,6 +40,9 @@ class GatewaySettings(ServiceSettings, LlmFields):
         recording_ttl_s: an idle recording expires after this (s).
         finished_ttl_s: a finalized recording expires after this (s).
         stage_timeout_s: timeout of each call to a remote stage (s).
+        max_batch: most windows the in-process grounding grounds together
+            (``PGG_MAX_BATCH``; 1: one at a time; see
+            :class:`pgg.stages.LocalGrounding`).
     """
 
     port: int = Field(default=8080, ge=0, le=65535)
@@ -66,6 +69,7 @@ class GatewaySettings(ServiceSettings, LlmFields):
     recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
     finished_ttl_s: float = Field(default=86400.0, gt=0)
     stage_timeout_s: float = Field(default=10.0, gt=0)
+    max_batch: int = Field(default=32, ge=1, le=1024)
 
     def perception_config(self) -> PerceptionConfig:
         """The in-process perception stage's parameters."""
@@ -88,4 +92,4 @@ class GatewaySettings(ServiceSettings, LlmFields):
             perception=self.perception_config(),
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
-            llm=self.llm_settings(), vlm=self.vlm_settings())
+            max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings())

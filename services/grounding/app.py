@@ -31,6 +31,7 @@ from pgg.pipeline import (
 from pgg.state.records import decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
+from services.common.metrics import ServiceMetrics, batch_histogram
 from services.common.problems import problem_responses
 from services.grounding.settings import GroundingSettings
 
@@ -51,13 +52,16 @@ StageDep = Annotated[LocalGrounding, Depends(_stage)]
 def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     """The grounding service; the map is loaded at start-up from ``PGG_MAP``."""
     cfg = settings or GroundingSettings()
+    metrics = ServiceMetrics("grounding")
+    batch_windows = batch_histogram(metrics.registry)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        app.state.stage = LocalGrounding(load_map(cfg.map))
+        app.state.stage = LocalGrounding(load_map(cfg.map), max_batch=cfg.max_batch,
+                                         on_batch=batch_windows.observe)
         yield
 
-    app = base_app("grounding", "pgg grounding stage", cfg, lifespan=lifespan,
+    app = base_app("grounding", "pgg grounding stage", cfg, lifespan=lifespan, metrics=metrics,
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
 
     @app.post("/v1/ground", response_model=GroundResponse, tags=["grounding"],

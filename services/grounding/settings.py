@@ -12,9 +12,12 @@ class GroundingSettings(ServiceSettings):
     """Attributes:
         map: OSM extract loaded at start-up (``PGG_MAP``).
         max_map_bytes: largest ``PUT /v1/maps`` upload (``PGG_MAX_MAP_BYTES``).
+        max_batch: most concurrent windows grounded together (``PGG_MAX_BATCH``;
+            1: one at a time; see :class:`pgg.stages.LocalGrounding`).
     """
 
     port: int = Field(default=8081, ge=0, le=65535)
     max_body_bytes: int = Field(default=32 * 1024 * 1024, gt=0)
     map: str = str(BUNDLED_MAP)
     max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
+    max_batch: int = Field(default=32, ge=1, le=1024)
