@@ -1,4 +1,4 @@
-"""httpx clients of the stage services (the core's HTTP client module).
+"""Clients of the stage services (the core's HTTP client module).
 
 Each client implements the same protocol as its local stage
 (:mod:`pgg.stages`); upstream problems map back to pgg errors.
@@ -6,6 +6,7 @@ Each client implements the same protocol as its local stage
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -17,6 +18,7 @@ from pgg.grounding.window import (
     RecordingState,
     WindowResult,
 )
+from pgg.http1 import Http1Error, Http1Pool
 from pgg.perception.stage import needs_perception
 from pgg.schemas import Fact, Window
 from pgg.stages import (
@@ -34,50 +36,75 @@ from pgg.state.records import META, check_records, decode_state, encode_state
 
 
 class RemoteStage:
-    """An httpx client to one stage service; upstream problems map back to pgg errors."""
+    """A client of one stage service; upstream problems map back to pgg errors.
+
+    Plain ``http://`` URLs go through :class:`pgg.http1.Http1Pool` (keep-alive
+    HTTP/1.1 over asyncio streams: a fraction of httpx's CPU per call); other
+    URLs, or an injected ``transport`` (tests run stage apps in process), through
+    an ``httpx.AsyncClient``.
+    """
 
     def __init__(self, name: str, url: str, *, timeout_s: float = 10.0,
                  transport: httpx.AsyncBaseTransport | None = None) -> None:
         self.name, self.url = name, url.rstrip("/")
-        self._client = httpx.AsyncClient(base_url=self.url, timeout=timeout_s,
-                                         transport=transport)
+        self._pool: Http1Pool | None = None
+        self._client: httpx.AsyncClient | None = None
+        if transport is None and self.url.startswith("http://"):
+            self._pool = Http1Pool(self.url, timeout_s=timeout_s)
+        else:
+            self._client = httpx.AsyncClient(base_url=self.url, timeout=timeout_s,
+                                             transport=transport)
 
     async def call(self, method: str, path: str, body: BaseModel | bytes | None = None,
                    params: Mapping[str, str] | None = None) -> bytes:
         content = body.model_dump_json().encode() if isinstance(body, BaseModel) else body
         headers = {"content-type": "application/json"} if isinstance(body, BaseModel) else {}
-        try:
-            resp = await self._client.request(method, path, content=content, params=params,
-                                              headers=headers)
-        except httpx.HTTPError as exc:
-            raise UpstreamUnavailable(f"{self.name} stage at {self.url}: "
-                                      f"{type(exc).__name__}: {exc}") from exc
-        if resp.status_code >= 400:
-            raise _upstream_error(self.name, resp)
-        return resp.content
+        if self._pool is not None:
+            try:
+                answer = await self._pool.request(method, path, content, headers, params)
+            except Http1Error as exc:
+                raise UpstreamUnavailable(f"{self.name} stage at {self.url}: {exc}") from exc
+            status, reason, data = answer.status_code, answer.reason, answer.content
+        else:
+            assert self._client is not None
+            try:
+                resp = await self._client.request(method, path, content=content,
+                                                  params=params, headers=headers)
+            except httpx.HTTPError as exc:
+                raise UpstreamUnavailable(f"{self.name} stage at {self.url}: "
+                                          f"{type(exc).__name__}: {exc}") from exc
+            status, reason, data = resp.status_code, resp.reason_phrase, resp.content
+        if status >= 400:
+            raise _upstream_error(self.name, status, reason, data)
+        return data
 
     async def health(self) -> None:
         await self.call("GET", "/healthz")
 
     async def close(self) -> None:
-        await self._client.aclose()
+        if self._pool is not None:
+            await self._pool.aclose()
+        if self._client is not None:
+            await self._client.aclose()
 
 
-def _upstream_error(stage: str, resp: httpx.Response) -> PggError:
+def _upstream_error(stage: str, status: int, reason: str, content: bytes) -> PggError:
     """Rebuild the pgg error a stage service reported as problem+json."""
     try:
-        problem: dict[str, Any] = resp.json()
+        parsed = json.loads(content)
+        problem: dict[str, Any] = parsed if isinstance(parsed, dict) else {}
     except ValueError:
         problem = {}
-    detail = str(problem.get("detail") or resp.text[:200] or resp.reason_phrase)
+    text = content.decode("utf-8", "replace")
+    detail = str(problem.get("detail") or text[:200] or reason)
     by_status = {m.http_status: cls for cls, m in ERROR_TABLE.items() if cls is not PggError}
-    cls = by_status.get(resp.status_code)
+    cls = by_status.get(status)
     if cls is InvalidInput:
         fld = str(problem.get("field") or "body")
         return InvalidInput(fld, detail.removeprefix(f"{fld}: "))
     if cls is not None:
         return cls(detail)
-    return PggError(f"{stage} stage answered {resp.status_code}: {detail}")
+    return PggError(f"{stage} stage answered {status}: {detail}")
 
 
 class RemotePerception(RemoteStage):
