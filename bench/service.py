@@ -14,7 +14,7 @@ Windows are detections-only, as the simulator makes them (3 s at 20 Hz, every fr
 with its detections) on the bundled map. A few distinct recordings are simulated and
 serialized once (not timed); each robot posts its own copy (its own robot and
 recording ids) in ``seq`` order, starting a fresh recording when it runs out. The
-load generator (asyncio + httpx, HTTP/1.1 keep-alive, one connection per robot) runs
+load generator (asyncio + :mod:`pgg.http1`, HTTP/1.1 keep-alive, one connection per robot) runs
 N robots closed-loop (next window as soon as the previous one answered) or paced at
 one window per ``--pace`` seconds each (fleet mode), for ``--seconds``. After the
 closed loop, ``--fleet`` paced loads at fractions of its windows/s find the highest
@@ -69,6 +69,7 @@ import numpy as np
 import psutil
 import redis
 
+from pgg.http1 import Http1Error, Http1Pool
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.schemas import Window, parse_window
 from pgg.sim import ScenarioConfig, simulate
@@ -242,17 +243,16 @@ async def run_load(urls: list[str], work: Workload, robots: int, seconds: float,
     to gateway ``urls[i % len(urls)]`` (a fixed assignment, as a load balancer's
     connection would be)."""
     out = LoadResult()
-    per = -(-robots // len(urls))
-    limits = httpx.Limits(max_connections=per, max_keepalive_connections=per)
     headers = {"content-type": "application/json"}
     async with contextlib.AsyncExitStack() as stack:
-        clients = [await stack.enter_async_context(
-            httpx.AsyncClient(base_url=u, limits=limits, timeout=60.0)) for u in urls]
+        pools = [Http1Pool(u, timeout_s=60.0) for u in urls]
+        for pool in pools:
+            stack.push_async_callback(pool.aclose)
         t_start = time.perf_counter()
         deadline = t_start + seconds
 
         async def robot(i: int) -> None:
-            client = clients[i % len(clients)]
+            pool = pools[i % len(pools)]
             bodies = robot_windows(work, f"{prefix}{i}", i)
             slot = t_start + (pace_s * i / robots if pace_s > 0 else 0.0)
             while True:
@@ -266,9 +266,9 @@ async def run_load(urls: list[str], work: Workload, robots: int, seconds: float,
                 body = next(bodies)
                 t0 = time.perf_counter()
                 try:
-                    resp = await client.post("/v1/windows", content=body, headers=headers)
-                except httpx.HTTPError as exc:
-                    out.error(type(exc).__name__)
+                    resp = await pool.request("POST", "/v1/windows", body, headers)
+                except Http1Error as exc:
+                    out.error(f"Http1Error: {exc}")
                     continue
                 dt = time.perf_counter() - t0
                 if resp.status_code != 200:
@@ -276,7 +276,7 @@ async def run_load(urls: list[str], work: Workload, robots: int, seconds: float,
                     continue
                 out.latencies.append(dt)
                 if keep_timings:
-                    out.timings.append(resp.json().get("timings_ms", {}))
+                    out.timings.append(json.loads(resp.content).get("timings_ms", {}))
 
         await asyncio.gather(*(robot(i) for i in range(robots)))
         out.elapsed_s = time.perf_counter() - t_start
