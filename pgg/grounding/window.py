@@ -680,7 +680,7 @@ def _relative(point: FloatArray, robot: FloatArray, yaw_rad: float) -> tuple[flo
 
 
 def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,
-                      belief: TrackBelief) -> Fact:
+                      belief: TrackBelief, where: tuple[float, float] | None) -> Fact:
     result = summarize(belief)
     feats = osm_map.features(kind)
     index = feats.index_of_key
@@ -691,16 +691,23 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
 
     evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p))
                 for k, p in result.evidence[:EVIDENCE_TOP]]
-    fact = Fact(kind=kind, track_id=name.split(":", 1)[1],
-                probability=min(1.0, max(0.0, result.probability)),
-                n_observations=result.n_updates, evidence=evidence)
-    if result.best_key is None:
-        return fact
-    i = index.get(result.best_key)
-    return fact.model_copy(update={
-        "osm_id": key_to_id(result.best_key), "name": label(result.best_key),
-        "usage": None if i is None else feats.usage[i],
-        "surface": None if i is None else feats.surface[i]})
+    fields: dict[str, object] = {
+        "kind": kind, "track_id": name.split(":", 1)[1],
+        "probability": min(1.0, max(0.0, result.probability)),
+        "n_observations": result.n_updates, "evidence": evidence}
+    if result.best_key is not None:
+        i = index.get(result.best_key)
+        fields.update(osm_id=key_to_id(result.best_key), name=label(result.best_key),
+                      usage=None if i is None else feats.usage[i],
+                      surface=None if i is None else feats.surface[i])
+    return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]
+
+
+def _where_fields(where: tuple[float, float] | None) -> dict[str, float]:
+    """A fact's distance (m) and bearing (deg) fields, rounded; none when unknown."""
+    if where is None:
+        return {}
+    return {"distance_m": round(where[0], 1), "bearing_deg": round(where[1], 1)}
 
 
 def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
@@ -725,17 +732,14 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
         if kind == "person" and latest[persons[name].pseudonym] != name:
             continue
         if kind in ("building", "path"):
-            fact = _association_fact(osm_map, kind, name, beliefs[name])  # type: ignore[arg-type]
+            fact = _association_fact(osm_map, kind, name, beliefs[name],  # type: ignore[arg-type]
+                                     where.get(name))
         else:
             track = persons[name]
             speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
             fact = Fact(kind="person", track_id=track.pseudonym,
                         speed_kmh=float(speed[0]), speed_sigma_kmh=float(sigma[0]),
-                        n_observations=track.state.n)
-        if name in where:
-            distance, bearing = where[name]
-            fact = fact.model_copy(update={"distance_m": round(distance, 1),
-                                           "bearing_deg": round(bearing, 1)})
+                        n_observations=track.state.n, **_where_fields(where.get(name)))
         facts.append(fact)
     return facts
 
