@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, TypedDict
 
 import numpy as np
 import numpy.typing as npt
@@ -703,7 +703,12 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
     return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]
 
 
-def _where_fields(where: tuple[float, float] | None) -> dict[str, float]:
+class _Where(TypedDict, total=False):
+    distance_m: float
+    bearing_deg: float
+
+
+def _where_fields(where: tuple[float, float] | None) -> _Where:
     """A fact's distance (m) and bearing (deg) fields, rounded; none when unknown."""
     if where is None:
         return {}
