@@ -41,7 +41,7 @@ def _config(model: str) -> GroundingConfig:
     return GroundingConfig(association=config_by_name(model))
 
 
-def _stage(request: Request) -> LocalGrounding:
+async def _stage(request: Request) -> LocalGrounding:
     stage: LocalGrounding = request.app.state.stage
     return stage
 
