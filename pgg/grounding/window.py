@@ -628,13 +628,21 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     valid = dict(zip(rows, ok.tolist(), strict=True))
     times = t_s.tolist()
     rejected = 0
+    own: set[str] = set()  # tracks whose history lists this window may append to
     for i in sorted(rows, key=times.__getitem__):
         name = f"person:{tracks[i]}"
         t = times[i]
         z, r = point[i, :2], cov[i, :2, :2]
         track = persons.get(name)
+        if track is not None and name not in own:
+            # the input state's track: its lists are copied, never appended to
+            track = PersonTrack(track.state, list(track.t_s), list(track.z_enu),
+                                list(track.r_enu), track.pseudonym)
+            persons[name] = track
+            own.add(name)
         if track is None:
             track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=pseudonyms[name])
+            own.add(name)
         elif t <= track.state.t_s:
             continue  # a second box of the same track in one frame
         elif valid[i]:

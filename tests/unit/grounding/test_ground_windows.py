@@ -69,13 +69,23 @@ def test_batched_equals_each_window_alone(vaduz: OsmMap, recordings: list[list[W
 
 def test_two_windows_of_one_recording_are_independent(vaduz: OsmMap,
                                                       recordings: list[list[Window]]) -> None:
-    # the same window twice from the same state: each result is the lone one
-    w, state = recordings[0][1], ground_window(vaduz, recordings[0][0], RecordingState())[1]
+    # the same window twice from the same state: each result is the lone one, and the
+    # state they came from is left as it was (person histories are copied, not grown)
+    state = RecordingState()
+    for w in recordings[0][:2]:
+        state = ground_window(vaduz, w, state)[1]
+    assert state.persons
+    before = encode_state(state)
+    w = recordings[0][2]
     outs = ground_windows(vaduz, [(w, state), (w, state)])
+    assert encode_state(state) == before
     one = ground_window(vaduz, w, state)
+    assert encode_state(state) == before
     for out in outs:
         assert not isinstance(out, Exception)
         _same(out, one)
+        assert any(len(p.t_s) > len(state.persons.get(n, p).t_s) for n, p in out[1].persons.items()
+                   if n in state.persons)
 
 
 def test_a_bad_window_gets_its_own_error_and_costs_the_others_nothing(
