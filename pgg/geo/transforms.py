@@ -8,6 +8,7 @@ is ``world_from_camera``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,8 +33,12 @@ def check_rotations(r: FloatArray, field: str) -> None:
     """Raise InvalidInput naming ``field`` unless every (..., 3, 3) matrix is a rotation."""
     if not np.all(np.isfinite(r)):
         raise InvalidInput(field, "must be finite, got NaN or inf")
-    err = np.abs(np.swapaxes(r, -1, -2) @ r - np.eye(3)).reshape(-1, 9).max(axis=1)
-    det = np.linalg.det(r.reshape(-1, 3, 3))
+    m = r.reshape(-1, 3, 3)
+    err = np.abs(np.einsum("nki,nkj->nij", m, m) - np.eye(3)).reshape(-1, 9).max(axis=1)
+    # det = row 0 . (row 1 x row 2), written out (LAPACK's batched det is slower)
+    det = (m[:, 0, 0] * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1])
+           - m[:, 0, 1] * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0])
+           + m[:, 0, 2] * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0]))
     bad = (err > _ORTHO_TOL) | (det < 0.0)
     if np.any(bad):
         raise InvalidInput(field, f"must be a proper rotation (orthonormal, det +1) at index "
@@ -160,12 +165,26 @@ class RigidBatch:
 
 
 def camera_rig(camera: CameraInfo) -> tuple[CameraModel, Rigid]:
-    """The camera model and its body mounting from a window's wire ``camera``."""
+    """The camera model and its body mounting from a window's wire ``camera``.
+
+    Built once per distinct camera (a robot sends the same one in every window) and
+    shared: both are immutable.
+    """
+    mount = camera.body_from_camera
+    return _camera_rig(camera.width_px, camera.height_px, camera.fx_px, camera.fy_px,
+                       camera.cx_px, camera.cy_px, tuple(camera.distortion),
+                       camera.stereo_baseline_m, tuple(mount.translation_m),
+                       tuple(mount.rotation_xyzw))
+
+
+@lru_cache(maxsize=256)
+def _camera_rig(width_px: int, height_px: int, fx_px: float, fy_px: float, cx_px: float,
+                cy_px: float, distortion: tuple[float, ...], baseline_m: float | None,
+                translation_m: tuple[float, ...], rotation_xyzw: tuple[float, ...],
+                ) -> tuple[CameraModel, Rigid]:
     from pgg.geo.camera import CameraModel
 
-    model = CameraModel(camera.width_px, camera.height_px, camera.fx_px, camera.fy_px,
-                        camera.cx_px, camera.cy_px, camera.distortion,
-                        camera.stereo_baseline_m)
-    mount = Rigid.from_quaternion(camera.body_from_camera.translation_m,
-                                  camera.body_from_camera.rotation_xyzw)
-    return model, mount
+    model = CameraModel(width_px, height_px, fx_px, fy_px, cx_px, cy_px,
+                        distortion,  # type: ignore[arg-type]  # CameraModel checks its length
+                        baseline_m)
+    return model, Rigid.from_quaternion(list(translation_m), list(rotation_xyzw))
