@@ -225,12 +225,13 @@ class AssociationResult:
 
 def summarize(belief: TrackBelief) -> AssociationResult:
     """Best match, its posterior and the evidence of one track's belief."""
-    probs = belief.probabilities()
-    evidence = tuple((int(k), float(p)) for k, p in zip(belief.keys, probs, strict=True))
+    probs = belief.probabilities().tolist()
+    logs = belief.log_belief.tolist()
+    evidence = tuple(zip(belief.keys.tolist(), probs, strict=True))
     null_p = belief.null_probability
-    if len(probs) == 0 or (belief.null_log_belief is not None
-                           and belief.null_log_belief >= float(belief.log_belief.max())):
+    if not probs or (belief.null_log_belief is not None
+                     and belief.null_log_belief >= max(logs)):
         return AssociationResult(None, null_p, null_p, evidence, belief.n_updates)
-    best = int(np.argmax(belief.log_belief))
-    return AssociationResult(int(belief.keys[best]), float(probs[best]), null_p, evidence,
+    best = logs.index(max(logs))  # the first of ties, as np.argmax
+    return AssociationResult(evidence[best][0], probs[best], null_p, evidence,
                              belief.n_updates)
