@@ -315,18 +315,30 @@ def view_rows(track_index: IntArray, t_s: FloatArray, stride_s: float) -> IntArr
     n = len(track_index)
     if stride_s <= 0.0 or n == 0:
         return np.arange(n, dtype=np.int64)
+    order, new = _cell_runs(track_index, t_s, stride_s, from_track_start=True)
+    out = np.empty(n, dtype=np.int64)
+    out[order] = order[np.flatnonzero(new)][np.cumsum(new) - 1]
+    return out
+
+
+def _cell_runs(track_index: IntArray, t_s: FloatArray, stride_s: float,
+               from_track_start: bool) -> tuple[IntArray, BoolArray]:
+    """Observations sorted by (track, time, index), and where each run of one track's
+    observations in one ``stride_s`` cell starts. Cells are ``floor(t / stride_s)``
+    of the time since the track's first observation (``from_track_start``) or of the
+    clock itself (the same cells for every track)."""
+    n = len(track_index)
     order = np.lexsort((np.arange(n), t_s, track_index))
     track, t = track_index[order], t_s[order]
     head = np.ones(n, dtype=bool)
     head[1:] = track[1:] != track[:-1]
-    t0 = t[np.flatnonzero(head)][np.cumsum(head) - 1]
+    if from_track_start:
+        t = t - t[np.flatnonzero(head)][np.cumsum(head) - 1]
     # the epsilon keeps frames at exact multiples of the stride out of rounding's way
-    interval = np.floor((t - t0) / stride_s + _STRIDE_EPS)
+    cell = np.floor(t / stride_s + _STRIDE_EPS)
     new = head.copy()
-    new[1:] |= interval[1:] != interval[:-1]
-    out = np.empty(n, dtype=np.int64)
-    out[order] = order[np.flatnonzero(new)][np.cumsum(new) - 1]
-    return out
+    new[1:] |= cell[1:] != cell[:-1]
+    return order, new
 
 
 def _extents(osm_map: OsmMap, kind: Literal["building", "path"], fidx: IntArray,
@@ -562,11 +574,7 @@ def stride_sample(track_index: IntArray, t_s: FloatArray, stride_s: float,
     n = len(track_index)
     if stride_s <= 0.0 or n < 2:
         return None
-    cell = np.floor(t_s / stride_s + _STRIDE_EPS)
-    order = np.lexsort((np.arange(n), t_s, cell, track_index))
-    track, c = track_index[order], cell[order]
-    head = np.ones(n, dtype=bool)
-    head[1:] = (track[1:] != track[:-1]) | (c[1:] != c[:-1])
+    order, head = _cell_runs(track_index, t_s, stride_s, from_track_start=False)
     starts = np.flatnonzero(head)
     if len(starts) == n:
         return None
