@@ -56,8 +56,17 @@ class RemoteStage:
                                              transport=transport)
 
     async def call(self, method: str, path: str, body: BaseModel | bytes | None = None,
-                   params: Mapping[str, str] | None = None) -> bytes:
-        content = body.model_dump_json().encode() if isinstance(body, BaseModel) else body
+                   params: Mapping[str, str] | None = None, *,
+                   exclude: Mapping[str, Any] | None = None) -> bytes:
+        """``body`` (a model is sent as JSON, less its ``exclude`` fields) to ``path``;
+        the answer's bytes.
+
+        Raises:
+            UpstreamUnavailable: the service cannot be reached. PggError: its problem
+                answer (:func:`_upstream_error`).
+        """
+        content = (body.model_dump_json(exclude=exclude).encode() if isinstance(body, BaseModel)
+                   else body)
         headers = {"content-type": "application/json"} if isinstance(body, BaseModel) else {}
         if self._pool is not None:
             try:
@@ -127,14 +136,13 @@ class RemoteAugmentation(RemoteStage):
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
                       ) -> AugmentResponse:
         # The rewrite reads the description and, for the VLM, the frames' images and
-        # times; detections stay here (they are most of a window's bytes).
-        frames = [f.model_copy(update={"detections": [], "lidar": None,
-                                       "images": f.images if window.description is None
-                                       else None})
-                  for f in window.frames]
-        slim = window.model_copy(update={"frames": frames})
-        req = AugmentRequest(window=slim, facts=facts, counts=counts)
-        return AugmentResponse.model_validate_json(await self.call("POST", "/v1/augment", req))
+        # times; detections stay here (they are most of a window's bytes). Left out of
+        # the JSON, they read back as their defaults (none).
+        drop = {"detections", "lidar"} | (set() if window.description is None else {"images"})
+        req = AugmentRequest(window=window, facts=facts, counts=counts)
+        out = await self.call("POST", "/v1/augment", req,
+                              exclude={"window": {"frames": {"__all__": drop}}})
+        return AugmentResponse.model_validate_json(out)
 
 
 class RemoteGrounding(RemoteStage):

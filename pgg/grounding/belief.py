@@ -70,7 +70,8 @@ class TrackBelief:
         if len(set(keys.tolist())) != len(keys):  # K <= top_k: a set beats np.unique
             raise InvalidInput("belief.keys", "keys must be unique")
         scalars = [self.floor] + ([] if self.null_log_belief is None else [self.null_log_belief])
-        if not (np.isfinite(logb).all() and all(math.isfinite(v) for v in scalars)):
+        # K <= top_k values: Python's isfinite over a list beats a numpy ufunc call
+        if not all(map(math.isfinite, logb.tolist() + scalars)):
             raise InvalidInput("belief", "log-beliefs must be finite")
         if self.n_updates < 0 or self.version < 0:
             raise InvalidInput("belief", "n_updates and version must be >= 0")
@@ -135,9 +136,12 @@ class TrackBelief:
         """
         cls.check_bytes(data)
         _, k, n_updates, version, last_t, null, floor = _HEADER.unpack_from(data)
-        body = np.frombuffer(data, dtype="<i8", count=k, offset=_HEADER.size)
-        logb = np.frombuffer(data, dtype="<f8", count=k, offset=_HEADER.size + 8 * k)
-        return cls(body.astype(np.int64), logb.astype(np.float64),
+        # one copy each into native, writable arrays
+        body = np.array(np.frombuffer(data, dtype="<i8", count=k, offset=_HEADER.size),
+                        np.int64)
+        logb = np.array(np.frombuffer(data, dtype="<f8", count=k, offset=_HEADER.size + 8 * k),
+                        np.float64)
+        return cls(body, logb,
                    None if math.isnan(null) else null, floor, n_updates,
                    None if math.isnan(last_t) else last_t, version)
 

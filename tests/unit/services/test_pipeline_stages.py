@@ -7,6 +7,7 @@ import asyncio
 import base64
 import json
 from collections.abc import Callable
+from typing import Any
 
 import httpx
 import pytest
@@ -96,6 +97,37 @@ def test_unreachable_stage_is_upstream_unavailable() -> None:
     stage = RemoteStage("perception", "http://stage", transport=httpx.MockTransport(refuse))
     with pytest.raises(UpstreamUnavailable, match="perception stage at http://stage"):
         asyncio.run(stage.call("GET", "/healthz"))
+
+
+@pytest.mark.parametrize("described", [True, False])
+def test_augmentation_request_leaves_out_detections(walk: list[Window],
+                                                    described: bool) -> None:
+    """The augmentation stage gets the window without detections and LiDAR, and
+    without images unless it has to describe the window itself (no description)."""
+    w = _with_images(walk)[0].model_copy(
+        update={"description": "A person walks." if described else None})
+    sent: list[dict[str, Any]] = []
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        sent.append(json.loads(request.content))
+        assert request.headers["content-type"] == "application/json"
+        return httpx.Response(200, json={"description": "ok"})
+
+    stage = RemoteAugmentation("http://a", transport=httpx.MockTransport(answer))
+    out = asyncio.run(stage.augment(w, [], {"car": 2}))
+    assert out.description == "ok"
+    body = sent[0]
+    assert body["counts"] == {"car": 2} and body["facts"] == []
+    frames = body["window"]["frames"]
+    assert [f["t_s"] for f in frames] == [f.t_s for f in w.frames]
+    assert [f["pose"] for f in frames] == [f.pose.model_dump() for f in w.frames]
+    assert not any("detections" in f or "lidar" in f for f in frames)
+    assert ("images" in frames[0]) is (not described)
+    assert body["window"]["description"] == w.description
+    # what the service reads: the window as sent, detections and LiDAR empty
+    slim = Window.model_validate(body["window"])
+    assert all(not f.detections and f.lidar is None for f in slim.frames)
+    assert (slim.frames[0].images == w.frames[0].images) is (not described)
 
 
 def _with_images(walk: list[Window]) -> list[Window]:

@@ -4,6 +4,7 @@ check_records rejects what decode_state rejects for framing, without decoding.""
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -195,3 +196,28 @@ def test_encode_rejects_inconsistent_history() -> None:
     track.t_s.append(99.0)
     with pytest.raises(ValueError, match="lengths differ"):
         encode_person(track)
+
+
+def _belief_bytes(keys: list[int], log_belief: list[float]) -> bytes:
+    """A version-1 belief record written out by hand (module doc of pgg.grounding.belief)."""
+    head = struct.pack("<BBxxIqddd", 1, len(keys), 3, 2, 1.5, math.log(0.1), -40.0)
+    return (head + struct.pack(f"<{len(keys)}q", *keys)
+            + struct.pack(f"<{len(log_belief)}d", *log_belief))
+
+
+@pytest.mark.parametrize(("keys", "log_belief", "reason"), [
+    ([5, 7], [math.log(0.5), math.nan], "finite"),
+    ([5, 7], [math.log(0.5), math.inf], "finite"),
+    ([5, 7], [-math.inf, math.log(0.5)], "finite"),
+    ([5, 5], [math.log(0.4), math.log(0.5)], "unique"),
+])
+def test_belief_records_with_bad_values_do_not_decode(keys: list[int], log_belief: list[float],
+                                                      reason: str) -> None:
+    good = _belief_bytes([5, 7], [math.log(0.4), math.log(0.5)])
+    belief = decode_state({"building:b": good}).beliefs["building:b"]
+    assert belief.keys.tolist() == [5, 7] and belief.n_updates == 3 and belief.version == 2
+    assert belief.log_belief.tolist() == [math.log(0.4), math.log(0.5)]
+    assert belief.last_t_s == 1.5 and belief.null_log_belief == math.log(0.1)
+    assert belief.keys.flags.writeable and belief.log_belief.flags.writeable
+    with pytest.raises(PggError, match=f"'building:b' does not decode: .*{reason}"):
+        decode_state({"building:b": _belief_bytes(keys, log_belief)})
