@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -57,25 +58,26 @@ def count_tracks(labels: Sequence[str], track_ids: Sequence[str] | npt.ArrayLike
     Raises:
         InvalidInput: an unknown label, or lengths that differ.
     """
-    valid = sorted(set(valid_labels))
-    labs = np.asarray(list(labels), dtype=object)
+    valid = set(valid_labels)
+    labs = [str(lab) for lab in labels]
     n = len(labs)
     ids = np.asarray(track_ids).reshape(-1)
     if len(ids) != n:
         raise InvalidInput("track_ids", f"expected {n} items (one per label), got {len(ids)}")
-    win = (np.zeros(n, np.int64) if window is None
-           else np.asarray(window, dtype=np.int64).reshape(-1))
+    win = ([0] * n if window is None
+           else np.asarray(window, dtype=np.int64).reshape(-1).tolist())
     if len(win) != n:
         raise InvalidInput("window", f"expected {n} items (one per label), got {len(win)}")
-    if n == 0:
-        return TrackCounts(np.empty(0, np.int64), [], np.empty(0, np.int64))
-    uniq_labels, label_code = np.unique(labs.astype(str), return_inverse=True)
-    unknown = [str(u) for u in uniq_labels if u not in set(valid)]
+    unknown = sorted(set(labs) - valid)
     if unknown:
-        raise InvalidInput("label", f"unknown label {unknown[0]!r}; valid: {', '.join(valid)}")
-    _, track_code = np.unique(ids.astype(str), return_inverse=True)
-    triples = np.stack([win, label_code.reshape(-1), track_code.reshape(-1)], axis=1)
-    distinct = np.unique(triples, axis=0)  # one row per (window, label, track)
-    pairs, count = np.unique(distinct[:, :2], axis=0, return_counts=True)
-    return TrackCounts(pairs[:, 0].astype(np.int64), [str(uniq_labels[c]) for c in pairs[:, 1]],
-                       count.astype(np.int64))
+        raise InvalidInput("label", f"unknown label {unknown[0]!r}; "
+                                    f"valid: {', '.join(sorted(valid))}")
+    # A window holds a few hundred detections: sets of Python tuples beat np.unique's
+    # sorts of string arrays several times over. A track is its id's text (7 and "7"
+    # are one track).
+    distinct = set(zip(win, labs, map(str, ids.tolist()), strict=True))
+    per = Counter((w, lab) for w, lab, _ in distinct)
+    rows = sorted(per)
+    return TrackCounts(np.array([w for w, _ in rows], dtype=np.int64).reshape(-1),
+                       [lab for _, lab in rows],
+                       np.array([per[r] for r in rows], dtype=np.int64).reshape(-1))

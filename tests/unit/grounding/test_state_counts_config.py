@@ -107,3 +107,27 @@ def test_registry_and_ablation() -> None:
 def test_bad_config_rejected(kwargs: dict[str, object]) -> None:
     with pytest.raises(InvalidInput):
         AssociationConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_counts_match_a_brute_force_count() -> None:
+    """Against counting by hand: for every (window, label), the number of distinct
+    track ids among its detections; rows sorted by window, then label."""
+    rng = np.random.default_rng(3)
+    names = ["car", "person", "bicycle", "dog"]
+    for n in (1, 7, 300):
+        labels = [names[i] for i in rng.integers(0, len(names), n)]
+        tracks = [f"t{i}" for i in rng.integers(0, 12, n)]
+        window = rng.integers(0, 4, n).tolist()
+        counts = count_tracks(labels, tracks, window)
+        expected = {}
+        for w in sorted(set(window)):
+            for lab in sorted(set(labels)):
+                ids = {t for t, la, wi in zip(tracks, labels, window, strict=True)
+                       if la == lab and wi == w}
+                if ids:
+                    expected[(w, lab)] = len(ids)
+        got = {(int(w), lab): int(c)
+               for w, lab, c in zip(counts.window, counts.label, counts.count, strict=True)}
+        assert got == expected
+        assert list(got) == list(expected)  # the same (window, label) order
+        assert counts.window.dtype == np.int64 and counts.count.dtype == np.int64
