@@ -284,11 +284,12 @@ async def run_load(urls: list[str], work: Workload, robots: int, seconds: float,
 
 
 def redis_memory(redis_url: str) -> dict[str, Any]:
-    """Track records stored, and MEMORY USAGE of every key grouped by kind."""
+    """Track records stored, MEMORY USAGE of every key grouped by kind, and the
+    largest person record (bytes of its hash field)."""
     r = redis.Redis.from_url(redis_url)
     try:
         used = int(r.info("memory")["used_memory"])
-        tracks = recordings = 0
+        tracks = recordings = max_person = 0
         by_kind: dict[str, list[int]] = {"rec": [], "ver": [], "meta": [], "result": []}
         for k in r.scan_iter(match="pgg:*", count=1000):
             key = k.decode()
@@ -297,12 +298,20 @@ def redis_memory(redis_url: str) -> dict[str, Any]:
                 kind = "result"
             if kind == "rec":
                 recordings += 1
-                tracks += sum(1 for f in r.hkeys(k) if f != b"_meta")
+                fields = r.hkeys(k)
+                tracks += sum(1 for f in fields if f != b"_meta")
+                persons = [f for f in fields if isinstance(f, bytes) and f.startswith(b"person:")]
+                if persons:
+                    pipe = r.pipeline(transaction=False)
+                    for f in persons:
+                        pipe.hstrlen(k, f)
+                    max_person = max(max_person, *(int(n) for n in pipe.execute()))
             if kind in by_kind:
                 by_kind[kind].append(int(r.memory_usage(k, samples=0) or 0))
     finally:
         r.close()
     return {"used_memory": used, "tracks": tracks, "recordings": recordings,
+            "max_person_record_bytes": max_person,
             "bytes_by_kind": {k: sum(v) for k, v in by_kind.items()},
             "keys_by_kind": {k: len(v) for k, v in by_kind.items()}}
 
@@ -420,6 +429,7 @@ def run_topology(topology: str, args: argparse.Namespace, work: Workload,
             "rss_mb": rss.mb(),
             "redis_bytes_per_track": round((mem["used_memory"] - used_before) / tracks, 1),
             "redis_state_bytes_per_track": round(rec_bytes / tracks, 1),
+            "redis_max_person_record_bytes": mem["max_person_record_bytes"],
             "cpu_ms_per_window": cpu_ms,
             "cpu_ms_per_window_total": round(sum(cpu_ms.values()), 2),
             # windows grounded together, on average, during the closed loop
@@ -654,7 +664,8 @@ def markdown(results: list[dict[str, Any]], work: Workload,
                       f"{g['augmentation']} ms; floor {r['floor_ms']} ms (parse "
                       f"{r['floor_parse_ms']} + Redis {r['floor_redis_ms']}).",
                   f"Redis: {r['redis_tracks']} tracks in {r['redis_recordings']} recordings; "
-                  f"state {r['redis_state_bytes_per_track']} B/track, results "
+                  f"state {r['redis_state_bytes_per_track']} B/track (largest person "
+                  f"record {r['redis_max_person_record_bytes']} B), results "
                   f"{r['redis_result_bytes_per_window']} B/window, kept for PGG_RESULT_TTL_S "
                   f"(600 s default): {r['redis_result_mb_at_target']} MB at "
                   f"{TARGET_WPS:g} windows/s.",

@@ -34,7 +34,7 @@ import numpy as np
 from pgg.errors import InvalidInput
 from pgg.eval.metrics import Estimate, count_mae, f1_with_ci, rmse, subset_accuracy_with_ci
 from pgg.grounding.association import summarize
-from pgg.grounding.kalman import smooth_track
+from pgg.grounding.fold import history_sums
 from pgg.grounding.window import (
     ROBOT_PATH_TRACK,
     GroundingConfig,
@@ -128,21 +128,45 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
 def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[float],
                   list[float]]], config: GroundingConfig, min_track_s: float,
                   ) -> tuple[list[float], list[float]]:
-    """Mean-speed error per person track (and per sample) for tracks >= ``min_track_s``."""
+    """Mean-speed error per person track (and per sample) for tracks >= ``min_track_s``.
+
+    A track's speed is what :func:`pgg.grounding.window.finalize` makes of it alone:
+    its folded sums (:mod:`pgg.grounding.fold`) plus the smoothing of its kept
+    history after ``counted_until_t_s``. The folded samples' times are not kept, so
+    their truth is the true speed's mean over the truth samples of the folded span
+    (the track's first observation to ``counted_until_t_s``; inliers are spread
+    over it like the detections), and the per-sample errors cover the kept samples
+    only (all of them for a track that never folded).
+    """
     errors: list[float] = []
     samples: list[float] = []
     for name, track in state.persons.items():
         tid = name.split(":", 1)[1]
-        if tid not in person_truth or len(track.t_s) < 3:
+        if tid not in person_truth or track.n_observations < 3 or len(track.t_s) < 2:
             continue
-        if track.t_s[-1] - track.t_s[0] < min_track_s:
+        t_first = track.first_observation()[0]
+        if track.t_s[-1] - t_first < min_track_s:
             continue
-        smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), config.kalman)
+        smooth_t, speed, _ = history_sums(track.t_s, track.z_enu, track.r_enu,
+                                          [track.counted_until_t_s] * len(track.t_s),
+                                          config.kalman,
+                                          None if track.folded is None else track.folded.scale)
         t_true, v_true = (np.asarray(a, dtype=np.float64) for a in person_truth[tid])
         order = np.argsort(t_true)
-        truth_at = np.interp(smooth.t_s, t_true[order], v_true[order])
-        errors.append(float(smooth.speed_kmh.mean() - truth_at.mean()))
-        samples.extend((smooth.speed_kmh - truth_at).tolist())
+        truth_at = np.interp(smooth_t, t_true[order], v_true[order])
+        speed_sum, truth_sum, n = float(speed.sum()), float(truth_at.sum()), len(speed)
+        f = track.folded
+        if f is not None and f.n_samples:
+            span = (t_true >= f.first_t_s) & (t_true <= f.counted_until_t_s)
+            truth_folded = (float(v_true[span].mean()) if span.any() else
+                            float(np.interp(f.counted_until_t_s, t_true[order], v_true[order])))
+            speed_sum += f.speed_sum_kmh
+            truth_sum += truth_folded * f.n_samples
+            n += f.n_samples
+        if not n:
+            continue
+        errors.append(speed_sum / n - truth_sum / n)
+        samples.extend((speed - truth_at).tolist())
     return errors, samples
 
 

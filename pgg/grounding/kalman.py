@@ -1,11 +1,15 @@
-"""Walking speed: a constant-velocity Kalman filter in local ENU, RTS smoothing (filterpy).
+"""Walking speed: a constant-velocity Kalman filter in local ENU, RTS smoothing.
 
 State ``x = [east_m, v_east_mps, north_m, v_north_mps]`` (filterpy's
 ``Q_discrete_white_noise(block_size=2)`` order). Paper values: position sigma
 10 m, white-noise acceleration sigma 1 m/s^2; speed = |v| * 3.6 km/h.
 Filters take state and return state (:func:`kalman_step`), so the state can live
 in the state store between windows; :func:`smooth_track` runs a whole track
-(filter + RTS) when a recording is finalized.
+(filter + RTS) when a recording is finalized, and on a person's kept history when
+it is folded (:mod:`pgg.grounding.fold`). The single steps and
+:func:`filter_track` equal filterpy's functional ``predict``/``update``; the
+smoother is :mod:`pgg.grounding.smoother`'s, equal to filterpy's ``rts_smoother``
+to rounding at a fraction of its cost.
 
 Smoothing is robust (:func:`robust_inliers`): stereo depth now and then bleeds
 onto a nearer occluder and moves a point metres along its ray, often for a
@@ -23,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import rts_smoother
 
 from pgg.errors import InvalidInput
+from pgg.grounding import smoother
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -401,6 +405,9 @@ class SpeedTrack:
         speed_kmh: (T,) smoothed speed; speed_sigma_kmh: (T,) its 1-sigma.
         inliers: bool (N,) over the N observations given to :func:`smooth_track`:
             which of them are the T smoothed ones (the rest were outliers).
+        residual_quartile_m: lower quartile (m) of the N observations' distances
+            from the trajectory that decided the inliers, before pooling with a
+            :class:`RobustScale` (NaN where no outliers were decided).
     """
 
     t_s: FloatArray
@@ -409,6 +416,7 @@ class SpeedTrack:
     speed_kmh: FloatArray
     speed_sigma_kmh: FloatArray
     inliers: npt.NDArray[np.bool_]
+    residual_quartile_m: float = math.nan
 
     @property
     def mean_speed_kmh(self) -> float:
@@ -416,11 +424,12 @@ class SpeedTrack:
         return float(self.speed_kmh.mean())
 
 
-def _rts(t: FloatArray, z: FloatArray, R: FloatArray, config: KalmanConfig
-         ) -> tuple[FloatArray, FloatArray]:
-    xs, Ps, Fs, Qs = filter_track(t, z, R, config)
-    xs_s, Ps_s, _, _ = rts_smoother(xs, Ps, Fs, Qs)
-    return xs_s, Ps_s
+def _forward(t: FloatArray, z: FloatArray, R: FloatArray, config: KalmanConfig
+             ) -> smoother.FilterPass:
+    """The forward pass of :func:`filter_track` on a checked track (its states to the
+    bit for symmetric ``R``), kept for the fast RTS smoother of :mod:`.smoother`."""
+    return smoother.forward(t, z, R, config.accel_sigma_mps2 ** 2,
+                            config.init_speed_sigma_mps ** 2)
 
 
 #: Fewest samples in a running-median window (a median of one or two is no reference).
@@ -441,25 +450,60 @@ def running_median(t_s: FloatArray, z: FloatArray, half_s: float) -> FloatArray:
                     np.clip(k - _MIN_WINDOW // 2, 0, max(n - _MIN_WINDOW, 0)))
     hi = np.maximum(np.searchsorted(t_s, t_s + half_s, "right"),
                     np.minimum(lo + _MIN_WINDOW, n))
-    width = int((hi - lo).max())
+    count = hi - lo
+    width = int(count.max())
     idx = lo[:, None] + np.arange(width)[None, :]  # (T, W), padded past hi with NaN
     inside = idx < hi[:, None]
-    windows = np.where(inside[:, :, None], z[np.minimum(idx, n - 1)], np.nan)
-    out: FloatArray = np.nanmedian(windows, axis=1)
+    windows = np.sort(np.where(inside[:, :, None], z[np.minimum(idx, n - 1)], np.nan), axis=1)
+    # NaN sorts last: the middle one (or two) of each window's ``count`` values, as
+    # ``np.nanmedian(windows, axis=1)`` takes them (the same bits, ~7x faster)
+    lower = np.take_along_axis(windows, ((count - 1) // 2)[:, None, None], axis=1)[:, 0]
+    upper = np.take_along_axis(windows, (count // 2)[:, None, None], axis=1)[:, 0]
+    out: FloatArray = (lower + upper) / 2.0
     return out
 
 
-def _inside(d: FloatArray, config: KalmanConfig) -> npt.NDArray[np.bool_]:
-    """Distances within ``max(k sigma, floor)``, sigma from the lower quartile of ``d``.
+@dataclass(frozen=True)
+class RobustScale:
+    """The robust residual scale of a track's earlier, folded part.
+
+    A long track is smoothed a few seconds at a time when its history is folded
+    (:mod:`pgg.grounding.fold`); the outlier decisions of each part use the lower
+    quartile of the part's residual distances pooled with those of the parts
+    before it, weighted by observations, as the whole track's quartile pools
+    every observation. Alone, a part's quartile can run away: where a third of a
+    few seconds' depths bled, smoothing through the accepted ones widens the
+    residuals, which accepts more.
+
+    Attributes:
+        quartile_sum_m: sum over the earlier parts of quartile (m) times weight.
+        weight: their observations.
+    """
+
+    quartile_sum_m: float
+    weight: int
+
+    def pooled(self, quartile_m: float, n: int) -> float:
+        """The pooled lower quartile (m) with a part of ``n`` distances whose own is
+        ``quartile_m``."""
+        return (self.quartile_sum_m + quartile_m * n) / (self.weight + n)
+
+
+def _inside(d: FloatArray, config: KalmanConfig, scale: RobustScale | None = None,
+            ) -> tuple[npt.NDArray[np.bool_], float]:
+    """Distances within ``max(k sigma, floor)``, sigma from the lower quartile of ``d``
+    (pooled with ``scale``), and that quartile before pooling (m).
 
     For 2-D Gaussian residuals ``d`` is Rayleigh: its q-quantile is
     ``sigma sqrt(-2 ln(1 - q))``. The lower quartile stays among the inliers while
     outliers are fewer than ~3/4 of the samples (the median only below 1/2).
     """
     assert config.outlier_k is not None
-    sigma = float(np.quantile(d, _SIGMA_QUANTILE)) / math.sqrt(-2.0 * math.log1p(-_SIGMA_QUANTILE))
+    own = float(np.quantile(d, _SIGMA_QUANTILE))
+    q = own if scale is None else scale.pooled(own, len(d))
+    sigma = q / math.sqrt(-2.0 * math.log1p(-_SIGMA_QUANTILE))
     inside: npt.NDArray[np.bool_] = d <= max(config.outlier_k * sigma, config.outlier_floor_m)
-    return inside
+    return inside, own
 
 
 def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
@@ -485,27 +529,44 @@ def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None
     cfg = config or KalmanConfig()
     t, zz = _check_track(t_s, z)
     rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
-    return _inliers(t, zz, rr, cfg)
+    return _inliers(t, zz, rr, cfg)[0]
 
 
-def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig
-             ) -> npt.NDArray[np.bool_]:
-    """:func:`robust_inliers` of a checked track and its (T, 2, 2) noise."""
+#: The last smoothing pass of :func:`_inliers`: its forward pass and smoothed means.
+_Pass = tuple[smoother.FilterPass, FloatArray]
+
+
+def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
+             scale: RobustScale | None = None,
+             ) -> tuple[npt.NDArray[np.bool_], _Pass | None, float]:
+    """:func:`robust_inliers` of a checked track and its (T, 2, 2) noise, the
+    smoothing of those inliers where a pass already computed it (else None), and
+    the unpooled residual quartile (m) of the decision (NaN: no decision).
+
+    A pass that keeps the inliers it was given ends the passes: every later one
+    would smooth the same observations and decide the same again.
+    """
     every = np.ones(len(t), dtype=bool)
     if cfg.outlier_k is None or len(t) < _MIN_WINDOW:
-        return every
-    use = _inside(np.hypot(*(zz - running_median(t, zz, cfg.outlier_window_s)).T), cfg)
+        return every, None, math.nan
+    use, q = _inside(np.hypot(*(zz - running_median(t, zz, cfg.outlier_window_s)).T), cfg,
+                     scale)
     for _ in range(cfg.outlier_passes):
         if use.sum() < 2:
             break
-        xs, _ = _rts(t[use], zz[use], rr[use], cfg)
+        fp = _forward(t[use], zz[use], rr[use], cfg)
+        xs = smoother.smoothed_means(fp)
         pos = np.column_stack([np.interp(t, t[use], xs[:, 0]), np.interp(t, t[use], xs[:, 2])])
-        use = _inside(np.hypot(*(zz - pos).T), cfg)
-    return use if use.sum() >= 2 else every
+        again, q_again = _inside(np.hypot(*(zz - pos).T), cfg, scale)
+        if np.array_equal(again, use):
+            return use, (fp, xs), q_again
+        use, q = again, q_again
+    return (use, None, q) if use.sum() >= 2 else (every, None, math.nan)
 
 
 def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
-                 config: KalmanConfig | None = None) -> SpeedTrack:
+                 config: KalmanConfig | None = None, *,
+                 scale: RobustScale | None = None) -> SpeedTrack:
     """Filter then RTS-smooth a whole track's inliers and return their speeds.
 
     Observations :func:`robust_inliers` rejects are left out: the result holds
@@ -516,6 +577,8 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
         z: (T, 2) positions, east/north (m).
         R: (T, 2, 2) position covariances (m^2), or None for sigma_pos^2 I.
         config: filter parameters.
+        scale: the robust residual scale of the track's part before these
+            observations (a folded history), pooled into the outlier decisions.
 
     Raises:
         InvalidInput: empty track, non-increasing times, NaN or bad shapes.
@@ -525,7 +588,10 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
     if len(t) == 0:
         raise InvalidInput("t_s", "a track needs at least one observation")
     rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
-    use = _inliers(t, zz, rr, cfg)
-    xs_s, Ps_s = _rts(t[use], zz[use], rr[use], cfg)
+    use, done, quartile = _inliers(t, zz, rr, cfg, scale)
+    fp, xs_s = done or (_forward(t[use], zz[use], rr[use], cfg), None)
+    if xs_s is None:
+        xs_s = smoother.smoothed_means(fp)
+    Ps_s = smoother.smoothed_covariances(fp)
     speed, sigma = speed_kmh(xs_s, Ps_s)
-    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use)
+    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use, quartile)

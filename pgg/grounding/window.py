@@ -33,13 +33,14 @@ from pgg.grounding.belief import TrackBelief
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.counts import count_tracks
 from pgg.grounding.exclusion import covisible_pairs, exclude
+from pgg.grounding.fold import Folded, fold, history_sums
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
+    RobustScale,
     gated_predict_update,
     kalman_init,
     kalman_step,
-    smooth_track,
     speed_kmh,
 )
 from pgg.grounding.observations import Observations
@@ -87,6 +88,30 @@ class GroundingConfig:
         body_height_m: height (m) of the pose's origin (the body frame) above the
             ground it stands on; the local ground for ``ground_height`` is the
             pose's altitude minus this.
+        person_history_max: most raw observations a person track keeps for the
+            smoother at the end; beyond it, a window folds the settled part of the
+            history into sums (:mod:`pgg.grounding.fold`), so a person's state
+            record stays small (64: at most 236 + 48 + pseudonym + 56 x 64 bytes,
+            under 4 KB, and 3.3 KB with symmetric covariances, as the projection
+            makes them) however long the person is tracked, and the cost of a
+            window does not grow with the track's age. None keeps every
+            observation: the end smooths each whole track, as the paper does, at
+            48 B per observation. Both association models (``paper``,
+            ``default``) fold by default: it is a bound on stored state, not part
+            of either model, and what it changes in a speed (RMS 0.03 km/h on
+            simulated walkers, ``tests/unit/grounding/test_fold.py``) is below
+            the speeds' own error.
+        person_fold_lag_s: a fold counts the smoothed speeds of samples at least
+            this long (s) before the newest observation; newer ones wait for more
+            future data. 1.5 s, measured on 48 simulated walkers: the folded
+            speed is 0.028 km/h RMS from whole-track smoothing (lag and overlap
+            1 s: 0.046; 2 s and 1 s: 0.029).
+        person_fold_overlap_s: a fold keeps this long (s) of already counted
+            observations before the counting boundary, so the next smoothing does
+            not start cold where it counts (its prior is velocity 0). 1.5 s:
+            measured with the lag. Lag plus overlap (60 observations at 20 Hz) must
+            fit in ``person_history_max`` for a fold to keep them all; denser
+            tracks shrink the overlap, then the lag.
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -98,17 +123,64 @@ class GroundingConfig:
     sigma_disp_px: float = 0.5
     sigma_px: float = 2.0
     body_height_m: float = 0.0
+    person_history_max: int | None = 64
+    person_fold_lag_s: float = 1.5
+    person_fold_overlap_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        limit = self.person_history_max
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int)
+                                  or limit < MIN_PERSON_HISTORY):
+            raise InvalidInput("person_history_max", f"must be None or an integer >= "
+                                                     f"{MIN_PERSON_HISTORY}, got {limit!r}")
+        for name in ("person_fold_lag_s", "person_fold_overlap_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
+                raise InvalidInput(name, f"must be a finite number >= 0, got {value!r}")
+
+
+#: Fewest observations ``person_history_max`` may keep: the robust smoother needs 5
+#: to decide outliers, and a fold needs a few more to count anything settled.
+MIN_PERSON_HISTORY = 10
 
 
 @dataclass
 class PersonTrack:
-    """A person's filter state plus the positions the RTS smoother needs at the end."""
+    """A person's filter state plus the positions the RTS smoother needs at the end.
+
+    Attributes:
+        state: the online Kalman state.
+        t_s, z_enu, r_enu: the kept history: times (s), east/north positions (m)
+            and their (2, 2) covariances (m^2), in time order.
+        pseudonym: the person's name in the recording (``Person_01``).
+        folded: the sums of the history folded away (None: nothing folded; the
+            kept history is the whole track).
+    """
 
     state: KalmanState
     t_s: list[float] = field(default_factory=list)
     z_enu: list[tuple[float, float]] = field(default_factory=list)
     r_enu: list[FloatArray] = field(default_factory=list)
     pseudonym: str = ""
+    folded: Folded | None = None
+
+    @property
+    def n_observations(self) -> int:
+        """Every observation of the track, folded ones included."""
+        return len(self.t_s) + (0 if self.folded is None else self.folded.n_obs)
+
+    @property
+    def counted_until_t_s(self) -> float:
+        """Time (s) up to which the folded sums hold the smoothed samples (-inf: none)."""
+        return -math.inf if self.folded is None else self.folded.counted_until_t_s
+
+    def first_observation(self) -> tuple[float, tuple[float, float], FloatArray]:
+        """``(t_s, z_enu, r_enu (2, 2))`` of the track's first observation (folded or
+        kept); the track must have one."""
+        f = self.folded
+        if f is None:
+            return self.t_s[0], self.z_enu[0], np.asarray(self.r_enu[0])
+        return f.first_t_s, f.first_z_enu, np.array(f.first_r_enu).reshape(2, 2)
 
 
 @dataclass
@@ -614,7 +686,9 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     A new track takes its name from ``pseudonyms`` (the gallery's, per state key).
     Observations the innovation gate rejects are counted in
     ``skipped["person_outliers"]`` and leave the online state as it was; the
-    history keeps every observation for the robust smoother at the end.
+    history keeps every observation for the robust smoother at the end, up to
+    ``cfg.person_history_max`` of them: a track with more folds its settled
+    history once the window's observations are in (:func:`pgg.grounding.fold.fold`).
     """
     # kalman_step's input checks, for all rows at once; a row that fails them takes
     # kalman_step itself below, which raises just as before.
@@ -637,7 +711,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         if track is not None and name not in own:
             # the input state's track: its lists are copied, never appended to
             track = PersonTrack(track.state, list(track.t_s), list(track.z_enu),
-                                list(track.r_enu), track.pseudonym)
+                                list(track.r_enu), track.pseudonym, track.folded)
             persons[name] = track
             own.add(name)
         if track is None:
@@ -658,7 +732,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
                 rejected += 1
             else:
                 track = PersonTrack(KalmanState(*updated, t, old.n + 1), track.t_s,
-                                    track.z_enu, track.r_enu, track.pseudonym)
+                                    track.z_enu, track.r_enu, track.pseudonym,
+                                    track.folded)
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
         track.t_s.append(t)
@@ -667,6 +742,17 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         persons[name] = track
         touched[name] = "person"
     skipped["person_outliers"] = rejected
+    limit = cfg.person_history_max
+    if limit is None:
+        return
+    for name in sorted(own):
+        track = persons[name]
+        if len(track.t_s) > limit:
+            folded, k = fold(track.t_s, track.z_enu, track.r_enu, track.folded,
+                             history_max=limit, lag_s=cfg.person_fold_lag_s,
+                             overlap_s=cfg.person_fold_overlap_s, config=cfg.kalman)
+            persons[name] = replace(track, t_s=track.t_s[k:], z_enu=track.z_enu[k:],
+                                    r_enu=track.r_enu[k:], folded=folded)
 
 
 def _mean_points(labels: Sequence[str], tracks: Sequence[str],
@@ -775,17 +861,27 @@ def person_segments(tracks: Sequence[PersonTrack]) -> list[list[PersonTrack]]:
     between them.
     """
     segments: list[list[PersonTrack]] = []
-    for track in sorted((tr for tr in tracks if tr.t_s), key=lambda tr: tr.t_s[0]):
+    firsts = {id(tr): tr.first_observation() for tr in tracks if tr.t_s}
+    for track in sorted((tr for tr in tracks if tr.t_s), key=lambda tr: firsts[id(tr)][0]):
         if segments:
             last = segments[-1][-1]
-            gap_s = track.t_s[0] - last.t_s[-1]
-            jump = float(np.hypot(*np.subtract(track.z_enu[0], last.z_enu[-1])))
-            slack = 3.0 * math.sqrt(float(np.trace(track.r_enu[0]) + np.trace(last.r_enu[-1])))
+            t0, z0, r0 = firsts[id(track)]
+            gap_s = t0 - last.t_s[-1]
+            jump = float(np.hypot(*np.subtract(z0, last.z_enu[-1])))
+            slack = 3.0 * math.sqrt(float(np.trace(r0) + np.trace(last.r_enu[-1])))
             if gap_s > 0.0 and jump <= MAX_PERSON_SPEED_MPS * gap_s + slack:
                 segments[-1].append(track)
                 continue
         segments.append([track])
     return segments
+
+
+def _pooled_scale(folds: Sequence[Folded]) -> RobustScale | None:
+    """The robust scale of the folded parts of a segment's tracks, together."""
+    weight = sum(f.quartile_weight for f in folds)
+    if not weight:
+        return None
+    return RobustScale(sum(f.quartile_sum_m for f in folds), weight)
 
 
 def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
@@ -794,7 +890,13 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
     The tracks of one re-identified person (one pseudonym) are smoothed as one
     history, in time order, where they are physically consistent
     (:func:`person_segments`); inconsistent ones are smoothed apart and the
-    person's speed is the mean over all smoothed samples.
+    person's speed is the mean over all smoothed samples: the folded sums of its
+    tracks (:mod:`pgg.grounding.fold`) plus the samples of the kept histories
+    after each track's ``counted_until_t_s``. ``n_observations`` counts every
+    observation, folded ones included.
+
+    A folded track was smoothed on its own while it was folded; only its kept
+    tail is smoothed together with the tracks that continue it.
     """
     cfg = config or GroundingConfig()
     by_person: dict[str, list[PersonTrack]] = {}
@@ -804,21 +906,36 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
     for pseudonym, tracks in by_person.items():
         speeds: list[FloatArray] = []
         sigmas: list[FloatArray] = []
-        n_obs = 0
+        folded_speed = folded_sigma = 0.0
+        n_samples = n_obs = 0
         for segment in person_segments(tracks):
+            folds = [tr.folded for tr in segment if tr.folded is not None]
             rows = [row for track in segment
-                    for row in zip(track.t_s, track.z_enu, track.r_enu, strict=True)]
-            if len(rows) < 2:
+                    for row in zip(track.t_s, track.z_enu, track.r_enu,
+                                   [track.counted_until_t_s] * len(track.t_s), strict=True)]
+            if len(rows) < 2 and not folds:
                 continue
-            smooth = smooth_track([row[0] for row in rows], [row[1] for row in rows],
-                                  np.asarray([row[2] for row in rows]), cfg.kalman)
-            speeds.append(smooth.speed_kmh)
-            sigmas.append(smooth.speed_sigma_kmh)
-            n_obs += len(rows)
-        if not speeds:
+            for f in folds:
+                folded_speed += f.speed_sum_kmh
+                folded_sigma += f.sigma_sum_kmh
+                n_samples += f.n_samples
+            n_obs += sum(tr.n_observations for tr in segment)
+            if len(rows) >= 2:
+                _, speed, sigma = history_sums([row[0] for row in rows],
+                                               [row[1] for row in rows],
+                                               [row[2] for row in rows],
+                                               [row[3] for row in rows], cfg.kalman,
+                                               _pooled_scale(folds))
+                speeds.append(speed)
+                sigmas.append(sigma)
+                n_samples += len(speed)
+        if not n_samples:
             continue
+        # With nothing folded the sums are 0.0 and this is the plain mean, to the bit.
+        speed_sum = float(np.concatenate(speeds).sum()) if speeds else 0.0
+        sigma_sum = float(np.concatenate(sigmas).sum()) if sigmas else 0.0
         facts.append(Fact(kind="person", track_id=pseudonym,
-                          speed_kmh=float(np.concatenate(speeds).mean()),
-                          speed_sigma_kmh=float(np.concatenate(sigmas).mean()),
+                          speed_kmh=(speed_sum + folded_speed) / n_samples,
+                          speed_sigma_kmh=(sigma_sum + folded_sigma) / n_samples,
                           n_observations=n_obs))
     return facts

@@ -7,15 +7,23 @@ two states are equal exactly when their records are byte-equal.
 record name             bytes
 ======================  ===================================================================
 ``"<label>:<track>"``   :meth:`TrackBelief.to_bytes` (building and path tracks)
-``"person:<track>"``    person header ``<BBHI`` (format, flags, pseudonym bytes P, T
+``"person:<track>"``    person header ``<BBHI`` (format 2, flags, pseudonym bytes P, T kept
                         observations), :meth:`KalmanState.to_bytes` (128 B; it keeps the
                         upper triangle of the covariance, so when the filter's covariance is
                         not bit-exactly symmetric, flag bit 1, its strict lower triangle
-                        follows as 6 float64), the pseudonym (UTF-8), then little-endian
-                        float64 arrays: ``t_s`` (T,), ``z_enu``
-                        (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored as its upper triangle
-                        (T, 3) when every matrix is bit-exactly symmetric (flag bit 0), else
-                        whole (T, 4): 8 + 128 (+ 48) + P + 48 T bytes
+                        follows as 6 float64), the folded history ``<III11d`` (100 B:
+                        observations folded (0: nothing folded, then all zeros), samples
+                        counted, residual-quartile weight, speed and sigma sums km/h,
+                        ``counted_until_t_s``, the first observation's ``t_s``, ``z_enu``
+                        (2) and ``r_enu`` (4, row-major), residual-quartile sum m;
+                        :class:`pgg.grounding.fold.Folded`), the pseudonym
+                        (UTF-8), then little-endian float64 arrays of the kept history:
+                        ``t_s`` (T,), ``z_enu`` (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored
+                        as its upper triangle (T, 3) when every matrix is bit-exactly
+                        symmetric (flag bit 0), else whole (T, 4): 8 + 128 (+ 48) + 100 +
+                        P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
+                        (64: under 4 KB). Format 1 (still read, as a track with nothing
+                        folded) is the same without the 100 folded bytes.
 ``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
 ``"_tracker:<label>"``  :meth:`pgg.tracking.TrackerState.to_bytes` (ByteTrack per label)
 ``"_gallery"``          :meth:`pgg.grounding.reid.Gallery.to_bytes` (re-ID identities)
@@ -31,6 +39,7 @@ import numpy as np
 
 from pgg.errors import InvalidInput, PggError
 from pgg.grounding.belief import TrackBelief
+from pgg.grounding.fold import Folded
 from pgg.grounding.kalman import KalmanState
 from pgg.grounding.reid import Gallery
 from pgg.grounding.window import GALLERY, TRACKER_PREFIX, PersonTrack, RecordingState
@@ -40,8 +49,12 @@ META = "_meta"
 """Record name of the recording's counters (no track name starts with ``_``)."""
 PERSON_PREFIX = "person:"
 _FORMAT = 1
+_PERSON_FORMAT = 2
 _META = struct.Struct("<B3xqq")
 _PERSON = struct.Struct("<BBHI")
+#: observations folded, samples counted, residual quartile weight, speed sum, sigma
+#: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum
+_FOLDED = struct.Struct("<III11d")
 _KALMAN_BYTES = 128
 _SYMMETRIC = 1  # r_enu stored as upper triangles
 _P_LOWER = 2  # the Kalman covariance's lower triangle follows the Kalman state
@@ -69,14 +82,43 @@ def encode_person(track: PersonTrack) -> bytes:
     # A Kalman update leaves P symmetric only to rounding; keep it exactly.
     p_lower = b"" if P[_TRIL].tobytes() == P.T[_TRIL].tobytes() else P[_TRIL].tobytes()
     flags = (_SYMMETRIC if symmetric else 0) | (_P_LOWER if p_lower else 0)
-    return b"".join([_PERSON.pack(_FORMAT, flags, len(name), n), track.state.to_bytes(),
-                     p_lower, name, t.tobytes(), z.tobytes(),
-                     np.ascontiguousarray(r_body, "<f8").tobytes()])
+    return b"".join([_PERSON.pack(_PERSON_FORMAT, flags, len(name), n),
+                     track.state.to_bytes(), p_lower, _encode_folded(track.folded), name,
+                     t.tobytes(), z.tobytes(), np.ascontiguousarray(r_body, "<f8").tobytes()])
 
 
-def _person_layout(data: bytes) -> tuple[int, int, int, int, int]:
-    """``(P, T, r_enu width, lower-triangle floats, pseudonym offset)`` of a person
-    record whose header and length agree (see the module doc).
+def _encode_folded(folded: Folded | None) -> bytes:
+    if folded is None:
+        return bytes(_FOLDED.size)
+    if folded.n_obs < 1:
+        raise ValueError(f"a fold drops at least one observation, got n_obs {folded.n_obs}")
+    return _FOLDED.pack(folded.n_obs, folded.n_samples, folded.quartile_weight,
+                        folded.speed_sum_kmh, folded.sigma_sum_kmh, folded.counted_until_t_s,
+                        folded.first_t_s, *folded.first_z_enu, *folded.first_r_enu,
+                        folded.quartile_sum_m)
+
+
+def _decode_folded(data: bytes, offset: int) -> Folded | None:
+    """The folded block at ``offset``; None when it says nothing is folded.
+
+    Raises:
+        InvalidInput: no observation folded, yet the block is not all zeros (an
+            encoder writes zeros, so equal states stay equal bytes).
+    """
+    values = _FOLDED.unpack_from(data, offset)
+    if values[0] == 0:
+        if any(data[offset:offset + _FOLDED.size]):
+            raise InvalidInput("person", "folded block with no folded observation "
+                                         "is not all zeros")
+        return None
+    n_obs, n_samples, q_weight, speed, sigma, until, t0, e0, n0, *r0, q_sum = values
+    return Folded(speed, sigma, n_samples, n_obs, until, t0, (e0, n0),
+                  (r0[0], r0[1], r0[2], r0[3]), q_sum, q_weight)
+
+
+def _person_layout(data: bytes) -> tuple[int, int, int, int, int, int]:
+    """``(format, P, T, r_enu width, lower-triangle floats, pseudonym offset)`` of a
+    person record whose header and length agree (see the module doc).
 
     Raises:
         InvalidInput: truncated data or an unknown format.
@@ -86,23 +128,26 @@ def _person_layout(data: bytes) -> tuple[int, int, int, int, int]:
     fmt, flags, n_name, n = _PERSON.unpack_from(data)
     width = 3 if flags & _SYMMETRIC else 4
     n_lower = 6 if flags & _P_LOWER else 0
-    head = _PERSON.size + _KALMAN_BYTES + 8 * n_lower
-    if fmt != _FORMAT or len(data) != head + n_name + 8 * n * (3 + width):
+    head = _PERSON.size + _KALMAN_BYTES + 8 * n_lower + (_FOLDED.size if fmt == 2 else 0)
+    if fmt not in (1, _PERSON_FORMAT) or len(data) != head + n_name + 8 * n * (3 + width):
         raise InvalidInput("person", f"format {fmt} with {len(data)} bytes is not a "
-                                     f"version-{_FORMAT} person of {n} observations")
-    return n_name, n, width, n_lower, head
+                                     f"version-1 or -{_PERSON_FORMAT} person of {n} "
+                                     "observations")
+    return fmt, n_name, n, width, n_lower, head
 
 
 def decode_person(data: bytes) -> PersonTrack:
-    """Inverse of :func:`encode_person`.
+    """Inverse of :func:`encode_person`; a format-1 record (written before folding)
+    is a track with nothing folded.
 
     Raises:
         InvalidInput: truncated data or an unknown format.
     """
-    n_name, n, width, n_lower, head = _person_layout(data)
+    fmt, n_name, n, width, n_lower, head = _person_layout(data)
     state = KalmanState.from_bytes(data[_PERSON.size:_PERSON.size + _KALMAN_BYTES])
     if n_lower:
         state.P[_TRIL] = np.frombuffer(data, "<f8", n_lower, _PERSON.size + _KALMAN_BYTES)
+    folded = _decode_folded(data, head - _FOLDED.size) if fmt == 2 else None
     pseudonym = data[head:head + n_name].decode()
     off = head + n_name
     t = np.frombuffer(data, "<f8", n, off)
@@ -115,7 +160,7 @@ def decode_person(data: bytes) -> PersonTrack:
     r = r.astype(np.float64)
     return PersonTrack(state=state, t_s=t.tolist(),
                        z_enu=list(zip(z[:, 0].tolist(), z[:, 1].tolist(), strict=True)),
-                       r_enu=list(r), pseudonym=pseudonym)
+                       r_enu=list(r), pseudonym=pseudonym, folded=folded)
 
 
 def encode_state(state: RecordingState) -> dict[str, bytes]:
@@ -200,10 +245,12 @@ def check_records(records: Mapping[str, bytes]) -> None:
             elif name.startswith(TRACKER_PREFIX):
                 TrackerState.check_bytes(data)
             elif name.startswith(PERSON_PREFIX):
-                n_name, _, _, _, head = _person_layout(data)
+                fmt, n_name, _, _, _, head = _person_layout(data)
                 if data[_PERSON.size] != 1:
                     raise InvalidInput("kalman_state",
                                        f"expected {_KALMAN_BYTES} bytes of version 1")
+                if fmt == 2:
+                    _decode_folded(data, head - _FOLDED.size)
                 data[head:head + n_name].decode()
             else:
                 TrackBelief.check_bytes(data)

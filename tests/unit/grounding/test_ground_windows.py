@@ -84,8 +84,8 @@ def test_two_windows_of_one_recording_are_independent(vaduz: OsmMap,
     for out in outs:
         assert not isinstance(out, Exception)
         _same(out, one)
-        assert any(len(p.t_s) > len(state.persons.get(n, p).t_s) for n, p in out[1].persons.items()
-                   if n in state.persons)
+        assert any(p.n_observations > state.persons[n].n_observations
+                   for n, p in out[1].persons.items() if n in state.persons)
 
 
 def test_a_bad_window_gets_its_own_error_and_costs_the_others_nothing(

@@ -93,3 +93,21 @@ def test_robust_config_validated() -> None:
                 {"outlier_window_s": 0.0}, {"outlier_passes": -1}):
         with pytest.raises(InvalidInput):
             KalmanConfig(**bad)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_running_median_equals_nanmedian_of_the_windows(seed: int) -> None:
+    """The sort-based running median against numpy's nanmedian of the same windows
+    (ties included: every third track is rounded to whole metres)."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 150))
+    t = np.cumsum(rng.uniform(0.01, 0.4, n))
+    z = rng.normal(scale=10.0, size=(n, 2))
+    if seed % 3 == 0:
+        z = np.round(z)
+    half = float(rng.uniform(0.05, 2.0))
+    k = np.arange(n)
+    lo = np.minimum(np.searchsorted(t, t - half, "left"), np.clip(k - 2, 0, max(n - 5, 0)))
+    hi = np.maximum(np.searchsorted(t, t + half, "right"), np.minimum(lo + 5, n))
+    expected = np.array([np.nanmedian(z[a:b], axis=0) for a, b in zip(lo, hi, strict=True)])
+    np.testing.assert_array_equal(running_median(t, z, half), expected)

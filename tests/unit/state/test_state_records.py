@@ -11,6 +11,7 @@ import pytest
 
 from pgg.errors import PggError
 from pgg.grounding.belief import TrackBelief
+from pgg.grounding.fold import Folded
 from pgg.grounding.kalman import KalmanState
 from pgg.grounding.window import (
     GALLERY,
@@ -30,6 +31,13 @@ from pgg.state.records import (
     encode_person,
     encode_state,
 )
+
+FOLDED = Folded(speed_sum_kmh=4321.5, sigma_sum_kmh=-0.0, n_samples=987, n_obs=1200,
+                counted_until_t_s=61.25, first_t_s=1.5, first_z_enu=(3.0, -4.0),
+                first_r_enu=(0.5, 0.125, float(np.nextafter(0.125, 1.0)), 0.75),
+                quartile_sum_m=123.0625, quartile_weight=1100)
+#: Bytes of the folded block a format-2 record has after the Kalman state.
+FOLD_BYTES = 100
 
 
 def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> PersonTrack:
@@ -51,6 +59,7 @@ def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> Per
 
 def _assert_person_equal(a: PersonTrack, b: PersonTrack) -> None:
     assert a.pseudonym == b.pseudonym
+    assert a.folded == b.folded
     assert a.state.t_s == b.state.t_s and a.state.n == b.state.n
     assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.P, b.state.P)
     assert a.t_s == b.t_s and a.z_enu == b.z_enu
@@ -89,8 +98,77 @@ def test_person_round_trip_and_size(n: int, symmetric: bool) -> None:
     track = _person(n, symmetric, pseudonym="Person_ü7")
     data = encode_person(track)
     width = 3 if symmetric or n == 0 else 4
-    assert len(data) == 8 + 128 + len("Person_ü7".encode()) + 8 * n * (3 + width)
+    assert len(data) == 8 + 128 + FOLD_BYTES + len("Person_ü7".encode()) + 8 * n * (3 + width)
     _assert_person_equal(track, decode_person(data))
+    track.folded = FOLDED
+    data = encode_person(track)
+    back = decode_person(data)
+    assert back.folded == FOLDED and back.n_observations == n + 1200
+    assert math.copysign(1.0, back.folded.sigma_sum_kmh) == -1.0  # -0.0 kept
+    _assert_person_equal(track, back)
+    assert encode_person(back) == data
+
+
+def _v1_record(track: PersonTrack) -> bytes:
+    """A format-1 record, written by hand from the format-1 layout (header ``<BBHI``,
+    Kalman state, pseudonym, t_s, z_enu, upper triangles of r_enu)."""
+    name = track.pseudonym.encode()
+    n = len(track.t_s)
+    r = np.asarray(track.r_enu).reshape(n, 2, 2)
+    body = struct.pack(f"<{n}d", *track.t_s)
+    body += struct.pack(f"<{2 * n}d", *[v for zz in track.z_enu for v in zz])
+    body += struct.pack(f"<{3 * n}d", *[v for m in r for v in (m[0, 0], m[0, 1], m[1, 1])])
+    return struct.pack("<BBHI", 1, 1, len(name), n) + track.state.to_bytes() + name + body
+
+
+@pytest.mark.parametrize("n", [0, 1, 30])
+def test_format_1_records_still_decode_as_nothing_folded(n: int) -> None:
+    track = _person(n, pseudonym="Person_03")
+    data = _v1_record(track)
+    assert len(data) == 8 + 128 + 9 + 48 * n
+    back = decode_person(data)
+    assert back.folded is None and back.n_observations == n
+    _assert_person_equal(track, back)
+    check_records({"person:old": data})
+    assert decode_state({"person:old": data}).persons["person:old"].t_s == track.t_s
+    # written back, it is format 2
+    assert encode_person(back)[0] == 2 and len(encode_person(back)) == len(data) + FOLD_BYTES
+
+
+def _folded_record() -> bytes:
+    track = _person(5)
+    track.folded = FOLDED
+    return encode_person(track)
+
+
+FOLDED_RECORD = _folded_record()
+FOLD_AT = 8 + 128  # symmetric P in _person: no lower triangle
+
+
+@pytest.mark.parametrize("data", [
+    FOLDED_RECORD[:-1],  # truncated
+    FOLDED_RECORD[:-8],  # an observation's float short
+    FOLDED_RECORD + b"\x00",  # padded
+    FOLDED_RECORD[:FOLD_AT] + FOLDED_RECORD[FOLD_AT + FOLD_BYTES:],  # folded block missing
+    b"\x01" + FOLDED_RECORD[1:],  # format 1 with a folded block: wrong length
+    b"\x03" + FOLDED_RECORD[1:],  # unknown format
+    # "nothing folded" (n_obs 0) with sums left in the block
+    FOLDED_RECORD[:FOLD_AT] + bytes(4) + FOLDED_RECORD[FOLD_AT + 4:],
+])
+def test_bad_format_2_records_raise_pgg_error_naming_the_record(data: bytes) -> None:
+    with pytest.raises(PggError, match="state record 'person:p9' does not decode"):
+        decode_state({"person:p9": data})
+    with pytest.raises(PggError, match="state record 'person:p9' does not decode") as info:
+        check_records({"person:p9": data})
+    assert type(info.value) is PggError
+    check_records({"person:p9": FOLDED_RECORD})
+
+
+def test_encode_rejects_a_fold_that_dropped_nothing() -> None:
+    track = _person(2)
+    track.folded = Folded(1.0, 1.0, 1, 0, 2.0, 0.0, (0.0, 0.0), (1.0, 0.0, 0.0, 1.0))
+    with pytest.raises(ValueError, match="n_obs"):
+        encode_person(track)
 
 
 def test_negative_zero_off_diagonal_survives() -> None:
@@ -102,14 +180,14 @@ def test_negative_zero_off_diagonal_survives() -> None:
 
 
 def test_sizes_of_a_realistic_track() -> None:
-    """A top-8 building belief and a 60-observation person stay far below 4 KB of bytes."""
+    """A top-8 building belief and a 60-observation person stay below 4 KB of bytes."""
     belief = TrackBelief(np.arange(8, dtype=np.int64), np.full(8, math.log(1 / 9)),
                          math.log(1 / 9), -3.0, 40, 12.0, 40)
     state = RecordingState(beliefs={"building:b1": belief},
                            persons={"person:p1": _person(60)}, n_persons=1, windows_applied=9)
     records = encode_state(state)
     assert len(records["building:b1"]) == 40 + 16 * 8
-    assert len(records["person:p1"]) == 8 + 128 + 9 + 48 * 60 == 3025
+    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + 9 + 48 * 60 == 3125
     assert len(records[META]) == 20
     _assert_state_equal(state, decode_state(records))
 
@@ -137,7 +215,8 @@ RECORDS = _untracked_walk_records()
 PERSON = next(n for n in sorted(RECORDS) if n.startswith("person:"))
 BUILDING = next(n for n in sorted(RECORDS) if n.startswith("building:"))
 TRACKER = f"{TRACKER_PREFIX}person"
-PSEUDONYM = 8 + 128 + (48 if RECORDS[PERSON][1] & 2 else 0)  # header, Kalman, P's lower
+# header, Kalman, P's lower triangle, folded block
+PSEUDONYM = 8 + 128 + (48 if RECORDS[PERSON][1] & 2 else 0) + FOLD_BYTES
 
 
 def _with(name: str, edit: int | slice, value: bytes = b"") -> tuple[str, bytes]:

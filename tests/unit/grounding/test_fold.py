@@ -1,0 +1,250 @@
+"""Folding a person's settled history: bounded records, (almost) the whole track's speed.
+
+Simulated walkers (3-6 km/h, some stopping, 20 Hz with missed frames, 30-120 s,
+stereo-like correlated covariances of 0.1-1 m, 20-35 % of depths bled toward
+the camera by U(0.3, 0.8), as :mod:`pgg.sim` bleeds them) are fed window by
+window (3 s) through the grounding's person update (``_persons``) and
+finalized, once with folding (the default config) and once keeping every
+observation (``person_history_max=None``, the paper's whole-track smoothing).
+The oracle is the known true speed; folded and unfolded must both meet it, and
+folded must stay close to unfolded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from pgg.errors import InvalidInput
+from pgg.grounding.fold import Folded, fold
+from pgg.grounding.kalman import KalmanConfig, smooth_track
+from pgg.grounding.window import (
+    GroundingConfig,
+    PersonTrack,
+    RecordingState,
+    _persons,
+    finalize,
+)
+from pgg.state.records import decode_person, encode_person
+
+RATE_HZ = 20.0
+WINDOW_S = 3.0
+RECORD_BOUND = 4096
+
+
+@dataclass(frozen=True)
+class Walk:
+    """One simulated person track: times (T,), measured positions (T, 2), their
+    covariances (T, 2, 2), the true speed (km/h) at each time and the bled mask."""
+
+    t_s: np.ndarray
+    z: np.ndarray
+    R: np.ndarray
+    speed_kmh: np.ndarray
+    bled: np.ndarray
+
+
+def _cov(bearing: np.ndarray, along_m: np.ndarray, across_m: np.ndarray) -> np.ndarray:
+    """(T, 2, 2) covariance with sigma ``along_m`` along the ray at ``bearing``, ``across_m``
+    across it (stereo: depth error along the ray, pixel error across)."""
+    c, s = np.cos(bearing), np.sin(bearing)
+    rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    d = np.zeros((len(bearing), 2, 2))
+    d[:, 0, 0], d[:, 1, 1] = along_m**2, across_m**2
+    out: np.ndarray = rot @ d @ rot.transpose(0, 2, 1)
+    return out
+
+
+def walk(seed: int, duration_s: float, *, stops: bool,
+         bled_frac: tuple[float, float] = (0.20, 0.35)) -> Walk:
+    """A walker at a constant 3-6 km/h (stopping 2-6 s once or twice if ``stops``) seen
+    from a robot 6-20 m away; 10 % of frames missed."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, duration_s, 1.0 / RATE_HZ)
+    t = t[rng.random(len(t)) >= 0.1]
+    v = rng.uniform(3.0, 6.0) / 3.6
+    moving = np.ones(len(t), dtype=bool)
+    if stops:
+        for _ in range(int(rng.integers(1, 3))):
+            t0 = rng.uniform(0.1, 0.8) * duration_s
+            moving &= ~((t >= t0) & (t < t0 + rng.uniform(2.0, 6.0)))
+    # distance walked: the integral of the speed (stops are exact zero-speed spans)
+    dt = np.diff(t, prepend=t[0])
+    s = np.cumsum(np.where(moving, v, 0.0) * dt)
+    heading = rng.uniform(0, 2 * math.pi) + 0.2 * np.sin(t / 20.0)  # a gentle curve
+    person = np.column_stack([np.cumsum(np.diff(s, prepend=0.0) * np.cos(heading)),
+                              np.cumsum(np.diff(s, prepend=0.0) * np.sin(heading))])
+    # the robot keeps 6-20 m from the person, its bearing to them drifting slowly
+    dist = rng.uniform(8.0, 16.0) * (1.0 + 0.25 * np.sin(t / 10.0 + rng.uniform(0, 6)))
+    angle = rng.uniform(0, 2 * math.pi) + 0.5 * np.sin(t / 15.0)
+    robot = person - dist[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    ray = person - robot
+    rng_m = np.hypot(ray[:, 0], ray[:, 1])
+    bearing = np.arctan2(ray[:, 1], ray[:, 0])
+    bled = rng.random(len(t)) < rng.uniform(*bled_frac)
+    factor = np.where(bled, rng.uniform(0.3, 0.8, len(t)), 1.0)
+    seen_m = rng_m * factor  # what the depth says
+    along = np.clip(0.1 + 0.9 * (seen_m / 20.0) ** 2, 0.1, 1.0)
+    across = 0.05 + 0.01 * seen_m
+    R = _cov(bearing, along, across)
+    noise = (rng.normal(size=(len(t), 1)) * along[:, None]
+             * np.column_stack([np.cos(bearing), np.sin(bearing)])
+             + rng.normal(size=(len(t), 1)) * across[:, None]
+             * np.column_stack([-np.sin(bearing), np.cos(bearing)]))
+    z = robot + (ray + noise) * factor[:, None]
+    return Walk(t, z, R, np.where(moving, v * 3.6, 0.0), bled)
+
+
+def feed(w: Walk, cfg: GroundingConfig) -> tuple[RecordingState, list[int]]:
+    """The walk through ``_persons`` window by window; the state and the person
+    record's size after each window."""
+    state = RecordingState()
+    sizes = []
+    start = 0.0
+    while start < w.t_s[-1] + 1e-9:
+        rows = np.flatnonzero((w.t_s >= start) & (w.t_s < start + WINDOW_S))
+        start += WINDOW_S
+        if not len(rows):
+            continue
+        persons = dict(state.persons)
+        touched: dict[str, str] = {}
+        skipped: dict[str, int] = {}
+        _persons(list(range(len(rows))), ["p"] * len(rows), w.t_s[rows], w.z[rows],
+                 w.R[rows], persons, {"person:p": "Person_01"}, cfg, touched, skipped)
+        state = RecordingState(persons=persons)
+        sizes.append(len(encode_person(persons["person:p"])))
+    return state, sizes
+
+
+def speeds(w: Walk, cfg: GroundingConfig) -> tuple[float, float, int]:
+    """``(folded mean speed, unfolded mean speed, largest folded record)`` (km/h, B)."""
+    state, sizes = feed(w, cfg)
+    whole, _ = feed(w, GroundingConfig(person_history_max=None))
+    (a,), (b,) = finalize(state, cfg), finalize(whole)
+    assert a.n_observations == b.n_observations == len(w.t_s)
+    assert a.speed_kmh is not None and b.speed_kmh is not None
+    return a.speed_kmh, b.speed_kmh, max(sizes)
+
+
+SEEDS = range(24)
+
+
+def rms(d: np.ndarray) -> float:
+    return math.sqrt(float(np.mean(d ** 2)))
+
+
+@pytest.fixture(scope="module")
+def results() -> list[tuple[float, float, float, int]]:
+    """Per walk: folded, unfolded and true mean speed (km/h), largest record (B)."""
+    out = []
+    for seed in SEEDS:
+        w = walk(seed, 30.0 + 90.0 * (seed % 4) / 3, stops=seed % 2 == 1)
+        folded, whole, size = speeds(w, GroundingConfig())
+        out.append((folded, whole, float(w.speed_kmh.mean()), size))
+    return out
+
+
+def test_folded_speed_meets_the_true_speed_as_whole_track_smoothing_does(
+        results: list[tuple[float, float, float, int]]) -> None:
+    folded, whole, truth, _ = (np.array(c) for c in zip(*results, strict=True))
+    # the oracle: the known true mean speed; whole-track smoothing meets the bound too
+    # (measured, 24 walks: whole-track max 0.22, RMS 0.061 km/h; folded max 0.11,
+    # RMS 0.048; folded - whole max 0.11, RMS 0.031)
+    assert np.abs(whole - truth).max() < 0.25 and rms(whole - truth) < 0.08
+    assert np.abs(folded - truth).max() < 0.25 and rms(folded - truth) < 0.08
+    # and folding moves the speed by less than its error
+    assert np.abs(folded - whole).max() < 0.15
+    assert rms(folded - whole) < 0.05
+
+
+def test_record_stays_under_4_kb_for_a_120_s_track() -> None:
+    w = walk(99, 120.0, stops=True)
+    state, sizes = feed(w, GroundingConfig())
+    assert len(w.t_s) > 2000 and len(sizes) == 40
+    assert max(sizes) <= RECORD_BOUND
+    assert max(sizes[2:]) - min(sizes[2:]) <= 48 * 30  # bounded, not growing
+    track = state.persons["person:p"]
+    assert track.folded is not None and track.n_observations == len(w.t_s)
+    assert len(track.t_s) <= GroundingConfig().person_history_max  # type: ignore[operator]
+    back = decode_person(encode_person(track))
+    assert back.folded == track.folded
+    # the same walk unfolded: ~48 B per observation
+    _, sizes_whole = feed(w, GroundingConfig(person_history_max=None))
+    assert sizes_whole[-1] > 48 * len(w.t_s)
+
+
+def test_first_observation_survives_the_fold() -> None:
+    w = walk(3, 30.0, stops=False)
+    state, _ = feed(w, GroundingConfig())
+    t0, z0, r0 = state.persons["person:p"].first_observation()
+    assert t0 == w.t_s[0] and z0 == (w.z[0, 0], w.z[0, 1])
+    np.testing.assert_array_equal(r0, w.R[0])
+
+
+def test_every_sample_is_counted_once() -> None:
+    """Fold a history by hand: the samples counted by the folds and by the end are
+    each counted once, and with the lag covering the kept history nothing is
+    counted before the end."""
+    w = walk(5, 12.0, stops=False)
+    cfg = KalmanConfig()
+    t, z, r = w.t_s.tolist(), [tuple(p) for p in w.z.tolist()], list(w.R)
+    folded: Folded | None = None
+    counted = 0
+    while len(t) > 64:
+        folded, k = fold(t[:len(t)], z, r, folded, history_max=64, lag_s=1.0,
+                         overlap_s=1.0, config=cfg)
+        assert k >= 1 and len(t) - k <= 64
+        t, z, r = t[k:], z[k:], r[k:]
+        assert folded.n_samples >= counted
+        counted = folded.n_samples
+        assert t[-1] - folded.counted_until_t_s >= 1.0 - 1e-9
+        assert t[0] <= folded.counted_until_t_s  # the overlap is kept
+    assert folded is not None
+    assert folded.n_obs + len(t) == len(w.t_s)
+    # the samples after counted_until, smoothed at the end, are the rest
+    rest = smooth_track(t, z, np.asarray(r), cfg)
+    late = int((rest.t_s > folded.counted_until_t_s).sum())
+    whole = smooth_track(w.t_s, w.z, w.R, cfg)
+    assert abs(folded.n_samples + late - len(whole.t_s)) <= 0.05 * len(whole.t_s)
+
+
+def test_dense_tracks_still_keep_at_most_the_bound() -> None:
+    """At 100 Hz, lag + overlap (2 s) is 200 observations: the fold keeps 64."""
+    n = 300
+    t = (np.arange(n) * 0.01).tolist()
+    z = [(0.01 * i * 1.4, 0.0) for i in range(n)]
+    r = [np.eye(2) * 0.01] * n
+    folded, k = fold(t, z, r, None, history_max=64, lag_s=1.0, overlap_s=1.0,
+                     config=KalmanConfig())
+    assert n - k == 64
+    assert folded.counted_until_t_s == t[k - 1]
+    assert folded.n_obs == k and 0 < folded.n_samples <= k
+
+
+@pytest.mark.parametrize(("field", "value"), [
+    ("person_history_max", 9), ("person_history_max", 0), ("person_history_max", 64.0),
+    ("person_history_max", True), ("person_fold_lag_s", -0.1),
+    ("person_fold_lag_s", math.nan), ("person_fold_overlap_s", math.inf),
+    ("person_fold_overlap_s", "1"),
+])
+def test_bad_fold_config_names_the_field(field: str, value: object) -> None:
+    with pytest.raises(InvalidInput) as info:
+        GroundingConfig(**{field: value})  # type: ignore[arg-type]
+    assert info.value.field == field
+
+
+def test_input_state_is_not_mutated_by_a_fold() -> None:
+    w = walk(7, 15.0, stops=False)
+    state, _ = feed(w, GroundingConfig())
+    before = encode_person(state.persons["person:p"])
+    track: PersonTrack = state.persons["person:p"]
+    persons = dict(state.persons)
+    more = np.arange(60) * 0.05 + w.t_s[-1] + 0.05
+    z = np.tile(w.z[-1], (60, 1))
+    R = np.tile(w.R[-1], (60, 1, 1))
+    _persons(list(range(60)), ["p"] * 60, more, z, R, persons, {}, GroundingConfig(), {}, {})
+    assert persons["person:p"].folded != track.folded
+    assert encode_person(state.persons["person:p"]) == before
