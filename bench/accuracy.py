@@ -178,7 +178,9 @@ def report(pooled: dict[str, Any], per_map: dict[str, dict[str, Any]],
         parts.append(f"\n### model={n} (all maps)\n\n{cells}\n\n"
                      f"speed RMSE {t['speed_rmse_kmh']:.2f} km/h over "
                      f"{t['n_person_tracks']} person tracks >= 3 s "
-                     f"(per sample {t['speed_sample_rmse_kmh']:.2f}); car count MAE "
+                     f"(per sample {t['speed_sample_rmse_kmh']:.2f}); each window's "
+                     f"online speed {t['speed_online_rmse_kmh']:.2f} km/h RMS over "
+                     f"{t['n_online_speeds']} person facts of tracks >= 3 s old; car count MAE "
                      f"{t['car_count_mae']:.2f} over {t['n_windows']} windows")
     parts.append("\n### calibration: model=paper vs the paper's Table I\n\n" + markdown_table(
         ["cell", "paper", "tolerance", "measured", "95 % CI", "within"],

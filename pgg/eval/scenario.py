@@ -43,9 +43,12 @@ from pgg.grounding.window import (
 )
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
-from pgg.schemas import Window
+from pgg.schemas import Fact, Window
 
 KINDS = ("building", "path")
+#: Online speeds are scored for person tracks at least this old (s), as the
+#: finalized ones are for tracks tracked at least this long.
+ONLINE_MIN_AGE_S = 3.0
 COMPARISONS = ("osm_vs_gt", "osm_vs_detection", "gt_vs_detection")
 
 
@@ -69,6 +72,9 @@ class RecordingScore:
     speed_errors_kmh: list[float]
     speed_sample_errors_kmh: list[float]
     car_counts: list[tuple[int, int]]  # (predicted, true) per window
+    #: (track age s, error km/h) of each window's person facts: the speed the window
+    #: reported (the online filter's) against the true speed at its last observation
+    online_speed_errors: list[tuple[float, float]] = field(default_factory=list)
 
 
 def _check_truth(windows: Sequence[Window], truth: Sequence[Mapping[str, Any]]) -> None:
@@ -95,6 +101,7 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
     person_truth: dict[str, tuple[list[float], list[float]]] = {}
     tracks_in: dict[str, list[list[str]]] = {kind: [] for kind in KINDS}
     robot_path: list[set[str]] = []
+    online: list[tuple[float, float]] = []
     for window, t in zip(windows, truth, strict=True):
         result, state = ground_window(osm_map, window, state, config)
         dets: Mapping[str, Mapping[str, Any]] = t["detections"]
@@ -115,6 +122,7 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
             times, speeds = person_truth.setdefault(tid, ([], []))
             times.extend(p["t_s"])
             speeds.extend(p["speed_kmh"])
+        online.extend(_online_speed_errors(result.facts, state, person_truth))
     final = {name: summarize(belief).best_key for name, belief in state.beliefs.items()}
     for kind in KINDS:
         for w, names in enumerate(tracks_in[kind]):
@@ -122,7 +130,38 @@ def score_recording(osm_map: OsmMap, windows: Sequence[Window],
             sets[kind].predicted_detected.append(matched)
             sets[kind].predicted.append(matched | (robot_path[w] if kind == "path" else set()))
     errors, sample_errors = _speed_errors(state, person_truth, config, min_track_s)
-    return RecordingScore(sets, errors, sample_errors, cars)
+    return RecordingScore(sets, errors, sample_errors, cars, online)
+
+
+def _online_speed_errors(facts: Sequence[Fact], state: RecordingState,
+                         person_truth: Mapping[str, tuple[list[float], list[float]]],
+                         ) -> list[tuple[float, float]]:
+    """``(age s, error km/h)`` of a window's person facts against the truth.
+
+    A person fact speaks for the latest track of its pseudonym (as
+    :func:`pgg.grounding.window.facts_for` picks it); its truth is that simulated
+    person's true speed at the track's last observation, its age the time since
+    the track's first observation.
+    """
+    latest: dict[str, tuple[float, str]] = {}
+    for name, track in state.persons.items():
+        best = latest.get(track.pseudonym)
+        if best is None or best[0] < track.state.t_s:
+            latest[track.pseudonym] = (track.state.t_s, name)
+    out: list[tuple[float, float]] = []
+    for fact in facts:
+        if fact.kind != "person" or fact.speed_kmh is None or fact.track_id not in latest:
+            continue
+        t_last, name = latest[fact.track_id]
+        truth = person_truth.get(name.split(":", 1)[1])
+        if not truth or not truth[0]:
+            continue
+        t_true, v_true = (np.asarray(a, dtype=np.float64) for a in truth)
+        order = np.argsort(t_true)
+        true_speed = float(np.interp(t_last, t_true[order], v_true[order]))
+        age = t_last - state.persons[name].first_observation()[0]
+        out.append((age, fact.speed_kmh - true_speed))
+    return out
 
 
 def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[float],
@@ -212,6 +251,11 @@ def summarize_scores(scores: Sequence[RecordingScore], *, seed: int = 0,
     table["speed_sample_rmse_kmh"] = (rmse(samples, [0.0] * len(samples)) if samples
                                       else float("nan"))
     table["n_person_tracks"] = len(errors)
+    # what each window said: the online filter's speed, for tracks >= 3 s old then
+    online = [e for s in scores for age, e in s.online_speed_errors if age >= ONLINE_MIN_AGE_S]
+    table["speed_online_rmse_kmh"] = (rmse(online, [0.0] * len(online)) if online
+                                      else float("nan"))
+    table["n_online_speeds"] = len(online)
     table["car_count_mae"] = count_mae([p for p, _ in cars], [t for _, t in cars])
     table["n_windows"] = len(cars)
     return table

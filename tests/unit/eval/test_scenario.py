@@ -4,17 +4,20 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 import pytest
 import shapely
 
 from pgg.errors import InvalidInput
-from pgg.eval.scenario import score_recording, summarize_scores
+from pgg.eval.scenario import _online_speed_errors, score_recording, summarize_scores
 from pgg.geo import EnuFrame
 from pgg.grounding.config import AssociationConfig
-from pgg.grounding.window import GroundingConfig
+from pgg.grounding.kalman import KalmanState
+from pgg.grounding.window import GroundingConfig, PersonTrack, RecordingState
 from pgg.osm.features import FeatureSet, osm_key
 from pgg.osm.map import OsmMap
-from pgg.schemas import Window, parse_window
+from pgg.schemas import Fact, Window, parse_window
 
 LAT0, LON0, FX = 47.14, 9.52, 1000.0
 
@@ -117,3 +120,27 @@ def test_bundled_sample_recording_scores() -> None:
     assert default >= 0.95
     assert default > paper
     assert tables["default"]["speed_rmse_kmh"] <= 1.5
+
+
+def _track(t0: float, t1: float, name: str) -> PersonTrack:
+    state = KalmanState(np.zeros(4), np.eye(4), t1, 3)
+    return PersonTrack(state, [t0, (t0 + t1) / 2, t1], [(0.0, 0.0)] * 3,
+                       [np.eye(2)] * 3, name)
+
+
+def test_online_speed_errors_by_hand() -> None:
+    """Each person fact against its person's true speed at the latest track's last
+    observation; its age from that track's first observation."""
+    state = RecordingState(persons={"person:a": _track(0.0, 2.0, "Person_01"),
+                                    "person:b": _track(3.0, 7.5, "Person_01"),
+                                    "person:c": _track(1.0, 2.0, "Person_02")})
+    truth = {"a": ([0.0, 10.0], [2.0, 2.0]), "b": ([0.0, 10.0], [3.0, 5.0])}
+    facts = [Fact(kind="person", track_id="Person_01", speed_kmh=4.5),
+             Fact(kind="person", track_id="Person_02", speed_kmh=1.0),  # no truth
+             Fact(kind="building", track_id="b7", osm_id="way/1")]
+    out = _online_speed_errors(facts, state, truth)
+    # track b is Person_01's latest: truth at 7.5 s is 3 + 2 * 0.75 = 4.5
+    assert out == [(pytest.approx(4.5), pytest.approx(0.0))]
+    facts[0] = Fact(kind="person", track_id="Person_01", speed_kmh=6.0)
+    assert _online_speed_errors(facts, state, truth) == [(pytest.approx(4.5),
+                                                          pytest.approx(1.5))]
