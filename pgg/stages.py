@@ -29,7 +29,6 @@ from pgg.grounding.window import (
     WindowResult,
     facts_for,
     finalize,
-    ground_window,
     ground_windows,
 )
 from pgg.osm.load import load_map
@@ -394,16 +393,7 @@ class LocalGrounding:
             return
         if self.on_batch is not None:
             self.on_batch(len(live))
-        outs: list[tuple[WindowResult, RecordingState] | Exception]
-        try:
-            outs = list(ground_windows(self._map, [(q.window, q.state) for q in live], config))
-        except Exception:  # an unexpected failure: each window alone says whose it is
-            outs = []
-            for q in live:
-                try:
-                    outs.append(ground_window(self._map, q.window, q.state, config))
-                except Exception as exc:
-                    outs.append(exc)
+        outs = ground_windows(self._map, [(q.window, q.state) for q in live], config)
         for q, out in zip(live, outs, strict=True):
             if q.future.done():
                 continue

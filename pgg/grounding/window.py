@@ -19,7 +19,7 @@ from typing import Literal, TypedDict
 import numpy as np
 import numpy.typing as npt
 
-from pgg.errors import Conflict, InvalidInput, PggError
+from pgg.errors import Conflict, InvalidInput
 from pgg.geo import (
     CameraModel,
     bearing_interval,
@@ -273,7 +273,7 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
 
 def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
                    config: GroundingConfig | None = None,
-                   ) -> list[tuple[WindowResult, RecordingState] | PggError]:
+                   ) -> list[tuple[WindowResult, RecordingState] | Exception]:
     """:func:`ground_window` of several windows (of any recordings) at once.
 
     Each window is prepared (tracked, projected) on its own, then the building,
@@ -288,33 +288,35 @@ def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState
     state it comes with (as two concurrent :func:`ground_window` calls would be).
 
     Returns:
-        Per item, its ``(result, new state)``, or the :class:`PggError` that
-        :func:`ground_window` raises for it; one window's error costs the others
-        nothing.
+        Per item, its ``(result, new state)``, or the exception
+        :func:`ground_window` raises for it: a :class:`PggError` for bad input,
+        anything else a bug, returned all the same so that it fails its own
+        caller only. One window's error costs the others nothing; should the
+        joint association itself fail, each window is grounded alone.
     """
     cfg = config or GroundingConfig()
-    out: list[tuple[WindowResult, RecordingState] | PggError | None] = [None] * len(items)
+    out: list[tuple[WindowResult, RecordingState] | Exception | None] = [None] * len(items)
     works: list[tuple[int, _Work]] = []
     for i, (window, state) in enumerate(items):
         try:
             works.append((i, _prepare(osm_map, window, state, cfg)))
-        except PggError as exc:
+        except Exception as exc:  # this window's, whatever it is
             out[i] = exc
     try:
         _associate_all(osm_map, [w for _, w in works], cfg)
-    except PggError:
+    except Exception:
         # Not expected (the inputs were checked when prepared); each window on its
         # own then says which one it was.
         for i, _ in works:
             try:
                 out[i] = ground_window(osm_map, *items[i], cfg)
-            except PggError as exc:
+            except Exception as exc:
                 out[i] = exc
         return [r for r in out if r is not None]
     for i, work in works:
         try:
             out[i] = _finish(osm_map, work, cfg)
-        except PggError as exc:
+        except Exception as exc:
             out[i] = exc
     return [r for r in out if r is not None]
 

@@ -109,3 +109,56 @@ def test_a_bad_window_gets_its_own_error_and_costs_the_others_nothing(
 
 def test_no_windows(vaduz: OsmMap) -> None:
     assert ground_windows(vaduz, []) == []
+
+
+def test_an_unexpected_error_fails_its_own_window_only(
+        vaduz: OsmMap, recordings: list[list[Window]], monkeypatch: pytest.MonkeyPatch) -> None:
+    """A bug (not a PggError) in one window's preparation or finish comes back as that
+    window's result; a failing joint association falls back to each window alone."""
+    from pgg.grounding import window as win
+
+    items = [(r[0], RecordingState()) for r in recordings]
+    alone = [ground_window(vaduz, w, s) for w, s in items]
+    doomed = items[1][0].window_id
+    real_prepare, real_finish = win._prepare, win._finish
+
+    def prepare(osm_map: OsmMap, window: Window, *args: object) -> object:
+        if window.window_id == doomed:
+            raise RuntimeError("bug in prepare")
+        return real_prepare(osm_map, window, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(win, "_prepare", prepare)
+    outs = ground_windows(vaduz, items)
+    assert isinstance(outs[1], RuntimeError) and str(outs[1]) == "bug in prepare"
+    for i in (0, 2):
+        out = outs[i]
+        assert not isinstance(out, Exception)
+        _same(out, alone[i])
+    monkeypatch.setattr(win, "_prepare", real_prepare)
+
+    def finish(osm_map: OsmMap, work: object, cfg: object) -> object:
+        if getattr(work, "window").window_id == doomed:
+            raise KeyError("bug in finish")
+        return real_finish(osm_map, work, cfg)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(win, "_finish", finish)
+    outs = ground_windows(vaduz, items)
+    assert isinstance(outs[1], KeyError)
+    assert all(not isinstance(outs[i], Exception) for i in (0, 2))
+    monkeypatch.setattr(win, "_finish", real_finish)
+
+    calls = []
+
+    def associate_all(*args: object) -> None:
+        calls.append(len(args[1]))  # type: ignore[arg-type]
+        if len(args[1]) > 1:  # type: ignore[arg-type]
+            raise ValueError("bug in the joint association")
+        return real_associate(*args)  # type: ignore[arg-type]
+
+    real_associate = win._associate_all
+    monkeypatch.setattr(win, "_associate_all", associate_all)
+    outs = ground_windows(vaduz, items)
+    assert calls == [len(items)] + [1] * len(items)  # the batch, then each alone
+    for out, one in zip(outs, alone, strict=True):
+        assert not isinstance(out, Exception)
+        _same(out, one)
