@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from pgg.errors import InvalidInput
@@ -136,10 +138,10 @@ def test_an_unexpected_error_fails_its_own_window_only(
         _same(out, alone[i])
     monkeypatch.setattr(win, "_prepare", real_prepare)
 
-    def finish(osm_map: OsmMap, work: object, cfg: object) -> object:
-        if getattr(work, "window").window_id == doomed:
+    def finish(osm_map: OsmMap, work: Any, cfg: GroundingConfig) -> object:
+        if work.window.window_id == doomed:
             raise KeyError("bug in finish")
-        return real_finish(osm_map, work, cfg)  # type: ignore[arg-type]
+        return real_finish(osm_map, work, cfg)
 
     monkeypatch.setattr(win, "_finish", finish)
     outs = ground_windows(vaduz, items)
