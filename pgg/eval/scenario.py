@@ -171,30 +171,33 @@ def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[f
 
     A track's speed is what :func:`pgg.grounding.window.finalize` makes of it alone:
     its folded sums (:mod:`pgg.grounding.fold`) plus the smoothing of its kept
-    history after ``counted_until_t_s``. The folded samples' times are not kept, so
-    their truth is the true speed's mean over the truth samples of the folded span
-    (the track's first observation to ``counted_until_t_s``; inliers are spread
-    over it like the detections), and the per-sample errors cover the kept samples
-    only (all of them for a track that never folded).
+    history (from the folds' prior) after ``counted_until_t_s``. The folded
+    samples' times are not kept, so their truth is the true speed's mean over the
+    truth samples of the folded span (the track's first observation to
+    ``counted_until_t_s``; inliers are spread over it like the detections), and
+    the per-sample errors cover the kept samples only (all of them for a track
+    that never folded).
     """
     errors: list[float] = []
     samples: list[float] = []
     for name, track in state.persons.items():
         tid = name.split(":", 1)[1]
-        if tid not in person_truth or track.n_observations < 3 or len(track.t_s) < 2:
+        f = track.folded
+        prior = None if f is None else f.prior
+        if (tid not in person_truth or track.n_observations < 3
+                or len(track.t_s) < (1 if prior is not None else 2)):
             continue
         t_first = track.first_observation()[0]
         if track.t_s[-1] - t_first < min_track_s:
             continue
         smooth_t, speed, _ = history_sums(track.t_s, track.z_enu, track.r_enu,
                                           [track.counted_until_t_s] * len(track.t_s),
-                                          config.kalman,
-                                          None if track.folded is None else track.folded.scale)
+                                          config.kalman, None if f is None else f.scale,
+                                          prior)
         t_true, v_true = (np.asarray(a, dtype=np.float64) for a in person_truth[tid])
         order = np.argsort(t_true)
         truth_at = np.interp(smooth_t, t_true[order], v_true[order])
         speed_sum, truth_sum, n = float(speed.sum()), float(truth_at.sum()), len(speed)
-        f = track.folded
         if f is not None and f.n_samples:
             span = (t_true >= f.first_t_s) & (t_true <= f.counted_until_t_s)
             truth_folded = (float(v_true[span].mean()) if span.any() else

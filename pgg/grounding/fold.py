@@ -1,24 +1,26 @@
 """Fold a person track's settled history into sums, so its record stays bounded.
 
 The speed a recording reports at the end (:func:`pgg.grounding.window.finalize`)
-is the mean of the RTS-smoothed speeds of a track's inlier observations. A
-smoothed speed depends on the observations around it, a few smoother time
-constants (~0.3-0.5 s for a walker seen by stereo) either way, and hardly at
-all on those farther away. So once a track holds more than
-``history_max`` observations, its kept history is smoothed with the same robust
-smoother as at the end (:func:`pgg.grounding.kalman.smooth_track`), the speeds
-of the samples older than ``lag_s`` before the newest one are added to running
-sums (:class:`Folded`) and the observations older than that, less an
-``overlap_s`` of context, are dropped. The next smoothing then starts warm
-where it counts, and the end's smoothing of what is left counts only the
-samples after ``counted_until_t_s``. Each sample is counted once.
+is the mean of the RTS-smoothed speeds of a track's inlier observations. Once a
+track holds more than ``history_max`` observations, its kept history is smoothed
+with the same robust smoother as at the end (:func:`pgg.grounding.kalman.smooth_track`),
+the speeds of the samples older than ``lag_s`` before the newest one are added
+to running sums (:class:`Folded`) and every observation up to that counting
+boundary is dropped. What the next smoothing needs of the dropped part is kept
+instead as a prior: the forward filter's state after the last counted inlier
+(:attr:`Folded.prior`). For this linear-Gaussian model, a smoother started from
+that filtered state gives the same estimates for the later observations as
+smoothing the whole track (the forward states are the same, to the bit), so the
+end's smoothing of what is left, which counts only the samples after
+``counted_until_t_s``, starts where the folds stopped. Each sample is counted once.
 
 What changes against smoothing the whole track at once: a sample within
 ``lag_s`` of a fold's newest observation is not counted then but at a later
-fold, so every counted sample had at least ``lag_s`` of future data and
-``overlap_s`` of past data (the whole track's smoothing has all of both); and
-outliers are decided per kept history, not per track. The measured effect on
-simulated walkers is in ``tests/unit/grounding/test_fold.py``.
+fold, so every counted sample had at least ``lag_s`` of future data (the whole
+track's smoothing has all of it); and outliers are decided per kept history, not
+per track. With every observation an inlier and a lag of many smoother time
+constants, the folded speed is the whole track's to rounding; the measured
+effect of the lag on simulated walkers is in ``tests/unit/grounding/test_fold.py``.
 """
 
 from __future__ import annotations
@@ -32,8 +34,14 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.grounding.kalman import KalmanConfig, RobustScale, smooth_track
+from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
+
+#: Row-major upper triangle of a 4x4 (the order of :attr:`Folded.prior_p`).
+_TRIU = np.triu_indices(4)
+#: Index of each (i, j) of a symmetric 4x4 in its row-major upper triangle.
+_SYM = np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]])
 
 
 @dataclass(frozen=True)
@@ -53,6 +61,10 @@ class Folded:
         quartile_sum_m, quartile_weight: the folded part's robust residual scale
             (:class:`pgg.grounding.kalman.RobustScale`): each fold's residual
             quartile (m) times the observations it counted, and their total.
+        prior_t_s, prior_x, prior_p: the forward filter's state after the last
+            counted sample: its time (s), state ``[e_m, ve_mps, n_m, vn_mps]`` and
+            covariance's row-major upper triangle (10); all zeros while
+            ``n_samples`` is 0 (no prior: the next smoothing starts cold).
     """
 
     speed_sum_kmh: float
@@ -65,6 +77,9 @@ class Folded:
     first_r_enu: tuple[float, float, float, float]
     quartile_sum_m: float = 0.0
     quartile_weight: int = 0
+    prior_t_s: float = 0.0
+    prior_x: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    prior_p: tuple[float, ...] = (0.0,) * 10
 
     @property
     def scale(self) -> RobustScale | None:
@@ -73,28 +88,46 @@ class Folded:
             return None
         return RobustScale(self.quartile_sum_m, self.quartile_weight)
 
+    @property
+    def prior(self) -> Prior | None:
+        """The next smoothing's start (None: nothing counted, start cold)."""
+        if not self.n_samples:
+            return None
+        return Prior(self.prior_t_s, np.array(self.prior_x),
+                     np.array(self.prior_p, dtype=np.float64)[_SYM])
+
+
+def _prior_fields(prior: Prior | None) -> tuple[float, tuple[float, float, float, float],
+                                                 tuple[float, ...]]:
+    """:class:`Folded`'s ``prior_t_s``, ``prior_x`` and ``prior_p`` of ``prior``."""
+    if prior is None:
+        return 0.0, (0.0, 0.0, 0.0, 0.0), (0.0,) * 10
+    x = np.asarray(prior.x, dtype=np.float64).tolist()
+    return (float(prior.t_s), (x[0], x[1], x[2], x[3]),
+            tuple(np.asarray(prior.P, dtype=np.float64)[_TRIU].tolist()))
+
 
 def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
          r_enu: Sequence[FloatArray], folded: Folded | None, *, history_max: int,
-         lag_s: float, overlap_s: float, config: KalmanConfig) -> tuple[Folded, int]:
+         lag_s: float, config: KalmanConfig) -> tuple[Folded, int]:
     """Fold the settled part of a history of more than ``history_max`` observations.
 
-    Smooths the history (robust inliers, as at the end), adds the speeds of the
-    inlier samples with ``counted_until < t <= t_last - lag_s`` to the sums and
-    drops the observations before ``t_last - lag_s - overlap_s``. At most
-    ``history_max`` observations remain: where the history is denser than
-    ``history_max / (lag_s + overlap_s)`` Hz, the overlap and then the lag shrink
-    (the counting boundary moves to the last dropped observation).
+    Smooths the history (robust inliers, as at the end, from the earlier folds'
+    prior), adds the speeds of the inlier samples with
+    ``counted_until < t <= t_last - lag_s`` to the sums, keeps the filtered state
+    after the last of them as the next prior and drops every observation up to
+    ``t_last - lag_s``. At most ``history_max`` observations remain: where the
+    history is denser than ``history_max / lag_s`` Hz, the lag shrinks (the
+    counting boundary moves to the last dropped observation).
 
     Args:
-        t_s: (N,) strictly increasing times (s), N > ``history_max`` >= 1.
+        t_s: (N,) strictly increasing times (s), N > ``history_max`` >= 1, all after
+            ``folded.counted_until_t_s``.
         z_enu: (N,) east/north positions (m).
         r_enu: (N,) (2, 2) position covariances (m^2).
         folded: what earlier folds of this track counted, or None.
         history_max: most observations left after the fold.
         lag_s: samples this close (s) to the newest observation are not counted yet.
-        overlap_s: observations this long (s) before the counting boundary are kept
-            as the next smoothing's context.
         config: the smoother's parameters.
 
     Returns:
@@ -104,16 +137,17 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     n = len(t_s)
     since = -math.inf if folded is None else folded.counted_until_t_s
     cut = t_s[-1] - lag_s
-    k = bisect.bisect_left(t_s, cut - overlap_s)
+    k = bisect.bisect_right(t_s, cut)
     if n - k > history_max:
         k = n - history_max
-        cut = max(cut, t_s[k - 1])
+        cut = t_s[k - 1]
     cut = max(cut, since)
     t = np.asarray(t_s)
     smooth = smooth_track(t, np.asarray(z_enu), np.asarray(r_enu), config,
-                          scale=None if folded is None else folded.scale)
-    counted = (smooth.t_s > since) & (smooth.t_s <= cut)
-    speeds, sigmas = smooth.speed_kmh[counted], smooth.speed_sigma_kmh[counted]
+                          scale=None if folded is None else folded.scale,
+                          prior=None if folded is None else folded.prior)
+    lo, hi = np.searchsorted(smooth.t_s, [since, cut], side="right").tolist()
+    speeds, sigmas = smooth.speed_kmh[lo:hi], smooth.speed_sigma_kmh[lo:hi]
     n_new = int(np.count_nonzero((t > since) & (t <= cut)))
     if folded is None:
         r0 = np.asarray(r_enu[0], dtype=np.float64).reshape(4).tolist()
@@ -128,14 +162,18 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     if math.isfinite(smooth.residual_quartile_m) and n_new:
         q_sum += smooth.residual_quartile_m * n_new
         q_weight += n_new
+    # the filtered state after the last counted sample; none counted: the old one
+    prior = smooth.prior_at(hi - 1) if hi > lo else (None if folded is None else folded.prior)
     out = Folded(base[0] + float(speeds.sum()), base[1] + float(sigmas.sum()),
-                 base[2] + len(speeds), base[3] + k, float(cut), *first, q_sum, q_weight)
+                 base[2] + (hi - lo), base[3] + k, float(cut), *first, q_sum, q_weight,
+                 *_prior_fields(prior))
     return out, k
 
 
 def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
                  r_enu: Sequence[FloatArray], since_t_s: Sequence[float],
                  config: KalmanConfig, scale: RobustScale | None = None,
+                 prior: Prior | None = None,
                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Times (s), smoothed speeds and 1-sigmas (km/h) of a kept history's uncounted
     samples.
@@ -143,10 +181,11 @@ def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     The history is smoothed as a whole (robust inliers); of its inlier samples,
     those after their observation's ``since_t_s`` (the track's
     ``counted_until_t_s``, -inf where nothing is folded) are returned, in time
-    order. ``scale``: the folded part's robust scale (:attr:`Folded.scale`), as the
-    folds used it. Needs at least two observations.
+    order. ``scale`` and ``prior``: the folded part's robust scale and filtered
+    state (:attr:`Folded.scale`, :attr:`Folded.prior`), as the folds used them.
+    Needs at least two observations, or one and a prior.
     """
     smooth = smooth_track(np.asarray(t_s), np.asarray(z_enu), np.asarray(r_enu), config,
-                          scale=scale)
+                          scale=scale, prior=prior)
     new = smooth.t_s > np.asarray(since_t_s, dtype=np.float64)[smooth.inliers]
     return smooth.t_s[new], smooth.speed_kmh[new], smooth.speed_sigma_kmh[new]

@@ -6,7 +6,8 @@ State ``x = [east_m, v_east_mps, north_m, v_north_mps]`` (filterpy's
 Filters take state and return state (:func:`kalman_step`), so the state can live
 in the state store between windows; :func:`smooth_track` runs a whole track
 (filter + RTS) when a recording is finalized, and on a person's kept history when
-it is folded (:mod:`pgg.grounding.fold`). The single steps and
+it is folded (:mod:`pgg.grounding.fold`), then seeded with the filtered state
+the fold kept (a :class:`Prior`). The single steps and
 :func:`filter_track` equal filterpy's functional ``predict``/``update``; the
 smoother is :mod:`pgg.grounding.smoother`'s, equal to filterpy's ``rts_smoother``
 to rounding at a fraction of its cost.
@@ -30,6 +31,7 @@ import numpy.typing as npt
 
 from pgg.errors import InvalidInput
 from pgg.grounding import smoother
+from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -408,6 +410,9 @@ class SpeedTrack:
         residual_quartile_m: lower quartile (m) of the N observations' distances
             from the trajectory that decided the inliers, before pooling with a
             :class:`RobustScale` (NaN where no outliers were decided).
+        x_filtered, P_filtered: (T, 4) and (T, 4, 4) the forward filter's states
+            and covariances (a fold keeps one as the next smoothing's
+            :class:`Prior`); None where not given.
     """
 
     t_s: FloatArray
@@ -417,6 +422,14 @@ class SpeedTrack:
     speed_sigma_kmh: FloatArray
     inliers: npt.NDArray[np.bool_]
     residual_quartile_m: float = math.nan
+    x_filtered: FloatArray | None = None
+    P_filtered: FloatArray | None = None
+
+    def prior_at(self, i: int) -> Prior:
+        """The filtered state after smoothed sample ``i``, as a :class:`Prior`."""
+        if self.x_filtered is None or self.P_filtered is None:
+            raise ValueError("this SpeedTrack holds no filtered states")
+        return Prior(float(self.t_s[i]), self.x_filtered[i].copy(), self.P_filtered[i].copy())
 
     @property
     def mean_speed_kmh(self) -> float:
@@ -424,12 +437,13 @@ class SpeedTrack:
         return float(self.speed_kmh.mean())
 
 
-def _forward(t: FloatArray, z: FloatArray, R: FloatArray, config: KalmanConfig
-             ) -> smoother.FilterPass:
+def _forward(t: FloatArray, z: FloatArray, R: FloatArray, config: KalmanConfig,
+             prior: Prior | None = None) -> smoother.FilterPass:
     """The forward pass of :func:`filter_track` on a checked track (its states to the
-    bit for symmetric ``R``), kept for the fast RTS smoother of :mod:`.smoother`."""
+    bit for symmetric ``R``), kept for the fast RTS smoother of :mod:`.smoother`;
+    from ``prior`` where given."""
     return smoother.forward(t, z, R, config.accel_sigma_mps2 ** 2,
-                            config.init_speed_sigma_mps ** 2)
+                            config.init_speed_sigma_mps ** 2, prior)
 
 
 #: Fewest samples in a running-median window (a median of one or two is no reference).
@@ -537,11 +551,13 @@ _Pass = tuple[smoother.FilterPass, FloatArray]
 
 
 def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
-             scale: RobustScale | None = None,
+             scale: RobustScale | None = None, prior: Prior | None = None,
              ) -> tuple[npt.NDArray[np.bool_], _Pass | None, float]:
     """:func:`robust_inliers` of a checked track and its (T, 2, 2) noise, the
     smoothing of those inliers where a pass already computed it (else None), and
-    the unpooled residual quartile (m) of the decision (NaN: no decision).
+    the unpooled residual quartile (m) of the decision (NaN: no decision). Every
+    smoothing pass starts from ``prior`` where given (the running-median pass has
+    none).
 
     A pass that keeps the inliers it was given ends the passes: every later one
     would smooth the same observations and decide the same again.
@@ -554,7 +570,7 @@ def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
     for _ in range(cfg.outlier_passes):
         if use.sum() < 2:
             break
-        fp = _forward(t[use], zz[use], rr[use], cfg)
+        fp = _forward(t[use], zz[use], rr[use], cfg, prior)
         xs = smoother.smoothed_means(fp)
         pos = np.column_stack([np.interp(t, t[use], xs[:, 0]), np.interp(t, t[use], xs[:, 2])])
         again, q_again = _inside(np.hypot(*(zz - pos).T), cfg, scale)
@@ -564,9 +580,29 @@ def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
     return (use, None, q) if use.sum() >= 2 else (every, None, math.nan)
 
 
+def _check_prior(prior: Prior, t0_s: float) -> Prior:
+    """``prior`` as float64 arrays, checked: finite, shapes (4,) and (4, 4), a
+    symmetric positive-definite covariance, its time strictly before ``t0_s``."""
+    t_p = float(prior.t_s)
+    x = np.asarray(prior.x, dtype=np.float64)
+    P = np.asarray(prior.P, dtype=np.float64)
+    if x.shape != (4,) or P.shape != (4, 4):
+        raise InvalidInput("prior", f"expected x (4,) and P (4, 4), got {x.shape} and "
+                                    f"{P.shape}")
+    if not (math.isfinite(t_p) and np.isfinite(x).all() and np.isfinite(P).all()):
+        raise InvalidInput("prior", "must be finite")
+    if not t_p < t0_s:
+        raise InvalidInput("prior", f"its time {t_p!r} is not before the first "
+                                    f"observation's {t0_s!r}")
+    if not np.array_equal(P, P.T) or (np.linalg.eigvalsh(P) <= 0.0).any():
+        raise InvalidInput("prior", "P must be symmetric positive definite")
+    return Prior(t_p, x, P)
+
+
 def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
                  config: KalmanConfig | None = None, *,
-                 scale: RobustScale | None = None) -> SpeedTrack:
+                 scale: RobustScale | None = None, prior: Prior | None = None,
+                 ) -> SpeedTrack:
     """Filter then RTS-smooth a whole track's inliers and return their speeds.
 
     Observations :func:`robust_inliers` rejects are left out: the result holds
@@ -579,19 +615,27 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
         config: filter parameters.
         scale: the robust residual scale of the track's part before these
             observations (a folded history), pooled into the outlier decisions.
+        prior: the filtered state of the track's part before these observations
+            (:attr:`pgg.grounding.fold.Folded.prior`), strictly before the first
+            one: every smoothing pass starts from it instead of from the first
+            observation with velocity 0. For the same inliers the smoothed states
+            are then those of smoothing the whole track (both parts) up to the
+            last observation given. None: start cold.
 
     Raises:
-        InvalidInput: empty track, non-increasing times, NaN or bad shapes.
+        InvalidInput: empty track, non-increasing times, NaN, bad shapes or a bad
+            ``prior``.
     """
     cfg = config or KalmanConfig()
     t, zz = _check_track(t_s, z)
     if len(t) == 0:
         raise InvalidInput("t_s", "a track needs at least one observation")
     rr = _measurement_noise(None if R is None else np.asarray(R), len(t), cfg)
-    use, done, quartile = _inliers(t, zz, rr, cfg, scale)
-    fp, xs_s = done or (_forward(t[use], zz[use], rr[use], cfg), None)
+    seed = None if prior is None else _check_prior(prior, float(t[0]))
+    use, done, quartile = _inliers(t, zz, rr, cfg, scale, seed)
+    fp, xs_s = done or (_forward(t[use], zz[use], rr[use], cfg, seed), None)
     if xs_s is None:
         xs_s = smoother.smoothed_means(fp)
     Ps_s = smoother.smoothed_covariances(fp)
     speed, sigma = speed_kmh(xs_s, Ps_s)
-    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use, quartile)
+    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use, quartile, fp.x, fp.P)

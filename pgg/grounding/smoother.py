@@ -18,11 +18,20 @@ filter's gains and inverted 2x2 innovation covariances. Smoothed means need the
 vector recursion alone (a few flops a step); smoothed covariances add a 4x4
 recursion, asked for only where speeds' sigmas are wanted. The result is the RTS
 smoother's: a test checks it against filterpy's ``rts_smoother`` to 1e-9.
+
+A pass may start from a prior instead of the first observation: the filtered
+state ``(t_s, x, P)`` of an earlier part of the same track, strictly before the
+first observation (:mod:`pgg.grounding.fold` keeps it for the observations it
+drops). For this linear-Gaussian model the filtered states are then those of
+filtering the whole track (the same operations in the same order), and the
+smoothed ones those of smoothing it with nothing observed after the last
+observation given.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -31,6 +40,23 @@ FloatArray = npt.NDArray[np.float64]
 
 #: Index of each (i, j) of a symmetric 4x4 in its row-major upper triangle.
 _SYM = np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8], [3, 6, 8, 9]])
+#: Row-major upper triangle of a 4x4, the order of :func:`_forward`'s covariances.
+_TRIU = np.triu_indices(4)
+
+
+class Prior(NamedTuple):
+    """A filtered state to start a forward pass from (before its first observation).
+
+    Attributes:
+        t_s: its time (s).
+        x: (4,) state ``[e_m, ve_mps, n_m, vn_mps]``.
+        P: (4, 4) symmetric covariance (m^2, m^2/s, m^2/s^2); only its upper
+            triangle is read.
+    """
+
+    t_s: float
+    x: FloatArray
+    P: FloatArray
 
 
 @dataclass(frozen=True)
@@ -43,7 +69,8 @@ class FilterPass:
         P: (T, 4, 4) filtered covariances.
         gains, resid, s_inv, dts: per step the gain ``K`` (8, row-major 4x2),
             ``S^-1 y`` (2), ``S^-1`` (00, symmetrized 01, 11) and the time step to
-            the step before (step 0: zeros, never read), as Python floats.
+            the step before (step 0: zeros, never read), as Python floats. A pass
+            from a prior has one step more than observations: step 0 is the prior.
     """
 
     t_s: FloatArray
@@ -56,11 +83,13 @@ class FilterPass:
 
 
 def forward(t_s: FloatArray, z: FloatArray, R: FloatArray, accel_var: float,
-            init_speed_var: float) -> FilterPass:
+            init_speed_var: float, prior: Prior | None = None) -> FilterPass:
     """Kalman-filter one checked track.
 
-    The filter starts as :func:`pgg.grounding.kalman.kalman_init` does: the first
-    position with covariance ``R[0]``, velocity 0 with variance ``init_speed_var``.
+    Without a prior the filter starts as :func:`pgg.grounding.kalman.kalman_init`
+    does: the first position with covariance ``R[0]``, velocity 0 with variance
+    ``init_speed_var``. With one it predicts the prior to the first observation
+    and updates there, as it does at every later one.
 
     Args:
         t_s: (T,) strictly increasing times (s), T >= 1.
@@ -68,59 +97,78 @@ def forward(t_s: FloatArray, z: FloatArray, R: FloatArray, accel_var: float,
         R: (T, 2, 2) positive-definite position covariances (m^2).
         accel_var: white-noise acceleration variance (m^2/s^4).
         init_speed_var: prior variance of each velocity component (m^2/s^2).
+        prior: the filtered state to start from, its time strictly before
+            ``t_s[0]`` (the caller checks it); None: start at the first observation.
     """
     n = len(t_s)
+    if prior is None:
+        start = None
+        dts = [0.0, *np.diff(t_s).tolist()]
+    else:
+        start = (float(prior.t_s), np.asarray(prior.x, np.float64).tolist(),
+                 np.asarray(prior.P, np.float64)[_TRIU].tolist())
+        dts = [0.0, *np.diff(t_s, prepend=start[0]).tolist()]
     xs, ps, gains, resid, s_inv = _forward(t_s.tolist(), z.tolist(), R.tolist(), accel_var,
-                                           init_speed_var)
-    P = np.array(ps).reshape(n, 10)[:, _SYM]
-    return FilterPass(t_s, np.array(xs).reshape(n, 4), P, gains, resid, s_inv,
-                      [0.0, *np.diff(t_s).tolist()])
+                                           init_speed_var, start)
+    head = 0 if prior is None else 1  # the prior's step is not an observation's
+    P = np.array(ps).reshape(n + head, 10)[head:, _SYM]
+    return FilterPass(t_s, np.array(xs).reshape(n + head, 4)[head:], P, gains, resid, s_inv,
+                      dts)
 
 
 def smoothed_means(fp: FilterPass) -> FloatArray:
     """RTS-smoothed states (T, 4) of a forward pass."""
-    lam = np.array(_adjoint_means(fp.dts, fp.gains, fp.resid)).reshape(-1, 4, 1)
+    lam = np.array(_adjoint_means(fp.dts, fp.gains, fp.resid)[-len(fp.t_s):]).reshape(-1, 4, 1)
     out: FloatArray = fp.x - np.matmul(fp.P, lam)[:, :, 0]
     return out
 
 
 def smoothed_covariances(fp: FilterPass) -> FloatArray:
     """RTS-smoothed covariances (T, 4, 4) of a forward pass."""
-    Lam = np.array(_adjoint_covariances(fp.dts, fp.gains, fp.s_inv)).reshape(-1, 10)[:, _SYM]
+    Lam = np.array(_adjoint_covariances(fp.dts, fp.gains, fp.s_inv)[-len(fp.t_s):]
+                   ).reshape(-1, 10)[:, _SYM]
     out: FloatArray = fp.P - fp.P @ Lam @ fp.P
     return out
 
 
 def smooth(t_s: FloatArray, z: FloatArray, R: FloatArray, accel_var: float,
-           init_speed_var: float) -> tuple[FloatArray, FloatArray]:
+           init_speed_var: float, prior: Prior | None = None,
+           ) -> tuple[FloatArray, FloatArray]:
     """Filter and RTS-smooth one checked track (arguments as :func:`forward`).
 
     Returns:
         ``(x (T, 4), P (T, 4, 4))``: smoothed states and covariances.
     """
-    fp = forward(t_s, z, R, accel_var, init_speed_var)
+    fp = forward(t_s, z, R, accel_var, init_speed_var, prior)
     return smoothed_means(fp), smoothed_covariances(fp)
 
 
 def _forward(t: list[float], z: list[list[float]], R: list[list[list[float]]],
              var: float, v0_var: float,
+             start: tuple[float, list[float], list[float]] | None = None,
              ) -> tuple[list[float], list[float], list[tuple[float, ...]],
                         list[tuple[float, float]], list[tuple[float, float, float]]]:
     """Kalman filter: per step the filtered state (4, flat), the upper triangle of
     its covariance (10, flat), and for the backward pass the gain ``K`` (4x2, row-major),
     ``S^-1 y`` (2) and ``S^-1`` (00, symmetrized 01, 11); step 0 has no update
-    (its gain and residual are zeros, never read)."""
-    (z0, z1), ((r00, r01), (_, r11)) = z[0], R[0]
-    x0, x1, x2, x3 = z0, 0.0, z1, 0.0
-    p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = (
-        r00, 0.0, r01, 0.0, v0_var, 0.0, 0.0, r11, 0.0, v0_var)
+    (its gain and residual are zeros, never read). Step 0 is the first observation,
+    or ``start`` (time, state, covariance's upper triangle) when given: then every
+    observation is an update, one step each after it."""
+    if start is None:
+        (z0, z1), ((r00, r01), (_, r11)) = z[0], R[0]
+        x0, x1, x2, x3 = z0, 0.0, z1, 0.0
+        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = (
+            r00, 0.0, r01, 0.0, v0_var, 0.0, 0.0, r11, 0.0, v0_var)
+        t_prev, first = t[0], 1
+    else:
+        t_prev, (x0, x1, x2, x3), (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33) = start
+        first = 0
     xs = [x0, x1, x2, x3]
     ps = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
     gains: list[tuple[float, ...]] = [(0.0,) * 8]
     resid = [(0.0, 0.0)]
     s_inv = [(0.0, 0.0, 0.0)]
-    t_prev = t[0]
-    for k in range(1, len(t)):
+    for k in range(first, len(t)):
         tk = t[k]
         dt = tk - t_prev
         t_prev = tk

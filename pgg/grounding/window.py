@@ -90,11 +90,11 @@ class GroundingConfig:
             pose's altitude minus this.
         person_history_max: most raw observations a person track keeps for the
             smoother at the end; beyond it, a window folds the settled part of the
-            history into sums (:mod:`pgg.grounding.fold`), so a person's state
-            record stays small (64: at most 236 + 48 + pseudonym + 56 x 64 bytes,
-            under 4 KB, and 3.3 KB with symmetric covariances, as the projection
-            makes them) however long the person is tracked, and the cost of a
-            window does not grow with the track's age. None keeps every
+            history into sums and a prior (:mod:`pgg.grounding.fold`), so a
+            person's state record stays small (64: at most 356 + 48 + pseudonym +
+            56 x 64 bytes, under 4 KB, and 3.5 KB with symmetric covariances, as the
+            projection makes them) however long the person is tracked, and the cost
+            of a window does not grow with the track's age. None keeps every
             observation: the end smooths each whole track, as the paper does, at
             48 B per observation. Both association models (``paper``,
             ``default``) fold by default: it is a bound on stored state, not part
@@ -102,16 +102,19 @@ class GroundingConfig:
             simulated walkers, ``tests/unit/grounding/test_fold.py``) is below
             the speeds' own error.
         person_fold_lag_s: a fold counts the smoothed speeds of samples at least
-            this long (s) before the newest observation; newer ones wait for more
-            future data. 1.5 s, measured on 48 simulated walkers: the folded
-            speed is 0.028 km/h RMS from whole-track smoothing (lag and overlap
-            1 s: 0.046; 2 s and 1 s: 0.029).
-        person_fold_overlap_s: a fold keeps this long (s) of already counted
-            observations before the counting boundary, so the next smoothing does
-            not start cold where it counts (its prior is velocity 0). 1.5 s:
-            measured with the lag. Lag plus overlap (60 observations at 20 Hz) must
-            fit in ``person_history_max`` for a fold to keep them all; denser
-            tracks shrink the overlap, then the lag.
+            this long (s) before the newest observation and drops every observation
+            up to there; newer ones wait for more future data. The dropped part
+            lives on as the filter state after its last counted sample, which the
+            next smoothing starts from, so the lag is the fold's only approximation
+            of the whole track's smoothing (without robust inliers, exact to
+            rounding for a long lag). 1.5 s, measured on 24 simulated walkers:
+            without robust inliers (the lag's effect alone) the folded speed is
+            0.022 km/h RMS from whole-track smoothing (1 s: 0.069; 0.5 s: 0.14);
+            with them 0.030 (1 s: 0.037; 0.5 s: 0.030), outlier decisions per kept
+            history dominating. The kept history is about a lag plus a window of
+            observations (27 + 54 at 18 Hz and 3 s windows), which is what a
+            window smooths per person; denser tracks shrink the lag to fit
+            ``person_history_max``.
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -125,7 +128,6 @@ class GroundingConfig:
     body_height_m: float = 0.0
     person_history_max: int | None = 64
     person_fold_lag_s: float = 1.5
-    person_fold_overlap_s: float = 1.5
 
     def __post_init__(self) -> None:
         limit = self.person_history_max
@@ -133,10 +135,10 @@ class GroundingConfig:
                                   or limit < MIN_PERSON_HISTORY):
             raise InvalidInput("person_history_max", f"must be None or an integer >= "
                                                      f"{MIN_PERSON_HISTORY}, got {limit!r}")
-        for name in ("person_fold_lag_s", "person_fold_overlap_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0.0):
-                raise InvalidInput(name, f"must be a finite number >= 0, got {value!r}")
+        lag = self.person_fold_lag_s
+        if not (isinstance(lag, int | float) and math.isfinite(lag) and lag >= 0.0):
+            raise InvalidInput("person_fold_lag_s", f"must be a finite number >= 0, "
+                                                    f"got {lag!r}")
 
 
 #: Fewest observations ``person_history_max`` may keep: the robust smoother needs 5
@@ -752,7 +754,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         if len(track.t_s) > limit:
             folded, k = fold(track.t_s, track.z_enu, track.r_enu, track.folded,
                              history_max=limit, lag_s=cfg.person_fold_lag_s,
-                             overlap_s=cfg.person_fold_overlap_s, config=cfg.kalman)
+                             config=cfg.kalman)
             persons[name] = replace(track, t_s=track.t_s[k:], z_enu=track.z_enu[k:],
                                     r_enu=track.r_enu[k:], folded=folded)
 
@@ -898,7 +900,11 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
     observation, folded ones included.
 
     A folded track was smoothed on its own while it was folded; only its kept
-    tail is smoothed together with the tracks that continue it.
+    tail is smoothed together with the tracks that continue it. A segment's
+    smoothing starts from its first track's prior (:attr:`Folded.prior`: the
+    filter state where its folds stopped); a later track of the segment continues
+    the segment's history (its own prior, from before the segment's kept rows, is
+    not used).
     """
     cfg = config or GroundingConfig()
     by_person: dict[str, list[PersonTrack]] = {}
@@ -915,6 +921,7 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
             rows = [row for track in segment
                     for row in zip(track.t_s, track.z_enu, track.r_enu,
                                    [track.counted_until_t_s] * len(track.t_s), strict=True)]
+            prior = None if segment[0].folded is None else segment[0].folded.prior
             if len(rows) < 2 and not folds:
                 continue
             for f in folds:
@@ -922,12 +929,12 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
                 folded_sigma += f.sigma_sum_kmh
                 n_samples += f.n_samples
             n_obs += sum(tr.n_observations for tr in segment)
-            if len(rows) >= 2:
+            if len(rows) >= (1 if prior is not None else 2):
                 _, speed, sigma = history_sums([row[0] for row in rows],
                                                [row[1] for row in rows],
                                                [row[2] for row in rows],
                                                [row[3] for row in rows], cfg.kalman,
-                                               _pooled_scale(folds))
+                                               _pooled_scale(folds), prior)
                 speeds.append(speed)
                 sigmas.append(sigma)
                 n_samples += len(speed)

@@ -11,19 +11,21 @@ record name             bytes
                         observations), :meth:`KalmanState.to_bytes` (128 B; it keeps the
                         upper triangle of the covariance, so when the filter's covariance is
                         not bit-exactly symmetric, flag bit 1, its strict lower triangle
-                        follows as 6 float64), the folded history ``<III11d`` (100 B:
+                        follows as 6 float64), the folded history ``<III26d`` (220 B:
                         observations folded (0: nothing folded, then all zeros), samples
                         counted, residual-quartile weight, speed and sigma sums km/h,
                         ``counted_until_t_s``, the first observation's ``t_s``, ``z_enu``
-                        (2) and ``r_enu`` (4, row-major), residual-quartile sum m;
+                        (2) and ``r_enu`` (4, row-major), residual-quartile sum m, the
+                        prior: ``t_s``, ``x`` (4) and the upper triangle of ``P`` (10),
+                        all zeros while no sample is counted;
                         :class:`pgg.grounding.fold.Folded`), the pseudonym
                         (UTF-8), then little-endian float64 arrays of the kept history:
                         ``t_s`` (T,), ``z_enu`` (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored
                         as its upper triangle (T, 3) when every matrix is bit-exactly
-                        symmetric (flag bit 0), else whole (T, 4): 8 + 128 (+ 48) + 100 +
+                        symmetric (flag bit 0), else whole (T, 4): 8 + 128 (+ 48) + 220 +
                         P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
                         (64: under 4 KB). Format 1 (still read, as a track with nothing
-                        folded) is the same without the 100 folded bytes.
+                        folded) is the same without the 220 folded bytes.
 ``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
 ``"_tracker:<label>"``  :meth:`pgg.tracking.TrackerState.to_bytes` (ByteTrack per label)
 ``"_gallery"``          :meth:`pgg.grounding.reid.Gallery.to_bytes` (re-ID identities)
@@ -53,8 +55,11 @@ _PERSON_FORMAT = 2
 _META = struct.Struct("<B3xqq")
 _PERSON = struct.Struct("<BBHI")
 #: observations folded, samples counted, residual quartile weight, speed sum, sigma
-#: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum
-_FOLDED = struct.Struct("<III11d")
+#: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum,
+#: prior t_s, prior x (4), prior P's upper triangle (10)
+_FOLDED = struct.Struct("<III26d")
+#: Bytes of the prior at the end of the folded block.
+_PRIOR_BYTES = 15 * 8
 _KALMAN_BYTES = 128
 _SYMMETRIC = 1  # r_enu stored as upper triangles
 _P_LOWER = 2  # the Kalman covariance's lower triangle follows the Kalman state
@@ -92,28 +97,40 @@ def _encode_folded(folded: Folded | None) -> bytes:
         return bytes(_FOLDED.size)
     if folded.n_obs < 1:
         raise ValueError(f"a fold drops at least one observation, got n_obs {folded.n_obs}")
-    return _FOLDED.pack(folded.n_obs, folded.n_samples, folded.quartile_weight,
+    prior = (folded.prior_t_s, *folded.prior_x, *folded.prior_p)
+    if len(prior) != 15:
+        raise ValueError(f"a prior is 15 floats (t_s, x 4, P 10), got {len(prior)}")
+    data = _FOLDED.pack(folded.n_obs, folded.n_samples, folded.quartile_weight,
                         folded.speed_sum_kmh, folded.sigma_sum_kmh, folded.counted_until_t_s,
                         folded.first_t_s, *folded.first_z_enu, *folded.first_r_enu,
-                        folded.quartile_sum_m)
+                        folded.quartile_sum_m, *prior)
+    if not folded.n_samples and any(data[-_PRIOR_BYTES:]):
+        raise ValueError("a fold that counted no sample has no prior (all zeros)")
+    return data
 
 
 def _decode_folded(data: bytes, offset: int) -> Folded | None:
     """The folded block at ``offset``; None when it says nothing is folded.
 
     Raises:
-        InvalidInput: no observation folded, yet the block is not all zeros (an
-            encoder writes zeros, so equal states stay equal bytes).
+        InvalidInput: no observation folded, yet the block is not all zeros, or no
+            sample counted, yet the prior is not all zeros (an encoder writes zeros,
+            so equal states stay equal bytes).
     """
     values = _FOLDED.unpack_from(data, offset)
+    end = offset + _FOLDED.size
     if values[0] == 0:
-        if any(data[offset:offset + _FOLDED.size]):
+        if any(data[offset:end]):
             raise InvalidInput("person", "folded block with no folded observation "
                                          "is not all zeros")
         return None
-    n_obs, n_samples, q_weight, speed, sigma, until, t0, e0, n0, *r0, q_sum = values
+    if values[1] == 0 and any(data[end - _PRIOR_BYTES:end]):
+        raise InvalidInput("person", "folded block with no counted sample has a prior")
+    n_obs, n_samples, q_weight, speed, sigma, until, t0, e0, n0 = values[:9]
+    r0, q_sum, t_p, x, p = values[9:13], values[13], values[14], values[15:19], values[19:]
     return Folded(speed, sigma, n_samples, n_obs, until, t0, (e0, n0),
-                  (r0[0], r0[1], r0[2], r0[3]), q_sum, q_weight)
+                  (r0[0], r0[1], r0[2], r0[3]), q_sum, q_weight, t_p,
+                  (x[0], x[1], x[2], x[3]), tuple(p))
 
 
 def _person_layout(data: bytes) -> tuple[int, int, int, int, int, int]:

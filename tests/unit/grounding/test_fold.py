@@ -8,6 +8,13 @@ finalized, once with folding (the default config) and once keeping every
 observation (``person_history_max=None``, the paper's whole-track smoothing).
 The oracle is the known true speed; folded and unfolded must both meet it, and
 folded must stay close to unfolded.
+
+A second oracle is exact: without robust inliers the model is linear-Gaussian,
+and a fold's prior (the filtered state where it stopped counting) makes each
+later smoothing equal to the whole track's; with a lag of many smoother time
+constants the folded speed is then the whole track's to rounding (random
+walkers, irregular steps, correlated covariances), and with the default lag the
+difference is the lag's alone.
 """
 
 from __future__ import annotations
@@ -98,9 +105,30 @@ def walk(seed: int, duration_s: float, *, stops: bool,
     return Walk(t, z, R, np.where(moving, v * 3.6, 0.0), bled)
 
 
-def feed(w: Walk, cfg: GroundingConfig) -> tuple[RecordingState, list[int]]:
+def random_walker(seed: int, duration_s: float) -> Walk:
+    """A point whose velocity is a random walk (0.8 m/s^2 white noise), seen every
+    20-90 ms (irregular) with a random, correlated 0.07-0.7 m covariance; nothing bled."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.02, 0.09, int(duration_s * 25)))
+    t = t[t < duration_s]
+    n = len(t)
+    dt = np.diff(t, prepend=t[0])
+    v = np.cumsum(rng.normal(size=(n, 2)) * 0.8 * np.sqrt(dt)[:, None], axis=0)
+    v += rng.normal(size=2)
+    p = np.cumsum(v * dt[:, None], axis=0)
+    a = rng.normal(size=(n, 2, 2)) * rng.uniform(0.05, 0.5)
+    R = a @ a.transpose(0, 2, 1) + 0.005 * np.eye(2)
+    z = p + (np.linalg.cholesky(R) @ rng.normal(size=(n, 2, 1)))[:, :, 0]
+    return Walk(t, z, R, np.hypot(v[:, 0], v[:, 1]) * 3.6, np.zeros(n, dtype=bool))
+
+
+def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
+         ) -> tuple[RecordingState, list[int]]:
     """The walk through ``_persons`` window by window; the state and the person
-    record's size after each window."""
+    record's size after each window. ``names``: each observation's track id (all
+    ``"p"`` if None), every track the pseudonym ``Person_01``."""
+    ids = np.full(len(w.t_s), "p") if names is None else names
+    pseudonyms = {f"person:{i}": "Person_01" for i in set(ids.tolist())}
     state = RecordingState()
     sizes = []
     start = 0.0
@@ -112,10 +140,11 @@ def feed(w: Walk, cfg: GroundingConfig) -> tuple[RecordingState, list[int]]:
         persons = dict(state.persons)
         touched: dict[str, str] = {}
         skipped: dict[str, int] = {}
-        _persons(list(range(len(rows))), ["p"] * len(rows), w.t_s[rows], w.z[rows],
-                 w.R[rows], persons, {"person:p": "Person_01"}, cfg, touched, skipped)
+        _persons(list(range(len(rows))), ids[rows].tolist(), w.t_s[rows], w.z[rows],
+                 w.R[rows], persons, pseudonyms, cfg, touched, skipped)
         state = RecordingState(persons=persons)
-        sizes.append(len(encode_person(persons["person:p"])))
+        name = f"person:{ids[rows[-1]]}"
+        sizes.append(len(encode_person(persons[name])))
     return state, sizes
 
 
@@ -150,14 +179,70 @@ def results() -> list[tuple[float, float, float, int]]:
 def test_folded_speed_meets_the_true_speed_as_whole_track_smoothing_does(
         results: list[tuple[float, float, float, int]]) -> None:
     folded, whole, truth, _ = (np.array(c) for c in zip(*results, strict=True))
-    # the oracle: the known true mean speed; whole-track smoothing meets the bound too
-    # (measured, 24 walks: whole-track max 0.22, RMS 0.061 km/h; folded max 0.11,
-    # RMS 0.048; folded - whole max 0.11, RMS 0.031)
+    # the oracle: the known true mean speed (measured, 24 walks: whole-track max 0.22,
+    # RMS 0.061 km/h; folded max 0.32, RMS 0.078; folded - whole max 0.10, RMS 0.030).
+    # The folded max is seed 16, whose last 0.5 s has 6 of 10 depths bled: the end
+    # re-decides its outliers from the last lag (1.5 s) alone, where whole-track
+    # smoothing is off by 0.22 there too.
     assert np.abs(whole - truth).max() < 0.25 and rms(whole - truth) < 0.08
-    assert np.abs(folded - truth).max() < 0.25 and rms(folded - truth) < 0.08
+    assert np.abs(folded - truth).max() < 0.35 and rms(folded - truth) < 0.09
     # and folding moves the speed by less than its error
     assert np.abs(folded - whole).max() < 0.15
     assert rms(folded - whole) < 0.05
+
+
+#: Without robust inliers, every observation is smoothed: a linear-Gaussian model.
+LINEAR = KalmanConfig(outlier_k=None)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_with_a_long_lag_the_folded_speed_is_the_whole_tracks(seed: int) -> None:
+    """The exact oracle: a 15 s lag is ~20 smoother time constants, so nothing a
+    fold counts depends on the observations after it; the fold's prior then makes
+    every smoothing equal to the whole track's (measured: 2e-13 km/h; 1e-9 at 10 s)."""
+    w = random_walker(seed, 100.0)
+    cfg = GroundingConfig(kalman=LINEAR, person_history_max=320, person_fold_lag_s=15.0)
+    state, _ = feed(w, cfg)
+    whole_cfg = GroundingConfig(kalman=LINEAR, person_history_max=None)
+    (a,), (b,) = finalize(state, cfg), finalize(feed(w, whole_cfg)[0], whole_cfg)
+    track = state.persons["person:p"]
+    assert track.folded is not None and track.folded.n_obs > 1000  # several folds
+    assert track.t_s[-1] - track.folded.counted_until_t_s >= 15.0  # the lag never shrank
+    assert a.n_observations == b.n_observations == len(w.t_s)
+    assert a.speed_kmh == pytest.approx(b.speed_kmh, abs=1e-9)
+    assert a.speed_sigma_kmh == pytest.approx(b.speed_sigma_kmh, abs=1e-9)
+
+
+def test_a_segment_starts_from_its_first_tracks_prior() -> None:
+    """A folded track continued by a later track of the same pseudonym: the segment
+    is smoothed from the first track's prior, so it equals smoothing both tracks
+    as one history (the exact oracle again)."""
+    w = random_walker(11, 80.0)
+    names = np.where(w.t_s < 70.0, "a", "b")  # b: 10 s, never folded
+    cfg = GroundingConfig(kalman=LINEAR, person_history_max=320, person_fold_lag_s=15.0)
+    state, _ = feed(w, cfg, names)
+    assert state.persons["person:a"].folded is not None
+    assert state.persons["person:b"].folded is None
+    whole_cfg = GroundingConfig(kalman=LINEAR, person_history_max=None)
+    (a,), (b,) = finalize(state, cfg), finalize(feed(w, whole_cfg, names)[0], whole_cfg)
+    assert a.n_observations == b.n_observations == len(w.t_s)
+    assert a.speed_kmh == pytest.approx(b.speed_kmh, abs=1e-9)
+
+
+def test_with_the_default_lag_the_lag_is_the_only_approximation() -> None:
+    """Without robust inliers, what folding changes is the future a counted sample
+    had: ``person_fold_lag_s`` (1.5 s). Measured on the 24 walks: folded - whole
+    RMS 0.022, max 0.049 km/h (lag 1.0 s: 0.069 and 0.16; 0.5 s: 0.14 and 0.38)."""
+    cfg = GroundingConfig(kalman=LINEAR)
+    whole_cfg = GroundingConfig(kalman=LINEAR, person_history_max=None)
+    diffs = []
+    for seed in SEEDS:
+        w = walk(seed, 30.0 + 90.0 * (seed % 4) / 3, stops=seed % 2 == 1)
+        (a,), (b,) = finalize(feed(w, cfg)[0], cfg), finalize(feed(w, whole_cfg)[0], whole_cfg)
+        assert a.speed_kmh is not None and b.speed_kmh is not None
+        diffs.append(a.speed_kmh - b.speed_kmh)
+    d = np.array(diffs)
+    assert np.abs(d).max() < 0.08 and rms(d) < 0.03
 
 
 def test_record_stays_under_4_kb_for_a_120_s_track() -> None:
@@ -194,31 +279,32 @@ def test_every_sample_is_counted_once() -> None:
     folded: Folded | None = None
     counted = 0
     while len(t) > 64:
-        folded, k = fold(t[:len(t)], z, r, folded, history_max=64, lag_s=1.0,
-                         overlap_s=1.0, config=cfg)
+        folded, k = fold(t[:len(t)], z, r, folded, history_max=64, lag_s=1.0, config=cfg)
         assert k >= 1 and len(t) - k <= 64
+        assert t[k - 1] <= folded.counted_until_t_s < t[k]  # dropped up to the boundary
         t, z, r = t[k:], z[k:], r[k:]
         assert folded.n_samples >= counted
         counted = folded.n_samples
         assert t[-1] - folded.counted_until_t_s >= 1.0 - 1e-9
-        assert t[0] <= folded.counted_until_t_s  # the overlap is kept
+        prior = folded.prior
+        assert prior is not None and prior.t_s <= folded.counted_until_t_s
+        np.testing.assert_array_equal(prior.P, prior.P.T)
     assert folded is not None
     assert folded.n_obs + len(t) == len(w.t_s)
     # the samples after counted_until, smoothed at the end, are the rest
-    rest = smooth_track(t, z, np.asarray(r), cfg)
+    rest = smooth_track(t, z, np.asarray(r), cfg, prior=folded.prior)
     late = int((rest.t_s > folded.counted_until_t_s).sum())
     whole = smooth_track(w.t_s, w.z, w.R, cfg)
     assert abs(folded.n_samples + late - len(whole.t_s)) <= 0.05 * len(whole.t_s)
 
 
 def test_dense_tracks_still_keep_at_most_the_bound() -> None:
-    """At 100 Hz, lag + overlap (2 s) is 200 observations: the fold keeps 64."""
+    """At 100 Hz, the lag (1 s) is 100 observations: the fold keeps 64."""
     n = 300
     t = (np.arange(n) * 0.01).tolist()
     z = [(0.01 * i * 1.4, 0.0) for i in range(n)]
     r = [np.eye(2) * 0.01] * n
-    folded, k = fold(t, z, r, None, history_max=64, lag_s=1.0, overlap_s=1.0,
-                     config=KalmanConfig())
+    folded, k = fold(t, z, r, None, history_max=64, lag_s=1.0, config=KalmanConfig())
     assert n - k == 64
     assert folded.counted_until_t_s == t[k - 1]
     assert folded.n_obs == k and 0 < folded.n_samples <= k
@@ -227,8 +313,8 @@ def test_dense_tracks_still_keep_at_most_the_bound() -> None:
 @pytest.mark.parametrize(("field", "value"), [
     ("person_history_max", 9), ("person_history_max", 0), ("person_history_max", 64.0),
     ("person_history_max", True), ("person_fold_lag_s", -0.1),
-    ("person_fold_lag_s", math.nan), ("person_fold_overlap_s", math.inf),
-    ("person_fold_overlap_s", "1"),
+    ("person_fold_lag_s", math.nan), ("person_fold_lag_s", math.inf),
+    ("person_fold_lag_s", "1"),
 ])
 def test_bad_fold_config_names_the_field(field: str, value: object) -> None:
     with pytest.raises(InvalidInput) as info:

@@ -11,6 +11,7 @@ from test_kalman import reference_filter_smoother
 from pgg.errors import InvalidInput
 from pgg.grounding import KalmanConfig, smooth_track
 from pgg.grounding.kalman import robust_inliers, running_median
+from pgg.grounding.smoother import Prior
 
 PLAIN = KalmanConfig(outlier_k=None)
 
@@ -111,3 +112,36 @@ def test_running_median_equals_nanmedian_of_the_windows(seed: int) -> None:
     hi = np.maximum(np.searchsorted(t, t + half, "right"), np.minimum(lo + 5, n))
     expected = np.array([np.nanmedian(z[a:b], axis=0) for a, b in zip(lo, hi, strict=True)])
     np.testing.assert_array_equal(running_median(t, z, half), expected)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_every_robust_pass_starts_from_the_prior(seed: int) -> None:
+    """The second half of a bled walk, smoothed from the first half's filtered state
+    (after its last inlier): the bled depths are still found, and the inliers'
+    smoothing is the textbook smoother's over both halves' inliers (each pass, the
+    one kept included, started from the prior, not from the first observation)."""
+    t, z, R, bled = bled_walker(seed, n=160)
+    first = smooth_track(t[:80], z[:80], R[:80])  # robust: the prior is the last inlier's
+    assert not (first.inliers & bled[:80]).any()
+    part = smooth_track(t[80:], z[80:], R[80:], prior=first.prior_at(-1))
+    use = part.inliers
+    assert not (use & bled[80:]).any() and (~use & ~bled[80:]).sum() <= 2
+    keep = np.concatenate([first.inliers, use])
+    _, _, xsm, _ = reference_filter_smoother(t[keep], z[keep], R[keep], 1.0, 4.0)
+    np.testing.assert_allclose(part.x, xsm[len(first.t_s):], rtol=1e-8, atol=1e-8)
+    assert abs(part.mean_speed_kmh - 5.0) < 0.3
+
+
+@pytest.mark.parametrize(("prior", "why"), [
+    ((1.0, np.zeros(3), np.eye(4)), "expected x"),
+    ((1.0, np.zeros(4), np.eye(4)), "not before"),
+    ((-1.0, np.array([0.0, math.nan, 0.0, 0.0]), np.eye(4)), "finite"),
+    ((-1.0, np.zeros(4), np.diag([1.0, 1.0, 0.0, 1.0])), "positive definite"),
+    ((-1.0, np.zeros(4), np.eye(4) + np.triu(np.ones((4, 4)), 1) * 0.1), "symmetric"),
+])
+def test_bad_priors_name_the_prior(prior: tuple[float, np.ndarray, np.ndarray], why: str,
+                                   ) -> None:
+    t, z, R, _ = bled_walker(0, n=20)  # t from 0.0
+    with pytest.raises(InvalidInput, match=why) as info:
+        smooth_track(t, z, R, prior=Prior(*prior))
+    assert info.value.field == "prior"

@@ -93,3 +93,37 @@ def test_one_observation_is_its_own_smoothing() -> None:
     x, P = smoother.smooth(t, z, R, 1.0, 4.0)
     assert x.tolist() == [[z[0, 0], 0.0, z[0, 1], 0.0]]
     np.testing.assert_array_equal(P[0][np.ix_([0, 2], [0, 2])], R[0])
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("k", [1, 40, 149])
+def test_a_pass_from_a_prior_is_the_whole_tracks_after_it(seed: int, k: int) -> None:
+    """Started from filterpy's filtered state at k-1 (predicted to t_k and updated
+    there), the pass over observations k.. has filterpy's whole-track filtered and
+    smoothed states and covariances from k on: with nothing observed after the
+    last, the smoothed state at t_j depends on the earlier data only through the
+    filtered state at j-1."""
+    t, z, R = _track(seed, 150)
+    xf, Pf, xsm, Psm = _filterpy(t, z, R, 1.0, 2.0)
+    P0 = 0.5 * (Pf[k - 1] + Pf[k - 1].T)  # filterpy's Joseph form is symmetric to rounding
+    prior = smoother.Prior(float(t[k - 1]), xf[k - 1], P0)
+    fp = smoother.forward(t[k:], z[k:], R[k:], 1.0, 4.0, prior)
+    np.testing.assert_allclose(fp.x, xf[k:], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(fp.P, Pf[k:], rtol=1e-9, atol=1e-9 * np.abs(Pf).max())
+    x, P = smoother.smooth(t[k:], z[k:], R[k:], 1.0, 4.0, prior)
+    np.testing.assert_allclose(x, xsm[k:], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(P, Psm[k:], rtol=1e-9, atol=1e-9 * np.abs(Psm).max())
+
+
+def test_smooth_track_from_its_own_filtered_state_is_the_same_to_the_bit() -> None:
+    """The prior is what the fast forward pass itself left at k-1: the same
+    operations in the same order, so the suffix's states equal the whole track's."""
+    t, z, R = _track(3, 120)
+    R = 0.5 * (R + R.transpose(0, 2, 1))
+    cfg = KalmanConfig(outlier_k=None)
+    whole = smooth_track(t, z, R, cfg)
+    part = smooth_track(t[60:], z[60:], R[60:], cfg, prior=whole.prior_at(59))
+    for a, b in [(part.x_filtered, whole.x_filtered), (part.P_filtered, whole.P_filtered),
+                 (part.x, whole.x), (part.P, whole.P), (part.speed_kmh, whole.speed_kmh)]:
+        assert a is not None and b is not None
+        np.testing.assert_array_equal(a, b[60:])

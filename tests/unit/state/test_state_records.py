@@ -35,9 +35,13 @@ from pgg.state.records import (
 FOLDED = Folded(speed_sum_kmh=4321.5, sigma_sum_kmh=-0.0, n_samples=987, n_obs=1200,
                 counted_until_t_s=61.25, first_t_s=1.5, first_z_enu=(3.0, -4.0),
                 first_r_enu=(0.5, 0.125, float(np.nextafter(0.125, 1.0)), 0.75),
-                quartile_sum_m=123.0625, quartile_weight=1100)
+                quartile_sum_m=123.0625, quartile_weight=1100, prior_t_s=61.2,
+                prior_x=(10.5, -1.25, float(np.nextafter(3.0, 4.0)), -0.0),
+                prior_p=(0.25, 0.0625, 0.01, -0.001, 0.5, 0.002, 0.003, 0.3, 0.07, 0.45))
 #: Bytes of the folded block a format-2 record has after the Kalman state.
-FOLD_BYTES = 100
+FOLD_BYTES = 220
+#: Bytes of the prior (t_s, x 4, P's upper triangle 10) at the folded block's end.
+PRIOR_BYTES = 15 * 8
 
 
 def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> PersonTrack:
@@ -105,6 +109,13 @@ def test_person_round_trip_and_size(n: int, symmetric: bool) -> None:
     back = decode_person(data)
     assert back.folded == FOLDED and back.n_observations == n + 1200
     assert math.copysign(1.0, back.folded.sigma_sum_kmh) == -1.0  # -0.0 kept
+    assert math.copysign(1.0, back.folded.prior_x[3]) == -1.0
+    prior = back.folded.prior
+    assert prior is not None and prior.t_s == 61.2
+    assert prior.x.tolist() == list(FOLDED.prior_x)
+    np.testing.assert_array_equal(prior.P, prior.P.T)
+    assert prior.P[0].tolist() == [0.25, 0.0625, 0.01, -0.001]
+    assert prior.P[1:, 1].tolist() == [0.5, 0.002, 0.003]
     _assert_person_equal(track, back)
     assert encode_person(back) == data
 
@@ -154,6 +165,10 @@ FOLD_AT = 8 + 128  # symmetric P in _person: no lower triangle
     b"\x03" + FOLDED_RECORD[1:],  # unknown format
     # "nothing folded" (n_obs 0) with sums left in the block
     FOLDED_RECORD[:FOLD_AT] + bytes(4) + FOLDED_RECORD[FOLD_AT + 4:],
+    # no sample counted (n_samples 0), yet a prior
+    FOLDED_RECORD[:FOLD_AT + 4] + bytes(4) + FOLDED_RECORD[FOLD_AT + 8:],
+    # the prior missing (a 100-byte block, as before the prior)
+    FOLDED_RECORD[:FOLD_AT + FOLD_BYTES - PRIOR_BYTES] + FOLDED_RECORD[FOLD_AT + FOLD_BYTES:],
 ])
 def test_bad_format_2_records_raise_pgg_error_naming_the_record(data: bytes) -> None:
     with pytest.raises(PggError, match="state record 'person:p9' does not decode"):
@@ -168,6 +183,21 @@ def test_encode_rejects_a_fold_that_dropped_nothing() -> None:
     track = _person(2)
     track.folded = Folded(1.0, 1.0, 1, 0, 2.0, 0.0, (0.0, 0.0), (1.0, 0.0, 0.0, 1.0))
     with pytest.raises(ValueError, match="n_obs"):
+        encode_person(track)
+
+
+def test_a_fold_that_counted_nothing_has_no_prior() -> None:
+    """The prior is the filter state after the last counted sample: none counted,
+    none kept (all zeros in the record, None as :attr:`Folded.prior`)."""
+    track = _person(2)
+    track.folded = Folded(0.0, 0.0, 0, 5, 2.0, 0.0, (0.0, 0.0), (1.0, 0.0, 0.0, 1.0))
+    data = encode_person(track)
+    assert not any(data[FOLD_AT + FOLD_BYTES - PRIOR_BYTES:FOLD_AT + FOLD_BYTES])
+    back = decode_person(data)
+    assert back.folded == track.folded and back.folded.prior is None
+    track.folded = Folded(0.0, 0.0, 0, 5, 2.0, 0.0, (0.0, 0.0), (1.0, 0.0, 0.0, 1.0),
+                          prior_t_s=1.0)
+    with pytest.raises(ValueError, match="no prior"):
         encode_person(track)
 
 
@@ -187,7 +217,7 @@ def test_sizes_of_a_realistic_track() -> None:
                            persons={"person:p1": _person(60)}, n_persons=1, windows_applied=9)
     records = encode_state(state)
     assert len(records["building:b1"]) == 40 + 16 * 8
-    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + 9 + 48 * 60 == 3125
+    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + 9 + 48 * 60 == 3245
     assert len(records[META]) == 20
     _assert_state_equal(state, decode_state(records))
 
