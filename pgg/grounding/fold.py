@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pgg.grounding.kalman import KalmanConfig, RobustScale, smooth_track
+from pgg.grounding.kalman import KalmanConfig, RobustScale, SpeedTrack, smooth_track
 from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
@@ -109,7 +109,7 @@ def _prior_fields(prior: Prior | None) -> tuple[float, tuple[float, float, float
 
 def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
          r_enu: Sequence[FloatArray], folded: Folded | None, *, history_max: int,
-         lag_s: float, config: KalmanConfig) -> tuple[Folded, int]:
+         lag_s: float, config: KalmanConfig) -> tuple[Folded, int, SpeedTrack]:
     """Fold the settled part of a history of more than ``history_max`` observations.
 
     Smooths the history (robust inliers, as at the end, from the earlier folds'
@@ -131,8 +131,8 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
         config: the smoother's parameters.
 
     Returns:
-        ``(folded, k)``: the new sums and the number of leading observations to
-        drop (>= 1).
+        ``(folded, k, smooth)``: the new sums, the number of leading observations
+        to drop (>= 1) and the smoothing of the whole history it made.
     """
     n = len(t_s)
     since = -math.inf if folded is None else folded.counted_until_t_s
@@ -167,7 +167,7 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     out = Folded(base[0] + float(speeds.sum()), base[1] + float(sigmas.sum()),
                  base[2] + (hi - lo), base[3] + k, float(cut), *first, q_sum, q_weight,
                  *_prior_fields(prior))
-    return out, k
+    return out, k, smooth
 
 
 def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],

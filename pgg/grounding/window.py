@@ -12,7 +12,7 @@ record between windows and is what a state store keeps.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal, TypedDict
 
@@ -38,9 +38,11 @@ from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
     RobustScale,
+    SpeedTrack,
     gated_predict_update,
     kalman_init,
     kalman_step,
+    smooth_track,
     speed_kmh,
 )
 from pgg.grounding.observations import Observations
@@ -115,6 +117,14 @@ class GroundingConfig:
             observations (27 + 54 at 18 Hz and 3 s windows), which is what a
             window smooths per person; denser tracks shrink the lag to fit
             ``person_history_max``.
+        person_window_speed: what a window's person fact gives as the speed.
+            ``"smoothed"``: the mean RTS-smoothed speed (robust inliers, as at the
+            end) over the track's observations in this window, with its kept
+            history and fold prior before them: the same smoothing a fold makes
+            anyway (a track that does not fold this window is smoothed once, at
+            most ``person_history_max`` observations). ``"filter"``: the online
+            filter's latest speed. A track with fewer than
+            ``MIN_SMOOTHED_OBSERVATIONS`` kept observations reports the filter's.
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -128,8 +138,12 @@ class GroundingConfig:
     body_height_m: float = 0.0
     person_history_max: int | None = 64
     person_fold_lag_s: float = 1.5
+    person_window_speed: Literal["smoothed", "filter"] = "smoothed"
 
     def __post_init__(self) -> None:
+        if self.person_window_speed not in ("smoothed", "filter"):
+            raise InvalidInput("person_window_speed", "must be 'smoothed' or 'filter', got "
+                                                      f"{self.person_window_speed!r}")
         limit = self.person_history_max
         if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int)
                                   or limit < MIN_PERSON_HISTORY):
@@ -140,6 +154,10 @@ class GroundingConfig:
             raise InvalidInput("person_fold_lag_s", f"must be a finite number >= 0, "
                                                     f"got {lag!r}")
 
+
+#: Fewest kept observations a track's window speed is smoothed from (the robust
+#: smoother decides outliers from 5); fewer: the online filter's speed.
+MIN_SMOOTHED_OBSERVATIONS = 5
 
 #: Fewest observations ``person_history_max`` may keep: the robust smoother needs 5
 #: to decide outliers, and a fold needs a few more to count anything settled.
@@ -440,6 +458,7 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     state, flat, persons, touched = work.state, work.flat, work.persons, work.touched
     gallery = state.gallery
     seen_at: dict[str, FloatArray] = {}
+    speeds: dict[str, tuple[float, float]] = {}  # smoothed window speeds (km/h, sigma)
     if len(work.labels):
         labels, tracks = work.labels, work.tracks
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
@@ -450,7 +469,7 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
             pseudonyms = dict(zip([f"person:{tracks[i]}" for i in person_rows], names,
                                   strict=True))
             _persons(person_rows, tracks, work.t_obs, work.point, work.cov, persons,
-                     pseudonyms, cfg, touched, work.skipped)
+                     pseudonyms, cfg, touched, work.skipped, speeds)
         seen_at = _mean_points(labels, tracks, work.point[:, :2])
     # The gallery numbers the persons; a recording without one has seen none yet.
     n_persons = state.n_persons if gallery is None else gallery.next_index - 1
@@ -464,7 +483,7 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
-    facts = facts_for(osm_map, touched, work.beliefs, persons, relative)
+    facts = facts_for(osm_map, touched, work.beliefs, persons, relative, speeds)
     new_state = replace(state, beliefs=work.beliefs, persons=persons, n_persons=n_persons,
                         gallery=gallery, windows_applied=state.windows_applied + 1)
     return WindowResult(work.window.window_id, facts, counts, work.skipped), new_state
@@ -684,7 +703,8 @@ def _pseudonyms(state: RecordingState, tracks: Sequence[str],
 
 def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point: FloatArray,
              cov: FloatArray, persons: dict[str, PersonTrack], pseudonyms: dict[str, str],
-             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int]) -> None:
+             cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int],
+             speeds: dict[str, tuple[float, float]]) -> None:
     """Kalman-update person tracks in time order (``rows`` not empty).
 
     A new track takes its name from ``pseudonyms`` (the gallery's, per state key).
@@ -707,6 +727,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     times = t_s.tolist()
     rejected = 0
     own: set[str] = set()  # tracks whose history lists this window may append to
+    first_new: dict[str, float] = {}  # each track's first observation in this window
     for i in sorted(rows, key=times.__getitem__):
         name = f"person:{tracks[i]}"
         t = times[i]
@@ -740,6 +761,7 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
                                     track.folded)
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
+        first_new.setdefault(name, t)
         track.t_s.append(t)
         track.z_enu.append((float(z[0]), float(z[1])))
         track.r_enu.append(r)
@@ -747,16 +769,27 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
         touched[name] = "person"
     skipped["person_outliers"] = rejected
     limit = cfg.person_history_max
-    if limit is None:
-        return
     for name in sorted(own):
         track = persons[name]
-        if len(track.t_s) > limit:
-            folded, k = fold(track.t_s, track.z_enu, track.r_enu, track.folded,
-                             history_max=limit, lag_s=cfg.person_fold_lag_s,
-                             config=cfg.kalman)
+        smooth: SpeedTrack | None = None
+        if limit is not None and len(track.t_s) > limit:
+            folded, k, smooth = fold(track.t_s, track.z_enu, track.r_enu, track.folded,
+                                     history_max=limit, lag_s=cfg.person_fold_lag_s,
+                                     config=cfg.kalman)
             persons[name] = replace(track, t_s=track.t_s[k:], z_enu=track.z_enu[k:],
                                     r_enu=track.r_enu[k:], folded=folded)
+        if (cfg.person_window_speed != "smoothed" or name not in first_new
+                or len(track.t_s) < MIN_SMOOTHED_OBSERVATIONS):
+            continue
+        if smooth is None:
+            f = track.folded
+            smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman,
+                                  scale=None if f is None else f.scale,
+                                  prior=None if f is None else f.prior)
+        lo = int(np.searchsorted(smooth.t_s, first_new[name], side="left"))
+        if lo < len(smooth.t_s):  # an inlier among this window's observations
+            speeds[name] = (float(smooth.speed_kmh[lo:].mean()),
+                            float(smooth.speed_sigma_kmh[lo:].mean()))
 
 
 def _mean_points(labels: Sequence[str], tracks: Sequence[str],
@@ -815,11 +848,15 @@ def _where_fields(where: tuple[float, float] | None) -> _Where:
 
 def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
               persons: dict[str, PersonTrack],
-              relative: dict[str, tuple[float, float]] | None = None) -> list[Fact]:
+              relative: dict[str, tuple[float, float]] | None = None,
+              speeds: Mapping[str, tuple[float, float]] | None = None) -> list[Fact]:
     """Facts of the named tracks (``touched``: state key -> kind), sorted by key.
 
     ``relative`` gives, per state key, the object's distance (m) and bearing (deg)
     from the robot at the window's end; rounded into the facts where present.
+    ``speeds``: per person state key, the window's smoothed speed and its sigma
+    (km/h, ``GroundingConfig.person_window_speed``); a person without one gets the
+    online filter's.
     """
     facts: list[Fact] = []
     where = relative or {}
@@ -839,9 +876,12 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
                                      where.get(name))
         else:
             track = persons[name]
-            speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
+            smoothed = (speeds or {}).get(name)
+            if smoothed is None:
+                speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
+                smoothed = (float(speed[0]), float(sigma[0]))
             fact = Fact(kind="person", track_id=track.pseudonym,
-                        speed_kmh=float(speed[0]), speed_sigma_kmh=float(sigma[0]),
+                        speed_kmh=smoothed[0], speed_sigma_kmh=smoothed[1],
                         n_observations=track.state.n, **_where_fields(where.get(name)))
         facts.append(fact)
     return facts

@@ -33,6 +33,7 @@ from pgg.grounding.window import (
     PersonTrack,
     RecordingState,
     _persons,
+    facts_for,
     finalize,
 )
 from pgg.state.records import decode_person, encode_person
@@ -123,10 +124,13 @@ def random_walker(seed: int, duration_s: float) -> Walk:
 
 
 def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
+         window_speeds: list[tuple[float, float]] | None = None,
          ) -> tuple[RecordingState, list[int]]:
     """The walk through ``_persons`` window by window; the state and the person
     record's size after each window. ``names``: each observation's track id (all
-    ``"p"`` if None), every track the pseudonym ``Person_01``."""
+    ``"p"`` if None), every track the pseudonym ``Person_01``. ``window_speeds``
+    gets, per window, the speed its fact reports and the true mean speed over the
+    window's observations (km/h)."""
     ids = np.full(len(w.t_s), "p") if names is None else names
     pseudonyms = {f"person:{i}": "Person_01" for i in set(ids.tolist())}
     state = RecordingState()
@@ -140,10 +144,17 @@ def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
         persons = dict(state.persons)
         touched: dict[str, str] = {}
         skipped: dict[str, int] = {}
+        smoothed: dict[str, tuple[float, float]] = {}
         _persons(list(range(len(rows))), ids[rows].tolist(), w.t_s[rows], w.z[rows],
-                 w.R[rows], persons, pseudonyms, cfg, touched, skipped)
+                 w.R[rows], persons, pseudonyms, cfg, touched, skipped, smoothed)
         state = RecordingState(persons=persons)
         name = f"person:{ids[rows[-1]]}"
+        if window_speeds is not None:
+            # a person's fact needs no map
+            (fact,) = facts_for(None, {name: "person"}, {}, persons, None,  # type: ignore[arg-type]
+                                smoothed)
+            assert fact.speed_kmh is not None
+            window_speeds.append((fact.speed_kmh, float(w.speed_kmh[rows].mean())))
         sizes.append(len(encode_person(persons[name])))
     return state, sizes
 
@@ -279,7 +290,7 @@ def test_every_sample_is_counted_once() -> None:
     folded: Folded | None = None
     counted = 0
     while len(t) > 64:
-        folded, k = fold(t[:len(t)], z, r, folded, history_max=64, lag_s=1.0, config=cfg)
+        folded, k, _ = fold(t[:len(t)], z, r, folded, history_max=64, lag_s=1.0, config=cfg)
         assert k >= 1 and len(t) - k <= 64
         assert t[k - 1] <= folded.counted_until_t_s < t[k]  # dropped up to the boundary
         t, z, r = t[k:], z[k:], r[k:]
@@ -304,7 +315,7 @@ def test_dense_tracks_still_keep_at_most_the_bound() -> None:
     t = (np.arange(n) * 0.01).tolist()
     z = [(0.01 * i * 1.4, 0.0) for i in range(n)]
     r = [np.eye(2) * 0.01] * n
-    folded, k = fold(t, z, r, None, history_max=64, lag_s=1.0, config=KalmanConfig())
+    folded, k, _ = fold(t, z, r, None, history_max=64, lag_s=1.0, config=KalmanConfig())
     assert n - k == 64
     assert folded.counted_until_t_s == t[k - 1]
     assert folded.n_obs == k and 0 < folded.n_samples <= k
@@ -314,7 +325,8 @@ def test_dense_tracks_still_keep_at_most_the_bound() -> None:
     ("person_history_max", 9), ("person_history_max", 0), ("person_history_max", 64.0),
     ("person_history_max", True), ("person_fold_lag_s", -0.1),
     ("person_fold_lag_s", math.nan), ("person_fold_lag_s", math.inf),
-    ("person_fold_lag_s", "1"),
+    ("person_fold_lag_s", "1"), ("person_window_speed", "kalman"),
+    ("person_window_speed", None),
 ])
 def test_bad_fold_config_names_the_field(field: str, value: object) -> None:
     with pytest.raises(InvalidInput) as info:
@@ -331,6 +343,36 @@ def test_input_state_is_not_mutated_by_a_fold() -> None:
     more = np.arange(60) * 0.05 + w.t_s[-1] + 0.05
     z = np.tile(w.z[-1], (60, 1))
     R = np.tile(w.R[-1], (60, 1, 1))
-    _persons(list(range(60)), ["p"] * 60, more, z, R, persons, {}, GroundingConfig(), {}, {})
+    _persons(list(range(60)), ["p"] * 60, more, z, R, persons, {}, GroundingConfig(), {}, {},
+             {})
     assert persons["person:p"].folded != track.folded
     assert encode_person(state.persons["person:p"]) == before
+
+
+def test_window_speeds_are_smoothed_and_nearer_the_truth_than_the_filters() -> None:
+    """What each window says a walker's speed is, against the true mean speed over
+    the window's observations, for windows of tracks >= 3 s old: the smoothed window
+    speed (the default) against the online filter's (person_window_speed="filter")."""
+    errors: dict[str, list[float]] = {"smoothed": [], "filter": []}
+    for seed in range(12):
+        w = walk(100 + seed, 30.0, stops=seed % 2 == 1)
+        for mode in errors:
+            said: list[tuple[float, float]] = []
+            feed(w, GroundingConfig(person_window_speed=mode), window_speeds=said)  # type: ignore[arg-type]
+            errors[mode] += [a - b for a, b in said[1:]]  # the first window: < 3 s old
+    smoothed, filtered = (rms(np.array(errors[m])) for m in ("smoothed", "filter"))
+    assert smoothed < 0.6 * filtered
+    assert smoothed < 1.0
+
+
+def test_a_window_speed_is_the_mean_smoothed_speed_of_its_observations() -> None:
+    """Of a track that does not fold yet: smooth_track over its history, averaged over
+    the samples of the last window (an inlier-only mean, as finalize takes it)."""
+    w = walk(7, 3.4, stops=False)  # two windows, under 64 observations
+    said: list[tuple[float, float]] = []
+    state, _ = feed(w, GroundingConfig(), window_speeds=said)
+    track = state.persons["person:p"]
+    assert track.folded is None and len(track.t_s) == len(w.t_s)
+    smooth = smooth_track(w.t_s, w.z, w.R, KalmanConfig())
+    last = smooth.t_s >= w.t_s[w.t_s >= WINDOW_S][0]
+    assert said[-1][0] == pytest.approx(float(smooth.speed_kmh[last].mean()), abs=1e-9)
