@@ -34,6 +34,7 @@ record name             bytes
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Mapping
 
@@ -109,6 +110,13 @@ def _encode_folded(folded: Folded | None) -> bytes:
     return data
 
 
+def _folded_floats(folded: Folded) -> list[float]:
+    """Every float of a :class:`Folded` (for the finiteness check of a decode)."""
+    return [folded.speed_sum_kmh, folded.sigma_sum_kmh, folded.counted_until_t_s,
+            folded.first_t_s, *folded.first_z_enu, *folded.first_r_enu,
+            folded.quartile_sum_m, folded.prior_t_s, *folded.prior_x, *folded.prior_p]
+
+
 def _decode_folded(data: bytes, offset: int) -> Folded | None:
     """The folded block at ``offset``; None when it says nothing is folded.
 
@@ -175,6 +183,17 @@ def decode_person(data: bytes) -> PersonTrack:
     else:
         r = rb.reshape(n, 2, 2)
     r = r.astype(np.float64)
+    # A framed record can still hold values no encoder writes (store corruption);
+    # the smoother would refuse them a window later, naming a field of no request.
+    # The history is one run of floats, the Kalman state's 15 another.
+    history = np.frombuffer(data, "<f8", n * (3 + width), off)
+    kalman = np.frombuffer(data, "<f8", 15, _PERSON.size + 8)
+    if not (np.isfinite(history).all() and np.isfinite(kalman).all()
+            and np.isfinite(state.P).all()
+            and (folded is None or all(map(math.isfinite, _folded_floats(folded))))):
+        raise InvalidInput("person", "holds a value that is not finite")
+    if n > 1 and not (t[1:] > t[:-1]).all():
+        raise InvalidInput("person", "observation times are not strictly increasing")
     return PersonTrack(state=state, t_s=t.tolist(),
                        z_enu=list(zip(z[:, 0].tolist(), z[:, 1].tolist(), strict=True)),
                        r_enu=list(r), pseudonym=pseudonym, folded=folded)

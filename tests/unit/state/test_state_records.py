@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import struct
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -330,3 +331,29 @@ def test_belief_records_with_bad_values_do_not_decode(keys: list[int], log_belie
     assert belief.keys.flags.writeable and belief.log_belief.flags.writeable
     with pytest.raises(PggError, match=f"'building:b' does not decode: .*{reason}"):
         decode_state({"building:b": _belief_bytes(keys, log_belief)})
+
+
+def _bad_value(kind: str) -> PersonTrack:
+    track = _person(4)
+    if kind == "z":
+        track.z_enu[2] = (math.nan, 0.0)
+    elif kind == "r":
+        track.r_enu[1] = np.full((2, 2), math.inf)
+    elif kind == "t":
+        track.t_s[3] = track.t_s[2]
+    elif kind == "x":
+        track.state.x[1] = math.nan
+    else:
+        track = replace(track, folded=Folded(math.nan, 1.0, 3, 5, 1.0, 0.0, (0.0, 0.0),
+                                             (1.0, 0.0, 0.0, 1.0)))
+    return track
+
+
+@pytest.mark.parametrize("kind", ["z", "r", "t", "x", "folded"])
+def test_person_records_with_values_no_encoder_writes_do_not_decode(kind: str) -> None:
+    """Framed, but holding a NaN, an infinity or times out of order (store corruption):
+    the record is refused by name when read, not by the smoother a window later."""
+    data = encode_person(_bad_value(kind))
+    with pytest.raises(PggError, match=r"'person:p' does not decode: person: (holds a value "
+                                       r"that is not finite|observation times)"):
+        decode_state({"person:p": data})
