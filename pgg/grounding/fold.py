@@ -60,7 +60,9 @@ class Folded:
         first_r_enu: its 2x2 covariance (m^2), row-major.
         quartile_sum_m, quartile_weight: the folded part's robust residual scale
             (:class:`pgg.grounding.kalman.RobustScale`): each fold's residual
-            quartile (m) times the observations it counted, and their total.
+            quartile (m; the smallest of its passes',
+            :attr:`pgg.grounding.kalman.SpeedTrack.residual_quartile_m`) times
+            the observations it counted, and their total.
         prior_t_s, prior_x, prior_p: the forward filter's state after the last
             counted sample: its time (s), state ``[e_m, ve_mps, n_m, vn_mps]`` and
             covariance's row-major upper triangle (10); all zeros while

@@ -408,8 +408,10 @@ class SpeedTrack:
         inliers: bool (N,) over the N observations given to :func:`smooth_track`:
             which of them are the T smoothed ones (the rest were outliers).
         residual_quartile_m: lower quartile (m) of the N observations' distances
-            from the trajectory that decided the inliers, before pooling with a
-            :class:`RobustScale` (NaN where no outliers were decided).
+            from their robust references, before pooling with a
+            :class:`RobustScale`: the smallest of the smoothing passes' and the
+            left-out running median's (:func:`_inliers`; NaN where no outliers
+            were decided).
         x_filtered, P_filtered: (T, 4) and (T, 4, 4) the forward filter's states
             and covariances (a fold keeps one as the next smoothing's
             :class:`Prior`); None where not given.
@@ -452,11 +454,39 @@ _MIN_WINDOW = 5
 _SIGMA_QUANTILE = 0.25
 
 
+def lower_quartile(d: FloatArray) -> float:
+    """``np.quantile(d, 0.25)`` of finite ``d`` (N,), N >= 1, to the bit, by a
+    partition (numpy's 'linear' method and its interpolation, at ~1/15 of its
+    cost: each robust smoothing takes three or four)."""
+    n = len(d)
+    h = (n - 1) * _SIGMA_QUANTILE
+    i = math.floor(h)
+    if i + 1 >= n:
+        return float(np.max(d))
+    part = np.partition(d, (i, i + 1))
+    a, b = float(part[i]), float(part[i + 1])
+    gamma = h - i
+    diff = b - a
+    return b - diff * (1.0 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
 def running_median(t_s: FloatArray, z: FloatArray, half_s: float) -> FloatArray:
     """Component-wise median (T, 2) of the positions within ``+-half_s`` of each time.
 
     A window with fewer than 5 samples (sparse or short tracks) takes the
     5 nearest by index instead.
+    """
+    return running_medians(t_s, z, half_s)[0]
+
+
+def running_medians(t_s: FloatArray, z: FloatArray, half_s: float,
+                    ) -> tuple[FloatArray, FloatArray]:
+    """:func:`running_median` (T, 2), and the same medians with each position left
+    out of its own window (T, 2; NaN for T < 2), from one sort.
+
+    A window's median is pulled toward each of its points, most where the window
+    is small (5 samples: the point is often its own median); without the point,
+    its distance from the median holds the neighbours' spread.
     """
     n = len(t_s)
     k = np.arange(n)
@@ -474,7 +504,21 @@ def running_median(t_s: FloatArray, z: FloatArray, half_s: float) -> FloatArray:
     lower = np.take_along_axis(windows, ((count - 1) // 2)[:, None, None], axis=1)[:, 0]
     upper = np.take_along_axis(windows, (count // 2)[:, None, None], axis=1)[:, 0]
     out: FloatArray = (lower + upper) / 2.0
-    return out
+    if n < 2:
+        return out, np.full_like(out, np.nan)
+    # without the point: its rank r in each axis's sorted window (one of equal
+    # values, which removes the same multiset); the others' middle positions p
+    # are p (p < r) or p + 1 in the sorted window
+    rank = (windows < z[:, None, :]).sum(axis=1)  # (T, 2); NaN compares False
+    rest = (count - 1)[:, None]
+
+    def middle(pos: npt.NDArray[np.int64]) -> FloatArray:
+        at = pos + (pos >= rank)
+        taken: FloatArray = np.take_along_axis(windows, at[:, None, :], axis=1)[:, 0]
+        return taken
+
+    left_out: FloatArray = (middle((rest - 1) // 2) + middle(rest // 2)) / 2.0
+    return out, left_out
 
 
 @dataclass(frozen=True)
@@ -485,9 +529,13 @@ class RobustScale:
     (:mod:`pgg.grounding.fold`); the outlier decisions of each part use the lower
     quartile of the part's residual distances pooled with those of the parts
     before it, weighted by observations, as the whole track's quartile pools
-    every observation. Alone, a part's quartile can run away: where a third of a
-    few seconds' depths bled, smoothing through the accepted ones widens the
-    residuals, which accepts more.
+    every observation. Alone, a part's quartile is noisy (a few seconds of
+    residuals). What a part adds to the pool is the smallest of its own
+    quartiles (:func:`_inliers`), never one from a pass that widened: a pass that
+    accepted bled depths smooths through them, which widens every residual, and
+    a pool fed that quartile widened the next part's threshold, which accepted
+    more (on a simulated 120 s walker with a third of its depths bled, the folds
+    came to accept 726 of 758 bled depths, smoothing the whole track 2).
 
     Attributes:
         quartile_sum_m: sum over the earlier parts of quartile (m) times weight.
@@ -504,20 +552,21 @@ class RobustScale:
 
 
 def _inside(d: FloatArray, config: KalmanConfig, scale: RobustScale | None = None,
-            ) -> tuple[npt.NDArray[np.bool_], float]:
+            cap_m: float = math.inf) -> tuple[npt.NDArray[np.bool_], float, float]:
     """Distances within ``max(k sigma, floor)``, sigma from the lower quartile of ``d``
-    (pooled with ``scale``), and that quartile before pooling (m).
+    (pooled with ``scale``, at most ``cap_m``); that quartile before pooling and the
+    one used (m).
 
     For 2-D Gaussian residuals ``d`` is Rayleigh: its q-quantile is
     ``sigma sqrt(-2 ln(1 - q))``. The lower quartile stays among the inliers while
     outliers are fewer than ~3/4 of the samples (the median only below 1/2).
     """
     assert config.outlier_k is not None
-    own = float(np.quantile(d, _SIGMA_QUANTILE))
-    q = own if scale is None else scale.pooled(own, len(d))
+    own = lower_quartile(d)
+    q = min(own if scale is None else scale.pooled(own, len(d)), cap_m)
     sigma = q / math.sqrt(-2.0 * math.log1p(-_SIGMA_QUANTILE))
     inside: npt.NDArray[np.bool_] = d <= max(config.outlier_k * sigma, config.outlier_floor_m)
-    return inside, own
+    return inside, own, q
 
 
 def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None = None,
@@ -531,8 +580,14 @@ def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None
     ``max(outlier_k sigma, outlier_floor_m)``, sigma being the track's robust
     residual scale (:func:`_inside`): it is learned from the track, since the
     positions' covariances ``R`` also hold the pose error, which is common to
-    the track's points and does not separate them. All True when ``outlier_k``
-    is None, for tracks under 5 samples, or when fewer than 2 would remain.
+    the track's points and does not separate them. A smoothing pass may narrow
+    the threshold, never widen it past the pass before's nor past the one of the
+    distances from the running median without each point (which no threshold
+    decided): residuals that grow from pass to pass grow because the smoothing
+    went through accepted outliers, and where a third of a few seconds' depths
+    bled, a widening threshold accepted more of them each pass. All True when
+    ``outlier_k`` is None, for tracks under 5 samples, or when fewer than 2
+    would remain.
 
     Args:
         t_s: (T,) strictly increasing times (s).
@@ -555,7 +610,9 @@ def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
              ) -> tuple[npt.NDArray[np.bool_], _Pass | None, float]:
     """:func:`robust_inliers` of a checked track and its (T, 2, 2) noise, the
     smoothing of those inliers where a pass already computed it (else None), and
-    the unpooled residual quartile (m) of the decision (NaN: no decision). Every
+    the smallest unpooled residual quartile (m) of the smoothing passes and the
+    left-out running median (:func:`running_medians`), what the part adds to a
+    :class:`RobustScale` (NaN: no decision). Every
     smoothing pass starts from ``prior`` where given (the running-median pass has
     none).
 
@@ -565,19 +622,26 @@ def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
     every = np.ones(len(t), dtype=bool)
     if cfg.outlier_k is None or len(t) < _MIN_WINDOW:
         return every, None, math.nan
-    use, q = _inside(np.hypot(*(zz - running_median(t, zz, cfg.outlier_window_s)).T), cfg,
-                     scale)
+    median, left_out = running_medians(t, zz, cfg.outlier_window_s)
+    use = _inside(np.hypot(*(zz - median).T), cfg, scale)[0]
+    # the smoothing passes' bound: the quartile of the distances from the running
+    # median without each point, which no threshold (nor any outlier one accepted)
+    # moved; on outlier-free walkers at 1-20 Hz it changed at most 3 decisions in
+    # 60-1200, where the median with the point is up to 5x (often inf x) too small
+    own = lower_quartile(np.hypot(*(zz - left_out).T))
+    cap = own if scale is None else scale.pooled(own, len(t))
     for _ in range(cfg.outlier_passes):
         if use.sum() < 2:
             break
         fp = _forward(t[use], zz[use], rr[use], cfg, prior)
         xs = smoother.smoothed_means(fp)
         pos = np.column_stack([np.interp(t, t[use], xs[:, 0]), np.interp(t, t[use], xs[:, 2])])
-        again, q_again = _inside(np.hypot(*(zz - pos).T), cfg, scale)
+        again, own_again, cap = _inside(np.hypot(*(zz - pos).T), cfg, scale, cap)
+        own = min(own, own_again)
         if np.array_equal(again, use):
-            return use, (fp, xs), q_again
-        use, q = again, q_again
-    return (use, None, q) if use.sum() >= 2 else (every, None, math.nan)
+            return use, (fp, xs), own
+        use = again
+    return (use, None, own) if use.sum() >= 2 else (every, None, math.nan)
 
 
 def _check_prior(prior: Prior, t0_s: float) -> Prior:

@@ -112,7 +112,7 @@ class GroundingConfig:
             rounding for a long lag). 1.5 s, measured on 24 simulated walkers:
             without robust inliers (the lag's effect alone) the folded speed is
             0.022 km/h RMS from whole-track smoothing (1 s: 0.069; 0.5 s: 0.14);
-            with them 0.030 (1 s: 0.037; 0.5 s: 0.030), outlier decisions per kept
+            with them 0.029 (1 s: 0.036; 0.5 s: 0.029), outlier decisions per kept
             history dominating. The kept history is about a lag plus a window of
             observations (27 + 54 at 18 Hz and 3 s windows), which is what a
             window smooths per person; denser tracks shrink the lag to fit

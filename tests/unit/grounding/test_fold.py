@@ -20,14 +20,16 @@ difference is the lag's alone.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
 from pgg.errors import InvalidInput
+from pgg.grounding import window
 from pgg.grounding.fold import Folded, fold
-from pgg.grounding.kalman import KalmanConfig, smooth_track
+from pgg.grounding.kalman import KalmanConfig, SpeedTrack, smooth_track
 from pgg.grounding.window import (
     GroundingConfig,
     PersonTrack,
@@ -191,15 +193,66 @@ def test_folded_speed_meets_the_true_speed_as_whole_track_smoothing_does(
         results: list[tuple[float, float, float, int]]) -> None:
     folded, whole, truth, _ = (np.array(c) for c in zip(*results, strict=True))
     # the oracle: the known true mean speed (measured, 24 walks: whole-track max 0.22,
-    # RMS 0.061 km/h; folded max 0.32, RMS 0.078; folded - whole max 0.10, RMS 0.030).
+    # RMS 0.061 km/h; folded max 0.33, RMS 0.079; folded - whole max 0.11, RMS 0.029).
     # The folded max is seed 16, whose last 0.5 s has 6 of 10 depths bled: the end
     # re-decides its outliers from the last lag (1.5 s) alone, where whole-track
     # smoothing is off by 0.22 there too.
     assert np.abs(whole - truth).max() < 0.25 and rms(whole - truth) < 0.08
-    assert np.abs(folded - truth).max() < 0.35 and rms(folded - truth) < 0.09
+    assert np.abs(folded - truth).max() < 0.35 and rms(folded - truth) < 0.08
     # and folding moves the speed by less than its error
-    assert np.abs(folded - whole).max() < 0.15
-    assert rms(folded - whole) < 0.05
+    assert np.abs(folded - whole).max() < 0.12
+    assert rms(folded - whole) < 0.035
+
+
+def _accepted(w: Walk, cfg: GroundingConfig, monkeypatch: pytest.MonkeyPatch,
+              ) -> tuple[np.ndarray, float]:
+    """Per observation of ``w`` (bool (T,)): whether the smoothing that counted it
+    (a fold's or the end's) took it as an inlier; and the finalized speed (km/h)."""
+    accepted: dict[float, bool] = {}
+
+    def recording(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
+                  r_enu: Sequence[np.ndarray], folded: Folded | None, *, history_max: int,
+                  lag_s: float, config: KalmanConfig) -> tuple[Folded, int, SpeedTrack]:
+        out = fold(t_s, z_enu, r_enu, folded, history_max=history_max, lag_s=lag_s,
+                   config=config)
+        since = -math.inf if folded is None else folded.counted_until_t_s
+        t = np.asarray(t_s)
+        new = (t > since) & (t <= out[0].counted_until_t_s)
+        accepted.update(zip(t[new].tolist(), out[2].inliers[new].tolist(), strict=True))
+        return out
+
+    monkeypatch.setattr(window, "fold", recording)
+    state, _ = feed(w, cfg)
+    track = state.persons["person:p"]
+    f = track.folded
+    assert f is not None
+    rest = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman,
+                        scale=f.scale, prior=f.prior)
+    t = np.asarray(track.t_s)
+    new = t > f.counted_until_t_s
+    accepted.update(zip(t[new].tolist(), rest.inliers[new].tolist(), strict=True))
+    (fact,) = finalize(state, cfg)
+    assert fact.speed_kmh is not None
+    return np.array([accepted[x] for x in w.t_s.tolist()]), fact.speed_kmh
+
+
+def test_folds_do_not_learn_their_scale_from_the_bled_depths_they_accepted(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Seed 55 of the walks above (120 s, stops, 758 of 2155 depths bled). The pooled
+    robust scale took each fold's last pass's residual quartile: a fold that accepted
+    bled depths smoothed through them, which widened its residuals, the pool and
+    the next fold's threshold, until the folds accepted 726 bled depths (whole-track
+    smoothing 2) and the speed was 0.40 km/h off the whole track's. A smoothing pass
+    can no longer widen the threshold past the quartile of the distances from the
+    running median without each point, and a fold pools its smallest quartile
+    (measured: 40 accepted, 0.067 km/h off)."""
+    w = walk(55, 120.0, stops=True)
+    cfg = GroundingConfig()
+    accepted, folded = _accepted(w, cfg, monkeypatch)
+    whole = smooth_track(w.t_s, w.z, w.R, cfg.kalman)
+    assert int((whole.inliers & w.bled).sum()) <= 5
+    assert int((accepted & w.bled).sum()) < 0.1 * int(w.bled.sum())
+    assert abs(folded - whole.mean_speed_kmh) < 0.1
 
 
 #: Without robust inliers, every observation is smoothed: a linear-Gaussian model.

@@ -10,7 +10,12 @@ from test_kalman import reference_filter_smoother
 
 from pgg.errors import InvalidInput
 from pgg.grounding import KalmanConfig, smooth_track
-from pgg.grounding.kalman import robust_inliers, running_median
+from pgg.grounding.kalman import (
+    lower_quartile,
+    robust_inliers,
+    running_median,
+    running_medians,
+)
 from pgg.grounding.smoother import Prior
 
 PLAIN = KalmanConfig(outlier_k=None)
@@ -98,8 +103,9 @@ def test_robust_config_validated() -> None:
 
 @pytest.mark.parametrize("seed", range(20))
 def test_running_median_equals_nanmedian_of_the_windows(seed: int) -> None:
-    """The sort-based running median against numpy's nanmedian of the same windows
-    (ties included: every third track is rounded to whole metres)."""
+    """The sort-based running median against numpy's nanmedian of the same windows,
+    with and without each window's own point (ties included: every third track is
+    rounded to whole metres)."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 150))
     t = np.cumsum(rng.uniform(0.01, 0.4, n))
@@ -112,6 +118,12 @@ def test_running_median_equals_nanmedian_of_the_windows(seed: int) -> None:
     hi = np.maximum(np.searchsorted(t, t + half, "right"), np.minimum(lo + 5, n))
     expected = np.array([np.nanmedian(z[a:b], axis=0) for a, b in zip(lo, hi, strict=True)])
     np.testing.assert_array_equal(running_median(t, z, half), expected)
+    with_point, without = running_medians(t, z, half)
+    np.testing.assert_array_equal(with_point, expected)
+    if n >= 2:  # the same windows without their own point
+        left_out = np.array([np.nanmedian(np.delete(z[a:b], i - a, axis=0), axis=0)
+                             for i, (a, b) in enumerate(zip(lo, hi, strict=True))])
+        np.testing.assert_array_equal(without, left_out)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -145,3 +157,15 @@ def test_bad_priors_name_the_prior(prior: tuple[float, np.ndarray, np.ndarray], 
     with pytest.raises(InvalidInput, match=why) as info:
         smooth_track(t, z, R, prior=Prior(*prior))
     assert info.value.field == "prior"
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_lower_quartile_is_numpys_to_the_bit(seed: int) -> None:
+    """The partition-based quartile against np.quantile (its 'linear' method), ties
+    included (every other set rounded to decimetres), 1-300 values."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        d = np.abs(rng.normal(size=int(rng.integers(1, 300)))) * rng.uniform(0.01, 10.0)
+        if seed % 2:
+            d = np.round(d, 1)
+        assert lower_quartile(d) == float(np.quantile(d, 0.25))
