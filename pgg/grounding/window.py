@@ -786,10 +786,12 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
             smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman,
                                   scale=None if f is None else f.scale,
                                   prior=None if f is None else f.prior)
-        lo = int(np.searchsorted(smooth.t_s, first_new[name], side="left"))
-        if lo < len(smooth.t_s):  # an inlier among this window's observations
-            speeds[name] = (float(smooth.speed_kmh[lo:].mean()),
-                            float(smooth.speed_sigma_kmh[lo:].mean()))
+        # this window's inlier samples; none (all of them outliers for the smoother,
+        # as after a track that jumped to another person): the latest inlier's
+        lo = min(int(np.searchsorted(smooth.t_s, first_new[name], side="left")),
+                 len(smooth.t_s) - 1)
+        speeds[name] = (float(smooth.speed_kmh[lo:].mean()),
+                        float(smooth.speed_sigma_kmh[lo:].mean()))
 
 
 def _mean_points(labels: Sequence[str], tracks: Sequence[str],
