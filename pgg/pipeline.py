@@ -20,7 +20,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pgg.augment.llm import LlmSettings
 from pgg.augment.vlm import VlmSettings
@@ -238,6 +238,8 @@ class PipelineConfig:
     finished_ttl_s: float = 86400.0
     stage_timeout_s: float = 10.0
     max_batch: int = 32  # in-process grounding: most windows grounded together
+    person_history_max: int | None = 64  # GroundingConfig.person_history_max
+    person_window_speed: Literal["smoothed", "filter"] = "smoothed"
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
     model_dir: str | Path | None = None  # None: the weight-free perception defaults
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
@@ -251,7 +253,9 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     Raises:
         InvalidInput: unknown model, or an unreadable map.
     """
-    config = GroundingConfig(association=config_by_name(cfg.model))
+    config = GroundingConfig(association=config_by_name(cfg.model),
+                             person_history_max=cfg.person_history_max,
+                             person_window_speed=cfg.person_window_speed)
     store = store_from_url(cfg.redis_url, result_ttl_s=cfg.result_ttl_s,
                            recording_ttl_s=cfg.recording_ttl_s)
     t = cfg.stage_timeout_s

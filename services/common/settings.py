@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+from typing import Literal
+
+from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window import MIN_PERSON_HISTORY, GroundingConfig
 
 
 class ServiceSettings(BaseSettings):
@@ -25,3 +30,35 @@ class ServiceSettings(BaseSettings):
     max_body_bytes: int = Field(default=8 * 1024 * 1024, gt=0)
     log_level: str = "info"
     gc_threshold: int = Field(default=50_000, ge=0)
+
+
+class PersonFields(BaseModel):
+    """Mixin fields of the stages that ground (the grounding service, an embedded
+    gateway): what a person track keeps and what its window facts report.
+
+    Attributes:
+        person_history_max: most observations a person track keeps before it folds
+            its settled history (``PGG_PERSON_HISTORY_MAX``; 0: never fold, every
+            observation is kept, the record grows 48 B each);
+            :attr:`pgg.grounding.window.GroundingConfig.person_history_max`.
+        person_window_speed: ``smoothed`` or ``filter``
+            (``PGG_PERSON_WINDOW_SPEED``);
+            :attr:`pgg.grounding.window.GroundingConfig.person_window_speed`.
+            ``person_history_max=0`` with ``filter`` costs least CPU per window.
+    """
+
+    person_history_max: int = Field(default=64, ge=0)
+    person_window_speed: Literal["smoothed", "filter"] = "smoothed"
+
+    @field_validator("person_history_max")
+    @classmethod
+    def _history(cls, value: int) -> int:
+        if 0 < value < MIN_PERSON_HISTORY:
+            raise ValueError(f"must be 0 (never fold) or >= {MIN_PERSON_HISTORY}")
+        return value
+
+    def grounding_config(self, association: AssociationConfig) -> GroundingConfig:
+        """A :class:`GroundingConfig` of ``association`` with these person fields."""
+        return GroundingConfig(association=association,
+                               person_history_max=self.person_history_max or None,
+                               person_window_speed=self.person_window_speed)

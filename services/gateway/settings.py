@@ -9,10 +9,10 @@ from pgg.perception.hog import HogConfig
 from pgg.perception.stage import PerceptionConfig
 from pgg.pipeline import PipelineConfig, WindowLimits
 from services.common.llm_settings import LlmFields
-from services.common.settings import ServiceSettings
+from services.common.settings import PersonFields, ServiceSettings
 
 
-class GatewaySettings(ServiceSettings, LlmFields):
+class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     """Everything the gateway reads from its environment.
 
     Attributes:
@@ -43,6 +43,10 @@ class GatewaySettings(ServiceSettings, LlmFields):
         max_batch: most windows the in-process grounding grounds together
             (``PGG_MAX_BATCH``; 1: one at a time; see
             :class:`pgg.stages.LocalGrounding`).
+        person_history_max, person_window_speed: of the in-process grounding
+            (``PGG_PERSON_HISTORY_MAX``, ``PGG_PERSON_WINDOW_SPEED``), see
+            :class:`services.common.settings.PersonFields`; a remote grounding
+            service reads its own.
     """
 
     port: int = Field(default=8080, ge=0, le=65535)
@@ -92,4 +96,6 @@ class GatewaySettings(ServiceSettings, LlmFields):
             perception=self.perception_config(),
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
-            max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings())
+            max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
+            person_history_max=self.person_history_max or None,
+            person_window_speed=self.person_window_speed)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from functools import lru_cache
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
@@ -36,11 +35,6 @@ from services.common.problems import problem_responses
 from services.grounding.settings import GroundingSettings
 
 
-@lru_cache(maxsize=16)
-def _config(model: str) -> GroundingConfig:
-    return GroundingConfig(association=config_by_name(model))
-
-
 async def _stage(request: Request) -> LocalGrounding:
     stage: LocalGrounding = request.app.state.stage
     return stage
@@ -53,6 +47,16 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     """The grounding service; the map is loaded at start-up from ``PGG_MAP``."""
     cfg = settings or GroundingSettings()
     metrics = ServiceMetrics("grounding")
+    configs: dict[str, GroundingConfig] = {}
+
+    def _config(model: str) -> GroundingConfig:
+        """The grounding config of an association model, with this service's person
+        settings (one per model, built once; the model name is checked by its
+        request's schema)."""
+        if model not in configs:
+            configs[model] = cfg.grounding_config(config_by_name(model))
+        return configs[model]
+
     batch_windows = batch_histogram(metrics.registry)
 
     @asynccontextmanager

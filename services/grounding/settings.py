@@ -5,15 +5,17 @@ from __future__ import annotations
 from pydantic import Field
 
 from pgg.osm.load import BUNDLED_MAP
-from services.common.settings import ServiceSettings
+from services.common.settings import PersonFields, ServiceSettings
 
 
-class GroundingSettings(ServiceSettings):
+class GroundingSettings(ServiceSettings, PersonFields):
     """Attributes:
         map: OSM extract loaded at start-up (``PGG_MAP``).
         max_map_bytes: largest ``PUT /v1/maps`` upload (``PGG_MAX_MAP_BYTES``).
         max_batch: most concurrent windows grounded together (``PGG_MAX_BATCH``;
             1: one at a time; see :class:`pgg.stages.LocalGrounding`).
+        person_history_max, person_window_speed: see
+            :class:`services.common.settings.PersonFields`.
     """
 
     port: int = Field(default=8081, ge=0, le=65535)

@@ -72,3 +72,37 @@ def test_grounding_is_stateless_and_names_bad_fields(make_client: Make,
                                         "smoothed": False}).json()["facts"]
     assert any(f["kind"] == "path" and f["track_id"] == "robot" for f in facts)
     assert api.get("/v1/maps").json()["buildings"] > 100
+
+
+def test_person_settings_reach_the_grounding(monkeypatch: pytest.MonkeyPatch, make_client: Make,
+                                             walk: list[Window]) -> None:
+    """PGG_PERSON_HISTORY_MAX / PGG_PERSON_WINDOW_SPEED set what the grounding service
+    (and an embedded gateway) keep and report; bad values fail at start-up, named."""
+    from pgg.grounding.window import GroundingConfig, RecordingState, ground_window
+    from pgg.osm.load import BUNDLED_MAP, load_map
+    from pgg.state.records import encode_state
+    from pgg.stages import records_from_wire
+
+    assert GroundingSettings().grounding_config(
+        GroundingConfig().association).person_history_max == 64
+    monkeypatch.setenv("PGG_PERSON_HISTORY_MAX", "0")
+    monkeypatch.setenv("PGG_PERSON_WINDOW_SPEED", "filter")
+    gw = GatewaySettings().pipeline_config()
+    assert (gw.person_history_max, gw.person_window_speed) == (None, "filter")
+    api = make_client(grounding_app())
+    want = GroundingConfig(person_history_max=None, person_window_speed="filter")
+    state, records = RecordingState(), {}
+    vaduz = load_map(BUNDLED_MAP)
+    for w in walk:
+        req = {"model": "default", "window": json.loads(w.model_dump_json()),
+               "records": {k: base64.b64encode(v).decode() for k, v in records.items()}}
+        got = api.post("/v1/ground", json=req).json()
+        result, state = ground_window(vaduz, w, state, want)
+        records = records_from_wire(got["records"])
+        assert records == encode_state(state)
+        assert got["facts"] == [json.loads(f.model_dump_json()) for f in result.facts]
+    for name, value in (("PGG_PERSON_HISTORY_MAX", "5"), ("PGG_PERSON_WINDOW_SPEED", "kalman")):
+        monkeypatch.setenv(name, value)
+        with pytest.raises(ValueError, match=name[4:].lower()):
+            GroundingSettings()
+        monkeypatch.delenv(name)
