@@ -429,3 +429,27 @@ def test_a_window_speed_is_the_mean_smoothed_speed_of_its_observations() -> None
     smooth = smooth_track(w.t_s, w.z, w.R, KalmanConfig())
     last = smooth.t_s >= w.t_s[w.t_s >= WINDOW_S][0]
     assert said[-1][0] == pytest.approx(float(smooth.speed_kmh[last].mean()), abs=1e-9)
+
+
+def test_a_window_of_outliers_reports_the_latest_inliers_speed() -> None:
+    """A window whose few observations all lie 30 m off the track (its id jumped to
+    someone else) has no inlier of its own: it reports the smoothed speed at the
+    track's latest inlier."""
+    w = walk(11, 2.9, stops=False)  # one window, no fold
+    cfg = GroundingConfig()
+    state, _ = feed(w, cfg)
+    persons = dict(state.persons)
+    t_new = w.t_s[-1] + 0.1 + 0.05 * np.arange(4)
+    z_new = np.tile(w.z[-1] + [30.0, 0.0], (4, 1))
+    r_new = np.tile(np.eye(2) * 0.04, (4, 1, 1))
+    smoothed: dict[str, tuple[float, float]] = {}
+    _persons(list(range(4)), ["p"] * 4, t_new, z_new, r_new, persons,
+             {"person:p": "Person_01"}, cfg, {}, {}, smoothed)
+    track = persons["person:p"]
+    smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman)
+    assert not smooth.inliers[-4:].any()  # the smoother leaves the jump out
+    assert smoothed["person:p"] == (pytest.approx(float(smooth.speed_kmh[-1]), abs=1e-9),
+                                    pytest.approx(float(smooth.speed_sigma_kmh[-1]), abs=1e-9))
+    (fact,) = facts_for(None, {"person:p": "person"}, {}, persons, None,  # type: ignore[arg-type]
+                        smoothed)
+    assert fact.speed_kmh == smoothed["person:p"][0]
