@@ -713,6 +713,8 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     history keeps every observation for the robust smoother at the end, up to
     ``cfg.person_history_max`` of them: a track with more folds its settled
     history once the window's observations are in (:func:`pgg.grounding.fold.fold`).
+    With ``cfg.person_window_speed`` ``"smoothed"``, each track this window observed
+    gets its window speed and sigma (km/h) in ``speeds``.
     """
     # kalman_step's input checks, for all rows at once; a row that fails them takes
     # kalman_step itself below, which raises just as before.
