@@ -80,8 +80,8 @@ def test_person_settings_reach_the_grounding(monkeypatch: pytest.MonkeyPatch, ma
     (and an embedded gateway) keep and report; bad values fail at start-up, named."""
     from pgg.grounding.window import GroundingConfig, RecordingState, ground_window
     from pgg.osm.load import BUNDLED_MAP, load_map
-    from pgg.state.records import encode_state
     from pgg.stages import records_from_wire
+    from pgg.state.records import encode_state
 
     assert GroundingSettings().grounding_config(
         GroundingConfig().association).person_history_max == 64
