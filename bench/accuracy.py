@@ -9,7 +9,8 @@ and car count MAE, the calibration of the paper model against the paper's
 figures, and the issue's targets.
 
 Usage: ``python bench/accuracy.py [--quick] [--json] [--map PATH ...] [--seeds 1,2,3]
-[--minutes M]``.
+[--minutes M] [--no-ablation] [--person-window-speed smoothed|filter]
+[--config-json JSON]``.
 """
 
 from __future__ import annotations
@@ -57,15 +58,16 @@ def model_configs() -> dict[str, AssociationConfig]:
     return configs
 
 
-def run_one(job: tuple[str, int, float, tuple[str, ...], str | None],
+def run_one(job: tuple[str, int, float, tuple[str, ...], str | None, str],
             ) -> dict[str, RecordingScore]:
     """Simulate one (map, seed) recording and score it with every named model."""
-    map_path, seed, minutes, names, overrides = job
+    map_path, seed, minutes, names, overrides, window_speed = job
     osm_map = load_map(map_path)
     rec = simulate(osm_map, config_from_json(overrides), seed=seed, minutes=minutes)
     configs = model_configs()
     return {name: score_recording(osm_map, rec.windows, rec.truth,
-                                  GroundingConfig(association=configs[name]))
+                                  GroundingConfig(association=configs[name],
+                                                  person_window_speed=window_speed))
             for name in names}
 
 
@@ -120,6 +122,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--quick", action="store_true", help="1 minute, 2 maps, fewer resamples")
     p.add_argument("--no-ablation", action="store_true", help="paper and default only")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--person-window-speed", choices=("smoothed", "filter"),
+                   default="smoothed",
+                   help="what each window's person facts report (GroundingConfig."
+                        "person_window_speed): scored as the online speed")
     p.add_argument("--config-json", default=None,
                    help="scenario overrides, a JSON object of ScenarioConfig fields "
                         "(calibration experiments; the default scenario is the calibrated one)")
@@ -137,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     names = ("paper", "default") if args.no_ablation else tuple(model_configs())
     config_from_json(args.config_json)  # fail before starting the workers
-    jobs = [(str(m), s, args.minutes, names, args.config_json) for m in args.maps
-            for s in args.seed_list]
+    jobs = [(str(m), s, args.minutes, names, args.config_json, args.person_window_speed)
+            for m in args.maps for s in args.seed_list]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         results = list(pool.map(run_one, jobs))
@@ -160,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         "calibration": cal, "targets": targets(per_map, pooled),
         "maps": map_names, "seeds": args.seed_list, "minutes": args.minutes,
         "scenario_overrides": json.loads(args.config_json) if args.config_json else {},
+        "person_window_speed": args.person_window_speed,
         "elapsed_s": round(elapsed, 1),
     }
     print(json.dumps(res, indent=2))
