@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from pgg.errors import InvalidInput
 from pgg.eval.metrics import Estimate, count_mae, f1_with_ci, rmse, subset_accuracy_with_ci
@@ -40,10 +41,13 @@ from pgg.grounding.window import (
     GroundingConfig,
     RecordingState,
     ground_window,
+    latest_person_tracks,
 )
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import Fact, Window
+
+FloatArray = npt.NDArray[np.float64]
 
 KINDS = ("building", "path")
 #: Online speeds are scored for person tracks at least this old (s), as the
@@ -143,24 +147,28 @@ def _online_speed_errors(facts: Sequence[Fact], state: RecordingState,
     person's true speed at the track's last observation, its age the time since
     the track's first observation.
     """
-    latest: dict[str, tuple[float, str]] = {}
-    for name, track in state.persons.items():
-        best = latest.get(track.pseudonym)
-        if best is None or best[0] < track.state.t_s:
-            latest[track.pseudonym] = (track.state.t_s, name)
+    latest = latest_person_tracks(state.persons, state.persons)
     out: list[tuple[float, float]] = []
     for fact in facts:
         if fact.kind != "person" or fact.speed_kmh is None or fact.track_id not in latest:
             continue
-        t_last, name = latest[fact.track_id]
+        name = latest[fact.track_id]
         truth = person_truth.get(name.split(":", 1)[1])
         if not truth or not truth[0]:
             continue
-        t_true, v_true = (np.asarray(a, dtype=np.float64) for a in truth)
-        order = np.argsort(t_true)
-        true_speed = float(np.interp(t_last, t_true[order], v_true[order]))
-        age = t_last - state.persons[name].first_observation()[0]
-        out.append((age, fact.speed_kmh - true_speed))
+        track = state.persons[name]
+        t_last = track.state.t_s
+        true_speed = float(_true_speed_at(truth, np.array([t_last]))[0])
+        out.append((t_last - track.first_observation()[0], fact.speed_kmh - true_speed))
+    return out
+
+
+def _true_speed_at(truth: tuple[list[float], list[float]], t_s: FloatArray) -> FloatArray:
+    """A simulated person's true speed (km/h) at times ``t_s``, interpolated from its
+    truth samples ``(times, speeds)`` (in any order)."""
+    t_true, v_true = (np.asarray(a, dtype=np.float64) for a in truth)
+    order = np.argsort(t_true)
+    out: FloatArray = np.interp(t_s, t_true[order], v_true[order])
     return out
 
 
@@ -194,14 +202,14 @@ def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[f
                                           [track.counted_until_t_s] * len(track.t_s),
                                           config.kalman, None if f is None else f.scale,
                                           prior)
+        truth_at = _true_speed_at(person_truth[tid], smooth_t)
         t_true, v_true = (np.asarray(a, dtype=np.float64) for a in person_truth[tid])
-        order = np.argsort(t_true)
-        truth_at = np.interp(smooth_t, t_true[order], v_true[order])
         speed_sum, truth_sum, n = float(speed.sum()), float(truth_at.sum()), len(speed)
         if f is not None and f.n_samples:
             span = (t_true >= f.first_t_s) & (t_true <= f.counted_until_t_s)
             truth_folded = (float(v_true[span].mean()) if span.any() else
-                            float(np.interp(f.counted_until_t_s, t_true[order], v_true[order])))
+                            float(_true_speed_at(person_truth[tid],
+                                                 np.array([f.counted_until_t_s]))[0]))
             speed_sum += f.speed_sum_kmh
             truth_sum += truth_folded * f.n_samples
             n += f.n_samples

@@ -86,9 +86,7 @@ class Folded:
     @property
     def scale(self) -> RobustScale | None:
         """The robust scale for the next smoothing of this track (None: none yet)."""
-        if not self.quartile_weight:
-            return None
-        return RobustScale(self.quartile_sum_m, self.quartile_weight)
+        return pooled_scale([self])
 
     @property
     def prior(self) -> Prior | None:
@@ -97,6 +95,15 @@ class Folded:
             return None
         return Prior(self.prior_t_s, np.array(self.prior_x),
                      np.array(self.prior_p, dtype=np.float64)[_SYM])
+
+
+def pooled_scale(folds: Sequence[Folded]) -> RobustScale | None:
+    """The robust scale of folded parts together (one track's, or those of the
+    tracks a finalize smooths as one history); None while none has a weight."""
+    weight = sum(f.quartile_weight for f in folds)
+    if not weight:
+        return None
+    return RobustScale(sum(f.quartile_sum_m for f in folds), weight)
 
 
 def _prior_fields(prior: Prior | None) -> tuple[float, tuple[float, float, float, float],

@@ -12,7 +12,7 @@ record between windows and is what a state store keeps.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal, TypedDict
 
@@ -33,11 +33,10 @@ from pgg.grounding.belief import TrackBelief
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.counts import count_tracks
 from pgg.grounding.exclusion import covisible_pairs, exclude
-from pgg.grounding.fold import Folded, fold, history_sums
+from pgg.grounding.fold import Folded, fold, history_sums, pooled_scale
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
-    RobustScale,
     SpeedTrack,
     gated_predict_update,
     kalman_init,
@@ -850,6 +849,20 @@ def _where_fields(where: tuple[float, float] | None) -> _Where:
     return {"distance_m": round(where[0], 1), "bearing_deg": round(where[1], 1)}
 
 
+def latest_person_tracks(persons: Mapping[str, PersonTrack], names: Iterable[str],
+                         ) -> dict[str, str]:
+    """Per pseudonym, the state key of its latest track among ``names`` (the later
+    filter time; on a tie the first in sorted order): with two tracks of one
+    re-identified person in a window, the later one speaks for it."""
+    latest: dict[str, str] = {}
+    for name in sorted(names):
+        track = persons[name]
+        other = latest.get(track.pseudonym)
+        if other is None or persons[other].state.t_s < track.state.t_s:
+            latest[track.pseudonym] = name
+    return latest
+
+
 def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
               persons: dict[str, PersonTrack],
               relative: dict[str, tuple[float, float]] | None = None,
@@ -864,14 +877,7 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
     """
     facts: list[Fact] = []
     where = relative or {}
-    # Two tracks of one re-identified person in a window: the later one speaks for it.
-    latest: dict[str, str] = {}
-    for name, kind in sorted(touched.items()):
-        if kind == "person":
-            track = persons[name]
-            other = latest.get(track.pseudonym)
-            if other is None or persons[other].state.t_s < track.state.t_s:
-                latest[track.pseudonym] = name
+    latest = latest_person_tracks(persons, [n for n, k in touched.items() if k == "person"])
     for name, kind in sorted(touched.items()):
         if kind == "person" and latest[persons[name].pseudonym] != name:
             continue
@@ -924,14 +930,6 @@ def person_segments(tracks: Sequence[PersonTrack]) -> list[list[PersonTrack]]:
     return segments
 
 
-def _pooled_scale(folds: Sequence[Folded]) -> RobustScale | None:
-    """The robust scale of the folded parts of a segment's tracks, together."""
-    weight = sum(f.quartile_weight for f in folds)
-    if not weight:
-        return None
-    return RobustScale(sum(f.quartile_sum_m for f in folds), weight)
-
-
 def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
     """RTS-smoothed speeds of every person with at least two observations.
 
@@ -978,7 +976,7 @@ def finalize(state: RecordingState, config: GroundingConfig | None = None) -> li
                                                [row[1] for row in rows],
                                                [row[2] for row in rows],
                                                [row[3] for row in rows], cfg.kalman,
-                                               _pooled_scale(folds), prior)
+                                               pooled_scale(folds), prior)
                 speeds.append(speed)
                 sigmas.append(sigma)
                 n_samples += len(speed)

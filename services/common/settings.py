@@ -57,8 +57,12 @@ class PersonFields(BaseModel):
             raise ValueError(f"must be 0 (never fold) or >= {MIN_PERSON_HISTORY}")
         return value
 
+    @property
+    def history_limit(self) -> int | None:
+        """``person_history_max`` as :class:`GroundingConfig` takes it (None: never fold)."""
+        return self.person_history_max or None
+
     def grounding_config(self, association: AssociationConfig) -> GroundingConfig:
         """A :class:`GroundingConfig` of ``association`` with these person fields."""
-        return GroundingConfig(association=association,
-                               person_history_max=self.person_history_max or None,
+        return GroundingConfig(association=association, person_history_max=self.history_limit,
                                person_window_speed=self.person_window_speed)

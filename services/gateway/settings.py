@@ -97,5 +97,5 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
             max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
-            person_history_max=self.person_history_max or None,
+            person_history_max=self.history_limit,
             person_window_speed=self.person_window_speed)
