@@ -3,8 +3,9 @@
 State ``x = [east_m, v_east_mps, north_m, v_north_mps]`` (filterpy's
 ``Q_discrete_white_noise(block_size=2)`` order). Paper values: position sigma
 10 m, white-noise acceleration sigma 1 m/s^2; speed = |v| * 3.6 km/h.
-Filters take state and return state (:func:`kalman_step`), so the state can live
-in the state store between windows; :func:`smooth_track` runs a whole track
+Filters take state and return state (:func:`kalman_step`; a window's
+observations of a track at once, gated: :func:`gated_filter_run`), so the state
+can live in the state store between windows; :func:`smooth_track` runs a whole track
 (filter + RTS) when a recording is finalized, and on a person's kept history when
 it is folded (:mod:`pgg.grounding.fold`), then seeded with the filtered state
 the fold kept (a :class:`Prior`). The single steps and
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -230,48 +232,171 @@ def gated_predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArra
     """:func:`predict_update`, or None when the innovation ``y^T S^-1 y`` exceeds
     ``gate_chi2`` (the prediction is computed once for both; None: no gate).
 
-    Scalar arithmetic on Python floats: a window folds in about a hundred person
-    observations one at a time, and for 4x4 matrices numpy's per-call overhead
-    is most of the cost (about 3x slower than this).
+    One step of :func:`gated_filter_run`'s arithmetic (:func:`_gated_steps`).
+
+    Raises:
+        InvalidInput: ``dt_s`` is not > 0.
     """
-    dt = float(dt_s)
-    x0, x1, x2, x3 = x.tolist()
-    a = P.tolist()
-    # predict: F = I + dt (e <- v_e, n <- v_n); F P F^T + Q, Q per axis (process_noise)
-    for row in (0, 2):
-        a[row] = [p + dt * v for p, v in zip(a[row], a[row + 1], strict=True)]
-    for r in a:
-        r[0] += dt * r[1]
-        r[2] += dt * r[3]
-    var = config.accel_sigma_mps2 ** 2
-    q00, q01, q11 = .25 * dt**4 * var, .5 * dt**3 * var, dt**2 * var
-    for i in (0, 2):
-        a[i][i] += q00
-        a[i][i + 1] += q01
-        a[i + 1][i] += q01
-        a[i + 1][i + 1] += q11
-    x0 += dt * x1
-    x2 += dt * x3
-    # update: H picks e and n
-    (r00, r01), (r10, r11) = R.tolist()
-    z0, z1 = z.tolist()
-    y0, y1 = z0 - x0, z1 - x2
-    s00, s01, s10, s11 = a[0][0] + r00, a[0][2] + r01, a[2][0] + r10, a[2][2] + r11
-    det = s00 * s11 - s01 * s10
-    i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-    if gate_chi2 is not None and _exceeds(
-            y0 * (i00 * y0 + i01 * y1) + y1 * (i10 * y0 + i11 * y1),
-            (s00, s01, s10, s11), (y0, y1), gate_chi2):
-        return None
-    K = [(r[0] * i00 + r[2] * i10, r[0] * i01 + r[2] * i11) for r in a]  # P H^T S^-1
-    x_new = np.array([x0 + K[0][0] * y0 + K[0][1] * y1, x1 + K[1][0] * y0 + K[1][1] * y1,
-                      x2 + K[2][0] * y0 + K[2][1] * y1, x3 + K[3][0] * y0 + K[3][1] * y1])
-    # (I - K H) P: filterpy's Joseph form (I - K H) P (I - K H)^T + K R K^T is the
-    # same matrix for this optimal gain; the upper triangle, mirrored, keeps P
-    # symmetric to the bit.
-    up = [a[i][j] - k0 * a[j][0] - k1 * a[j][2]
-          for i, (k0, k1) in enumerate(K) for j in range(i, 4)]
-    return x_new, np.array(up)[_SYM]
+    # one observation dt_s after a state at time 0, under a gate that always applies
+    x_new, upper, _, _, rejected, _ = _gated_steps(
+        x.tolist(), P.ravel().tolist(), 0.0, 0, (float(dt_s),), (z.tolist(),), (R.tolist(),),
+        config.accel_sigma_mps2 ** 2, gate_chi2, 0, math.inf)
+    if upper is None:
+        if rejected:
+            return None
+        raise InvalidInput("dt_s", f"must be > 0, got {dt_s!r}")
+    return np.array(x_new), np.array(upper)[_SYM]
+
+
+@dataclass(frozen=True)
+class GatedRun:
+    """What :func:`gated_filter_run` did with a track's observations.
+
+    Attributes:
+        state: the state after the last observation folded in; the given state
+            itself where none was.
+        accepted: observations folded in (``state.n`` less the given state's).
+        rejected: indices of the observations the innovation gate rejected.
+        skipped: indices of the observations not after the state's time when they
+            came (a second detection of the track in one frame): neither folded
+            in nor gated.
+    """
+
+    state: KalmanState
+    accepted: int
+    rejected: tuple[int, ...]
+    skipped: tuple[int, ...]
+
+
+def gated_filter_run(state: KalmanState, t_s: Sequence[float], z: FloatArray, R: FloatArray,
+                     config: KalmanConfig | None = None) -> GatedRun:
+    """Fold a track's observations into ``state`` one at a time, as the online filter
+    does: :func:`gated_predict_update` per observation, to the bit.
+
+    The gate (``config.gate_chi2``) applies to an observation once the state has
+    folded in ``gate_after_n`` observations, the last of them less than
+    ``gate_max_gap_s`` before it; an observation it rejects leaves the state as it
+    was. An observation at or before the state's time is skipped. Between the
+    steps the state stays in Python floats: a window folds in about a hundred
+    person observations, and on 4x4 matrices numpy's per-call overhead is most of
+    a step's cost.
+
+    Args:
+        state: the track's state before the observations.
+        t_s: (N,) observation times (s), in the order they are folded in.
+        z: (N, 2) observed east/north positions (m).
+        R: (N, 2, 2) their covariances (m^2), finite and positive definite
+            (unchecked, as for :func:`predict_update`).
+        config: filter parameters.
+
+    Returns:
+        The final state, how many observations were folded in and which were
+        rejected or skipped.
+    """
+    cfg = config or KalmanConfig()
+    x, upper, t_last, n, rejected, skipped = _gated_steps(
+        state.x.tolist(), state.P.ravel().tolist(), state.t_s, state.n, t_s, z.tolist(),
+        R.tolist(), cfg.accel_sigma_mps2 ** 2, cfg.gate_chi2, cfg.gate_after_n,
+        cfg.gate_max_gap_s)
+    accepted = n - state.n
+    if upper is not None:
+        state = KalmanState(np.array(x), np.array(upper)[_SYM], t_last, n)
+    return GatedRun(state, accepted, tuple(rejected), tuple(skipped))
+
+
+def _gated_steps(x: list[float], P: list[float], t_s: float, n: int, t: Sequence[float],
+                 z: Sequence[Sequence[float]], R: Sequence[Sequence[Sequence[float]]],
+                 accel_var: float, gate_chi2: float | None, gate_after_n: int,
+                 gate_max_gap_s: float,
+                 ) -> tuple[list[float], list[float] | None, float, int, list[int], list[int]]:
+    """The steps of :func:`gated_filter_run` on Python floats.
+
+    filterpy's functional ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)``
+    (Joseph form), written out for the constant-velocity ``F`` and the 0/1 ``H``.
+
+    Args:
+        x: (4,) state; P: its (4, 4) covariance, row-major (16,), symmetric or not.
+        t_s: the state's time (s); n: observations it has folded in.
+        t: (N,) times (s); z: (N, 2) positions (m); R: (N, 2, 2) covariances (m^2).
+        accel_var: white-noise acceleration variance (m^2/s^4).
+        gate_chi2, gate_after_n, gate_max_gap_s: the gate (:class:`KalmanConfig`).
+
+    Returns:
+        ``(x (4,), upper (10,), t_s, n, rejected, skipped)``: the final state with
+        the row-major upper triangle of its covariance (None where no observation
+        was folded in: ``P`` is then the given one), its time and count, and the
+        indices of the rejected and the skipped observations.
+    """
+    x0, x1, x2, x3 = x
+    p00, p01, p02, p03, p10, p11, p12, p13, p20, p21, p22, p23, p30, p31, p32, p33 = P
+    n_given = n
+    rejected: list[int] = []
+    skipped: list[int] = []
+    band = math.nan if gate_chi2 is None else _GATE_BAND * gate_chi2
+    for k, t_k in enumerate(t):
+        if t_k <= t_s:
+            skipped.append(k)
+            continue
+        dt = t_k - t_s
+        # predict: F P F^T + Q with F = I + dt (e <- v_e, n <- v_n): rows 0 and 2
+        # += dt * rows 1 and 3, then columns 0 and 2 += dt * columns 1 and 3, then
+        # Q per axis (process_noise), each entry summed in that order; b: row 0 or
+        # 2 before the columns' turn and Q
+        q00, q01, q11 = .25 * dt**4 * accel_var, .5 * dt**3 * accel_var, dt**2 * accel_var
+        b01 = p01 + dt * p11
+        b03 = p03 + dt * p13
+        b21 = p21 + dt * p31
+        b23 = p23 + dt * p33
+        a00 = (p00 + dt * p10) + dt * b01 + q00
+        a02 = (p02 + dt * p12) + dt * b03
+        a10 = p10 + dt * p11 + q01
+        a12 = p12 + dt * p13
+        a20 = (p20 + dt * p30) + dt * b21
+        a22 = (p22 + dt * p32) + dt * b23 + q00
+        a30 = p30 + dt * p31
+        a32 = p32 + dt * p33 + q01
+        e = x0 + dt * x1
+        o = x2 + dt * x3
+        # update: H picks e and n
+        (r00, r01), (r10, r11) = R[k]
+        z0, z1 = z[k]
+        y0, y1 = z0 - e, z1 - o
+        s00, s01, s10, s11 = a00 + r00, a02 + r01, a20 + r10, a22 + r11
+        det = s00 * s11 - s01 * s10
+        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
+        if gate_chi2 is not None and n >= gate_after_n and dt < gate_max_gap_s:
+            chi2 = y0 * (i00 * y0 + i01 * y1) + y1 * (i10 * y0 + i11 * y1)
+            # outside the band the closed form decides, as _exceeds would
+            if (chi2 > gate_chi2 if abs(chi2 - gate_chi2) > band
+                    else _exceeds(chi2, (s00, s01, s10, s11), (y0, y1), gate_chi2)):
+                rejected.append(k)
+                continue
+        # K = P H^T S^-1
+        k00, k01 = a00 * i00 + a02 * i10, a00 * i01 + a02 * i11
+        k10, k11 = a10 * i00 + a12 * i10, a10 * i01 + a12 * i11
+        k20, k21 = a20 * i00 + a22 * i10, a20 * i01 + a22 * i11
+        k30, k31 = a30 * i00 + a32 * i10, a30 * i01 + a32 * i11
+        x0, x1, x2, x3 = (e + k00 * y0 + k01 * y1, x1 + k10 * y0 + k11 * y1,
+                          o + k20 * y0 + k21 * y1, x3 + k30 * y0 + k31 * y1)
+        # (I - K H) P: filterpy's Joseph form (I - K H) P (I - K H)^T + K R K^T is
+        # the same matrix for this optimal gain; the upper triangle, mirrored,
+        # keeps P symmetric to the bit. Its (0, 1), (0, 3), (1, 1), (1, 3), (2, 3)
+        # and (3, 3) before the update: b01 + q01, b03, p11 + q11, p13, b23 + q01
+        # and p33 + q11.
+        p00 = a00 - k00 * a00 - k01 * a02
+        p01 = p10 = (b01 + q01) - k00 * a10 - k01 * a12
+        p02 = p20 = a02 - k00 * a20 - k01 * a22
+        p03 = p30 = b03 - k00 * a30 - k01 * a32
+        p11 = (p11 + q11) - k10 * a10 - k11 * a12
+        p12 = p21 = a12 - k10 * a20 - k11 * a22
+        p13 = p31 = p13 - k10 * a30 - k11 * a32
+        p22 = a22 - k20 * a20 - k21 * a22
+        p23 = p32 = (b23 + q01) - k20 * a30 - k21 * a32
+        p33 = (p33 + q11) - k30 * a30 - k31 * a32
+        t_s = t_k
+        n += 1
+    upper = None if n == n_given else [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+    return [x0, x1, x2, x3], upper, t_s, n, rejected, skipped
 
 
 #: Relative band around the gate within which :func:`_exceeds` re-checks with a solve.

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from itertools import groupby
 from typing import Literal, TypedDict
 
 import numpy as np
@@ -38,7 +39,7 @@ from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
     SpeedTrack,
-    gated_predict_update,
+    gated_filter_run,
     kalman_init,
     kalman_step,
     smooth_track,
@@ -715,62 +716,10 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
     With ``cfg.person_window_speed`` ``"smoothed"``, each track this window observed
     gets its window speed and sigma (km/h) in ``speeds``.
     """
-    # kalman_step's input checks, for all rows at once; a row that fails them takes
-    # kalman_step itself below, which raises just as before.
-    idx = np.asarray(rows, dtype=np.int64)
-    r_all = cov[idx, :2, :2]
-    ok = (np.isfinite(t_s[idx]) & np.isfinite(point[idx, :2]).all(axis=1)
-          & np.isfinite(r_all).all(axis=(1, 2)))
-    if ok.any():
-        sym = 0.5 * (r_all[ok] + r_all[ok].transpose(0, 2, 1))
-        ok[ok] = (np.linalg.eigvalsh(sym) > 0.0).all(axis=1)
-    valid = dict(zip(rows, ok.tolist(), strict=True))
-    times = t_s.tolist()
-    rejected = 0
-    own: set[str] = set()  # tracks whose history lists this window may append to
-    first_new: dict[str, float] = {}  # each track's first observation in this window
-    for i in sorted(rows, key=times.__getitem__):
-        name = f"person:{tracks[i]}"
-        t = times[i]
-        z, r = point[i, :2], cov[i, :2, :2]
-        track = persons.get(name)
-        if track is not None and name not in own:
-            # the input state's track: its lists are copied, never appended to
-            track = PersonTrack(track.state, list(track.t_s), list(track.z_enu),
-                                list(track.r_enu), track.pseudonym, track.folded)
-            persons[name] = track
-            own.add(name)
-        if track is None:
-            track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=pseudonyms[name])
-            own.add(name)
-        elif t <= track.state.t_s:
-            continue  # a second box of the same track in one frame
-        elif valid[i]:
-            old = track.state
-            gated = (old.n >= cfg.kalman.gate_after_n
-                     and t - old.t_s < cfg.kalman.gate_max_gap_s)
-            updated = gated_predict_update(old.x, old.P, t - old.t_s, z, r, cfg.kalman,
-                                           cfg.kalman.gate_chi2 if gated else None)
-            if updated is None:
-                # An outlier (bled depth) for the online state; the history keeps it,
-                # as the smoother re-decides from the whole track (a gate that
-                # locked onto bled samples early rejects the person's own).
-                rejected += 1
-            else:
-                track = PersonTrack(KalmanState(*updated, t, old.n + 1), track.t_s,
-                                    track.z_enu, track.r_enu, track.pseudonym,
-                                    track.folded)
-        else:
-            track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
-        first_new.setdefault(name, t)
-        track.t_s.append(t)
-        track.z_enu.append((float(z[0]), float(z[1])))
-        track.r_enu.append(r)
-        persons[name] = track
-        touched[name] = "person"
-    skipped["person_outliers"] = rejected
+    seen, first_new = _person_updates(rows, tracks, t_s, point, cov, persons, pseudonyms,
+                                      cfg, touched, skipped)
     limit = cfg.person_history_max
-    for name in sorted(own):
+    for name in sorted(seen):
         track = persons[name]
         smooth: SpeedTrack | None = None
         if limit is not None and len(track.t_s) > limit:
@@ -793,6 +742,101 @@ def _persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, point:
                  len(smooth.t_s) - 1)
         speeds[name] = (float(smooth.speed_kmh[lo:].mean()),
                         float(smooth.speed_sigma_kmh[lo:].mean()))
+
+
+def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
+                    point: FloatArray, cov: FloatArray, persons: dict[str, PersonTrack],
+                    pseudonyms: dict[str, str], cfg: GroundingConfig,
+                    touched: dict[str, str], skipped: dict[str, int],
+                    ) -> tuple[list[str], dict[str, float]]:
+    """The online part of :func:`_persons`: each track's observations of the window,
+    in time order, folded into its state (:func:`gated_filter_run`) and appended
+    to a copy of its history.
+
+    Returns:
+        The names of the tracks observed (their entries in ``persons`` are this
+        window's copies), and the time (s) of each one's first observation kept,
+        for those that kept one.
+
+    Raises:
+        InvalidInput: an observation fails :func:`kalman_step`'s checks and is not
+            skipped (the earliest such, as when the rows of all tracks were folded
+            in one by one in time order).
+    """
+    # kalman_step's input checks, for all rows at once
+    idx = np.asarray(rows, dtype=np.int64)
+    r_all = cov[idx, :2, :2]
+    ok = (np.isfinite(t_s[idx]) & np.isfinite(point[idx, :2]).all(axis=1)
+          & np.isfinite(r_all).all(axis=(1, 2)))
+    if ok.any():
+        sym = 0.5 * (r_all[ok] + r_all[ok].transpose(0, 2, 1))
+        ok[ok] = (np.linalg.eigvalsh(sym) > 0.0).all(axis=1)
+    valid = dict(zip(rows, ok.tolist(), strict=True))
+    times = t_s.tolist()
+    order = sorted(rows, key=times.__getitem__)
+    position = {i: k for k, i in enumerate(order)}
+    by_track: dict[str, list[int]] = {}
+    for i in order:
+        by_track.setdefault(f"person:{tracks[i]}", []).append(i)
+    rejected = 0
+    first_kept: dict[str, int] = {}  # each track's first row the history keeps
+    failed: list[tuple[int, KalmanState | None]] = []  # (row, the state before it)
+    for name, track_rows in by_track.items():
+        track = persons.get(name)
+        kept: list[int] = []  # the rows the history keeps
+        if track is None:
+            first = track_rows[0]
+            if not valid[first]:
+                failed.append((first, None))
+                continue
+            track = PersonTrack(kalman_init(times[first], point[first, :2],
+                                            cov[first, :2, :2], cfg.kalman),
+                                pseudonym=pseudonyms[name])
+            kept.append(first)
+            track_rows = track_rows[1:]
+        state = track.state
+        for is_valid, group in groupby(track_rows, key=valid.__getitem__):
+            run_rows = list(group)
+            if not is_valid:
+                # an invalid row not after the state's time is left out as a second
+                # box in one frame is; the first that is after it fails (the track
+                # stops there)
+                bad = next((i for i in run_rows if not times[i] <= state.t_s), None)
+                if bad is not None:
+                    failed.append((bad, state))
+                    break
+                continue
+            run = gated_filter_run(state, [times[i] for i in run_rows], point[run_rows, :2],
+                                   cov[run_rows, :2, :2], cfg.kalman)
+            state = run.state
+            # A rejected observation is an outlier (bled depth) for the online state;
+            # the history keeps it, as the smoother re-decides from the whole track
+            # (a gate that locked onto bled samples early rejects the person's own).
+            # A skipped one is a second box of the same track in one frame.
+            rejected += len(run.rejected)
+            left_out = set(run.skipped)
+            kept += [i for k, i in enumerate(run_rows) if k not in left_out]
+        # the input state's lists are copied, never appended to
+        persons[name] = PersonTrack(state, track.t_s + [times[i] for i in kept],
+                                    track.z_enu + [(e, n) for e, n in point[kept, :2].tolist()],
+                                    track.r_enu + [cov[i, :2, :2] for i in kept],
+                                    track.pseudonym, track.folded)
+        if kept:
+            first_kept[name] = kept[0]
+    if failed:
+        # tracks are independent, but one by one in time order the error was that
+        # of the failed row that came first: its own checks raise it here
+        i, before = min(failed, key=lambda f: position[f[0]])
+        if before is None:
+            kalman_init(times[i], point[i, :2], cov[i, :2, :2], cfg.kalman)
+        else:
+            kalman_step(before, times[i], point[i, :2], cov[i, :2, :2], cfg.kalman)
+        raise AssertionError(f"person row {i} failed the checks that kalman_step passed")
+    skipped["person_outliers"] = rejected
+    # touched in the order the tracks' first kept rows came
+    for name in sorted(first_kept, key=lambda n: position[first_kept[n]]):
+        touched[name] = "person"
+    return list(by_track), {name: times[i] for name, i in first_kept.items()}
 
 
 def _mean_points(labels: Sequence[str], tracks: Sequence[str],
