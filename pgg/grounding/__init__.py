@@ -21,11 +21,9 @@ from pgg.grounding.counts import DEFAULT_LABELS, TrackCounts, count_tracks
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
-    SpeedTrack,
     filter_track,
     kalman_init,
     kalman_step,
-    smooth_track,
     speed_kmh,
 )
 from pgg.grounding.likelihood import log_kernel, log_likelihoods
@@ -40,6 +38,7 @@ from pgg.grounding.osm_link import (
     own_path_updates,
     path_half_widths_m,
 )
+from pgg.grounding.robust import SpeedTrack, smooth_track
 
 __all__ = [
     "CONFIGS",

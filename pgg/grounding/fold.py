@@ -3,7 +3,7 @@
 The speed a recording reports at the end (:func:`pgg.grounding.window.finalize`)
 is the mean of the RTS-smoothed speeds of a track's inlier observations. Once a
 track holds more than ``history_max`` observations, its kept history is smoothed
-with the same robust smoother as at the end (:func:`pgg.grounding.kalman.smooth_track`),
+with the same robust smoother as at the end (:func:`pgg.grounding.robust.smooth_track`),
 the speeds of the samples older than ``lag_s`` before the newest one are added
 to running sums (:class:`Folded`) and every observation up to that counting
 boundary is dropped. What the next smoothing needs of the dropped part is kept
@@ -33,7 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from pgg.grounding.kalman import KalmanConfig, RobustScale, SpeedTrack, smooth_track
+from pgg.grounding.kalman import KalmanConfig
+from pgg.grounding.robust import RobustScale, SpeedTrack, smooth_track
 from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
@@ -59,9 +60,9 @@ class Folded:
         first_z_enu: its east/north position (m).
         first_r_enu: its 2x2 covariance (m^2), row-major.
         quartile_sum_m, quartile_weight: the folded part's robust residual scale
-            (:class:`pgg.grounding.kalman.RobustScale`): each fold's residual
+            (:class:`pgg.grounding.robust.RobustScale`): each fold's residual
             quartile (m; the smallest of its passes',
-            :attr:`pgg.grounding.kalman.SpeedTrack.residual_quartile_m`) times
+            :attr:`pgg.grounding.robust.SpeedTrack.residual_quartile_m`) times
             the observations it counted, and their total.
         prior_t_s, prior_x, prior_p: the forward filter's state after the last
             counted sample: its time (s), state ``[e_m, ve_mps, n_m, vn_mps]`` and

@@ -38,16 +38,15 @@ from pgg.grounding.fold import Folded, fold, history_sums, pooled_scale
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
-    SpeedTrack,
     gated_filter_run,
     kalman_init,
     kalman_step,
-    smooth_track,
     speed_kmh,
 )
 from pgg.grounding.observations import Observations
 from pgg.grounding.osm_link import associate, own_path_updates
 from pgg.grounding.reid import Gallery, ReidConfig, assign_many
+from pgg.grounding.robust import SpeedTrack, smooth_track
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import LABELS, CandidateEvidence, Detection, Fact, Frame, Window

@@ -29,7 +29,8 @@ import pytest
 from pgg.errors import InvalidInput
 from pgg.grounding import window
 from pgg.grounding.fold import Folded, fold
-from pgg.grounding.kalman import KalmanConfig, SpeedTrack, smooth_track
+from pgg.grounding.kalman import KalmanConfig
+from pgg.grounding.robust import SpeedTrack, smooth_track
 from pgg.grounding.window import (
     GroundingConfig,
     PersonTrack,

@@ -14,7 +14,8 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter, rts_smoother
 
 from pgg.grounding import smoother
-from pgg.grounding.kalman import KalmanConfig, filter_track, smooth_track
+from pgg.grounding.kalman import KalmanConfig, filter_track
+from pgg.grounding.robust import smooth_track
 
 
 def _track(seed: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -159,7 +159,8 @@ def test_person_depth_outlier_is_gated() -> None:
     online state; the history keeps it and the robust smoother leaves it out."""
     import numpy as np
 
-    from pgg.grounding.kalman import KalmanConfig, smooth_track
+    from pgg.grounding.kalman import KalmanConfig
+    from pgg.grounding.robust import smooth_track
 
     box = [480.0, 300.0, 520.0, 500.0]  # straight ahead; the depth says where
     frames = []

@@ -10,12 +10,7 @@ from test_kalman import reference_filter_smoother
 
 from pgg.errors import InvalidInput
 from pgg.grounding import KalmanConfig, smooth_track
-from pgg.grounding.kalman import (
-    lower_quartile,
-    robust_inliers,
-    running_median,
-    running_medians,
-)
+from pgg.grounding.robust import lower_quartile, robust_inliers, running_median, running_medians
 from pgg.grounding.smoother import Prior
 
 PLAIN = KalmanConfig(outlier_k=None)
