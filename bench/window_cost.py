@@ -57,7 +57,7 @@ def _stage_of(name: str, args: tuple[Any, ...]) -> str:
         return "projection"
     if name == "_associate":
         return str(args[1])  # kind
-    return {"own_path_updates": "own_path", "_persons": "persons",
+    return {"own_path_updates": "own_path", "update_persons": "persons",
             "facts_for": "facts"}[name]
 
 
@@ -65,7 +65,7 @@ def _stage_of(name: str, args: tuple[Any, ...]) -> str:
 def _timed(spent: dict[str, float]) -> Iterator[None]:
     """Wrap the stage functions of :mod:`pgg.grounding.window`; add CPU seconds to ``spent``."""
     names = ("project_pixels", "bearing_interval", "_associate", "own_path_updates",
-             "_persons", "facts_for")
+             "update_persons", "facts_for")
     saved = {n: getattr(win, n) for n in names}
 
     def wrap(name: str, fn: Callable[..., Any]) -> Callable[..., Any]:

@@ -36,13 +36,8 @@ from pgg.errors import InvalidInput
 from pgg.eval.metrics import Estimate, count_mae, f1_with_ci, rmse, subset_accuracy_with_ci
 from pgg.grounding.association import summarize
 from pgg.grounding.fold import history_sums
-from pgg.grounding.window import (
-    ROBOT_PATH_TRACK,
-    GroundingConfig,
-    RecordingState,
-    ground_window,
-    latest_person_tracks,
-)
+from pgg.grounding.persons import latest_person_tracks
+from pgg.grounding.window import ROBOT_PATH_TRACK, GroundingConfig, RecordingState, ground_window
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import Fact, Window

@@ -44,8 +44,9 @@ from pgg.errors import InvalidInput, PggError
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.fold import Folded
 from pgg.grounding.kalman import KalmanState
+from pgg.grounding.persons import PersonTrack
 from pgg.grounding.reid import Gallery
-from pgg.grounding.window import GALLERY, TRACKER_PREFIX, PersonTrack, RecordingState
+from pgg.grounding.window import GALLERY, TRACKER_PREFIX, RecordingState
 from pgg.tracking import TrackerState
 
 META = "_meta"

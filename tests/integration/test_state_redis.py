@@ -21,12 +21,8 @@ import redis
 from pgg.errors import Conflict, UpstreamUnavailable
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import (
-    PersonTrack,
-    RecordingState,
-    ground_window,
-    touched_tracks,
-)
+from pgg.grounding.persons import PersonTrack
+from pgg.grounding.window import RecordingState, ground_window, touched_tracks
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.osm.map import OsmMap
 from pgg.schemas import Window

@@ -13,7 +13,8 @@ from pgg.eval.scenario import _online_speed_errors, score_recording, summarize_s
 from pgg.geo import EnuFrame
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import GroundingConfig, PersonTrack, RecordingState
+from pgg.grounding.persons import PersonTrack
+from pgg.grounding.window import GroundingConfig, RecordingState
 from pgg.osm.features import FeatureSet, osm_key
 from pgg.osm.map import OsmMap
 from pgg.schemas import Fact, Window, parse_window

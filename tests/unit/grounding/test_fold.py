@@ -3,7 +3,7 @@
 Simulated walkers (3-6 km/h, some stopping, 20 Hz with missed frames, 30-120 s,
 stereo-like correlated covariances of 0.1-1 m, 20-35 % of depths bled toward
 the camera by U(0.3, 0.8), as :mod:`pgg.sim` bleeds them) are fed window by
-window (3 s) through the grounding's person update (``_persons``) and
+window (3 s) through the grounding's person update (``update_persons``) and
 finalized, once with folding (the default config) and once keeping every
 observation (``person_history_max=None``, the paper's whole-track smoothing).
 The oracle is the known true speed; folded and unfolded must both meet it, and
@@ -27,18 +27,12 @@ import numpy as np
 import pytest
 
 from pgg.errors import InvalidInput
-from pgg.grounding import window
+from pgg.grounding import persons as person_module
 from pgg.grounding.fold import Folded, fold
 from pgg.grounding.kalman import KalmanConfig
+from pgg.grounding.persons import PersonTrack, update_persons
 from pgg.grounding.robust import SpeedTrack, smooth_track
-from pgg.grounding.window import (
-    GroundingConfig,
-    PersonTrack,
-    RecordingState,
-    _persons,
-    facts_for,
-    finalize,
-)
+from pgg.grounding.window import GroundingConfig, RecordingState, facts_for, finalize
 from pgg.state.records import decode_person, encode_person
 
 RATE_HZ = 20.0
@@ -129,7 +123,7 @@ def random_walker(seed: int, duration_s: float) -> Walk:
 def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
          window_speeds: list[tuple[float, float]] | None = None,
          ) -> tuple[RecordingState, list[int]]:
-    """The walk through ``_persons`` window by window; the state and the person
+    """The walk through ``update_persons`` window by window; the state and the person
     record's size after each window. ``names``: each observation's track id (all
     ``"p"`` if None), every track the pseudonym ``Person_01``. ``window_speeds``
     gets, per window, the speed its fact reports and the true mean speed over the
@@ -148,7 +142,7 @@ def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
         touched: dict[str, str] = {}
         skipped: dict[str, int] = {}
         smoothed: dict[str, tuple[float, float]] = {}
-        _persons(list(range(len(rows))), ids[rows].tolist(), w.t_s[rows], w.z[rows],
+        update_persons(list(range(len(rows))), ids[rows].tolist(), w.t_s[rows], w.z[rows],
                  w.R[rows], persons, pseudonyms, cfg, touched, skipped, smoothed)
         state = RecordingState(persons=persons)
         name = f"person:{ids[rows[-1]]}"
@@ -222,7 +216,7 @@ def _accepted(w: Walk, cfg: GroundingConfig, monkeypatch: pytest.MonkeyPatch,
         accepted.update(zip(t[new].tolist(), out[2].inliers[new].tolist(), strict=True))
         return out
 
-    monkeypatch.setattr(window, "fold", recording)
+    monkeypatch.setattr(person_module, "fold", recording)
     state, _ = feed(w, cfg)
     track = state.persons["person:p"]
     f = track.folded
@@ -397,7 +391,7 @@ def test_input_state_is_not_mutated_by_a_fold() -> None:
     more = np.arange(60) * 0.05 + w.t_s[-1] + 0.05
     z = np.tile(w.z[-1], (60, 1))
     R = np.tile(w.R[-1], (60, 1, 1))
-    _persons(list(range(60)), ["p"] * 60, more, z, R, persons, {}, GroundingConfig(), {}, {},
+    update_persons(list(range(60)), ["p"] * 60, more, z, R, persons, {}, GroundingConfig(), {}, {},
              {})
     assert persons["person:p"].folded != track.folded
     assert encode_person(state.persons["person:p"]) == before
@@ -444,7 +438,7 @@ def test_a_window_of_outliers_reports_the_latest_inliers_speed() -> None:
     z_new = np.tile(w.z[-1] + [30.0, 0.0], (4, 1))
     r_new = np.tile(np.eye(2) * 0.04, (4, 1, 1))
     smoothed: dict[str, tuple[float, float]] = {}
-    _persons(list(range(4)), ["p"] * 4, t_new, z_new, r_new, persons,
+    update_persons(list(range(4)), ["p"] * 4, t_new, z_new, r_new, persons,
              {"person:p": "Person_01"}, cfg, {}, {}, smoothed)
     track = persons["person:p"]
     smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman)

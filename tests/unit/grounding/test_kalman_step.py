@@ -122,7 +122,7 @@ Step = Callable[[np.ndarray, np.ndarray, float, np.ndarray, np.ndarray, KalmanCo
 
 def step_by_step(step: Step, state: KalmanState, t: list[float], z: np.ndarray, R: np.ndarray,
                  config: KalmanConfig) -> tuple[KalmanState, list[int], list[int]]:
-    """The online person filter one observation at a time (as ``_persons`` ran it):
+    """The online person filter one observation at a time (as ``update_persons`` ran it):
     the final state, the rejected and the skipped observations."""
     rejected, skipped = [], []
     for k, t_k in enumerate(t):

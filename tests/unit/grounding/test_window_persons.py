@@ -1,5 +1,5 @@
 """The person tracks' online updates, a track at a time, against the loop that folded
-every observation in one by one (as ``_persons`` did before ``gated_filter_run``)."""
+every observation in one by one (as ``update_persons`` did before ``gated_filter_run``)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,10 @@ import pytest
 
 from pgg.demo import SAMPLE
 from pgg.errors import InvalidInput
-from pgg.grounding import window
+from pgg.grounding import persons as person_module
 from pgg.grounding.kalman import KalmanState, gated_predict_update, kalman_init, kalman_step
-from pgg.grounding.window import GroundingConfig, PersonTrack, RecordingState, ground_window
+from pgg.grounding.persons import PersonTrack
+from pgg.grounding.window import GroundingConfig, RecordingState, ground_window
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.sim import read_recording
 from pgg.state.records import encode_person, encode_state
@@ -27,7 +28,7 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
                cov: FloatArray, persons: dict[str, PersonTrack], pseudonyms: dict[str, str],
                cfg: GroundingConfig, touched: dict[str, str], skipped: dict[str, int],
                ) -> tuple[list[str], dict[str, float]]:
-    """``window._person_updates`` as the observation-by-observation loop: every row
+    """``person_module._person_updates`` as the observation-by-observation loop: every row
     in time order, an invalid one through ``kalman_step`` (which raises)."""
     times = t_s.tolist()
     valid = {i: bool(np.isfinite(times[i]) and np.isfinite(point[i, :2]).all()
@@ -87,7 +88,7 @@ def test_the_sample_grounds_as_one_by_one(cfg: GroundingConfig,
         result, state = ground_window(osm_map, w, state, cfg)
         results.append(result)
         states.append(state)
-    monkeypatch.setattr(window, "_person_updates", one_by_one)
+    monkeypatch.setattr(person_module, "_person_updates", one_by_one)
     state = RecordingState()
     outliers = 0
     for w, result, want in zip(windows, results, states, strict=True):
@@ -166,7 +167,7 @@ def test_a_track_at_a_time_as_one_by_one(seed: int, bad: float) -> None:
                                        [np.eye(2) * 0.04], "Person_b")}
     args = (rows, tracks, t, point, cov)
     want = _updates(one_by_one, persons, args, cfg)
-    assert _updates(window._person_updates, persons, args, cfg) == want
+    assert _updates(person_module._person_updates, persons, args, cfg) == want
     if bad == 0.0:
         assert want[3]["person_outliers"] > 0  # type: ignore[index]
 
@@ -185,15 +186,15 @@ def test_the_earliest_failing_row_raises_and_a_second_box_is_left_out() -> None:
     point[5, 1] = np.nan  # b at 0.2 s
     cov[6, 0, 1] = cov[6, 1, 0] = 1.0  # a at 0.3 s, not positive definite
     args = (rows, tracks, t, point, cov)
-    got = _updates(window._person_updates, {}, args, cfg)
+    got = _updates(person_module._person_updates, {}, args, cfg)
     assert got == (InvalidInput, str(InvalidInput("z", "must be finite")))
     assert _updates(one_by_one, {}, args, cfg) == got
     point[5, 1] = 0.0
-    got = _updates(window._person_updates, {}, args, cfg)
+    got = _updates(person_module._person_updates, {}, args, cfg)
     assert got == (InvalidInput, str(InvalidInput("R", "must be positive definite")))
     assert _updates(one_by_one, {}, args, cfg) == got
     cov[6] = np.eye(3) * 0.04
-    got = _updates(window._person_updates, {}, args, cfg)
+    got = _updates(person_module._person_updates, {}, args, cfg)
     assert got[0] == ["person:a", "person:b"]
     assert [name for name, _ in got[2]] == ["building:1", "person:a", "person:b"]  # type: ignore[attr-defined]
     assert got[5] == {"person:a": [0.0, 0.1, 0.3], "person:b": [0.0, 0.1, 0.2, 0.3]}

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 from test_window import _map, _window
 
-from pgg.grounding.window import GALLERY, PersonTrack, RecordingState, finalize, ground_window
+from pgg.grounding.persons import PersonTrack
+from pgg.grounding.window import GALLERY, RecordingState, finalize, ground_window
 from pgg.schemas import parse_window
 from pgg.state.records import decode_state, encode_state
 
@@ -103,7 +104,7 @@ def test_re_id_never_joins_what_no_walker_could_be() -> None:
     """Two tracks bound to one pseudonym: A walks 0 -> 3.75 m in 3 s; B is seen 0.5 s
     later 100 m away (200 m/s), or overlapping A in time. Each is then smoothed apart and
     the speed is theirs, 4.5 km/h; one merged history would show a sprint between them."""
-    from pgg.grounding.window import person_segments
+    from pgg.grounding.persons import person_segments
 
     a = _walk(0.0, 0.0, 60)
     far = _walk(100.0, 3.5, 60)

@@ -14,13 +14,8 @@ from pgg.errors import PggError
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.fold import Folded
 from pgg.grounding.kalman import KalmanState
-from pgg.grounding.window import (
-    GALLERY,
-    TRACKER_PREFIX,
-    PersonTrack,
-    RecordingState,
-    ground_window,
-)
+from pgg.grounding.persons import PersonTrack
+from pgg.grounding.window import GALLERY, TRACKER_PREFIX, RecordingState, ground_window
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.sim.walk import WalkConfig, walk_windows
 from pgg.state.records import (
