@@ -467,6 +467,25 @@ def untracked_labels(window: Window) -> list[str]:
     return sorted({d.label for f in window.frames for d in f.detections if d.track_id is None})
 
 
+def _scan(window: Window) -> tuple[set[str], set[str], bool]:
+    """One pass over the detections (a gateway makes it per request): the state keys
+    of the tracked detections of stateful labels, the labels of id-less detections
+    and whether any is a person."""
+    keys: set[str] = set()
+    untracked: set[str] = set()
+    person = False
+    for frame in window.frames:
+        for d in frame.detections:
+            label, track = d.label, d.track_id
+            if track is None:
+                untracked.add(label)
+            elif label in STATEFUL:
+                keys.add(f"{label}:{track}")
+            if label == "person":
+                person = True
+    return keys, untracked, person
+
+
 def track_window(window: Window, trackers: dict[str, TrackerState],
                  config: ByteTrackConfig | None) -> tuple[Window, dict[str, TrackerState], int]:
     """Give detections without ``track_id`` the ids of pgg's ByteTrack (one per label).
@@ -540,11 +559,10 @@ def touched_tracks(window: Window, config: GroundingConfig | None = None) -> lis
     one-window tracks and need no stored state.
     """
     cfg = config or GroundingConfig()
-    names = {f"{d.label}:{d.track_id}" for f in window.frames for d in f.detections
-             if d.track_id is not None and d.label in STATEFUL}
+    names, untracked, person = _scan(window)
     if cfg.tracking is not None:
-        names.update(f"{TRACKER_PREFIX}{label}" for label in untracked_labels(window))
-    if any(d.label == "person" for f in window.frames for d in f.detections):
+        names.update(f"{TRACKER_PREFIX}{label}" for label in untracked)
+    if person:
         names.add(GALLERY)
     if cfg.association.own_path:
         names.add(f"path:{ROBOT_PATH_TRACK}")

@@ -101,9 +101,12 @@ class PerceptionConfig:
 
 
 def _frame_needs(frame: Frame) -> bool:
-    return (frame.images is not None or frame.lidar is not None
-            or any(d.depth_m is None and (d.label in ON_THE_GROUND or d.label == "path")
-                   for d in frame.detections))
+    if frame.images is not None or frame.lidar is not None:
+        return True
+    for d in frame.detections:  # a loop: a gateway asks this of every request
+        if d.depth_m is None and (d.label in ON_THE_GROUND or d.label == "path"):
+            return True
+    return False
 
 
 def needs_perception(window: Window) -> bool:

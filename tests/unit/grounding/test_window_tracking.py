@@ -170,3 +170,33 @@ def test_the_store_path_reads_the_tracks_the_trackers_continue(
         assert facts == expected.facts
     assert got[-1] == [len(stripped)]
     assert commits == len(stripped)  # read right the first time: no version conflict
+
+
+def test_touched_tracks_by_hand() -> None:
+    """The state keys a window reads, from a window whose detections mix every case."""
+    def det(label: str, track: str | None) -> dict[str, Any]:
+        return {"label": label, "bbox_xyxy_px": [10.0, 10.0, 50.0, 90.0], "depth_m": 9.0,
+                "track_id": track}
+
+    def window(dets: list[list[dict[str, Any]]]) -> Window:
+        return parse_window({
+            "robot_id": "r", "recording_id": "rec", "window_id": "rec/0", "seq": 0,
+            "t_start_s": 0.0, "t_end_s": 0.1 * (len(dets) - 1),
+            "camera": {"width_px": 1000, "height_px": 800, "fx_px": 800.0, "fy_px": 800.0,
+                       "cx_px": 500.0, "cy_px": 400.0},
+            "frames": [{"t_s": 0.1 * i, "pose": {"lat_deg": 47.14, "lon_deg": 9.52},
+                        "detections": d} for i, d in enumerate(dets)]})
+
+    mixed = window([[det("building", "b1"), det("car", "c1"), det("path", None)],
+                    [det("building", "b1"), det("person", "p7"), det("car", None)],
+                    []])
+    assert touched_tracks(mixed) == sorted([
+        "building:b1", "person:p7", "_gallery", f"{TRACKER_PREFIX}car",
+        f"{TRACKER_PREFIX}path", "path:robot"])  # cars keep no state; own path on
+    off = GroundingConfig(tracking=None)
+    assert touched_tracks(mixed, off) == ["_gallery", "building:b1", "path:robot",
+                                          "person:p7"]
+    # an id-less person still reads the gallery (re-ID) and its tracker
+    lone = window([[det("person", None)]])
+    assert touched_tracks(lone) == sorted(["_gallery", f"{TRACKER_PREFIX}person", "path:robot"])
+    assert touched_tracks(window([[]])) == ["path:robot"]
