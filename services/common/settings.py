@@ -8,7 +8,8 @@ from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from pgg.grounding.config import AssociationConfig
-from pgg.grounding.window import MIN_PERSON_HISTORY, GroundingConfig
+from pgg.grounding.persons import MIN_PERSON_HISTORY
+from pgg.grounding.window import GroundingConfig
 
 
 class ServiceSettings(BaseSettings):
