@@ -11,8 +11,14 @@ history is smoothed every window once it is folded (:mod:`pgg.grounding.fold`).
 Here the forward pass is :func:`pgg.grounding.kalman.gated_predict_update`
 written out on Python floats in one loop (the same operations in the same
 order, so the filtered states equal :func:`pgg.grounding.kalman.filter_track`'s
-to the bit for symmetric ``R``), and the backward pass is the modified
-Bryson-Frazier form of the RTS smoother (Bierman 1977): it runs on the adjoint
+to the bit for symmetric ``R``). The online filter's loop
+(:func:`pgg.grounding.kalman.gated_filter_run`) is the same arithmetic, kept
+apart on purpose: it gates and carries a covariance that may not be symmetric
+(a new track's is its first ``R`` as given), where this one keeps the upper
+triangle and records every step's gain for the backward pass, in the fold's hot
+loop (a shared loop would pay the other's work on every step). The backward
+pass is the modified Bryson-Frazier form of the RTS smoother (Bierman 1977): it
+runs on the adjoint
 ``lambda = -P^-1 (x_smooth - x_filtered)`` and needs no 4x4 inverse, only the
 filter's gains and inverted 2x2 innovation covariances. Smoothed means need the
 vector recursion alone (a few flops a step); smoothed covariances add a 4x4
