@@ -193,10 +193,11 @@ def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[f
         t_first = track.first_observation()[0]
         if track.t_s[-1] - t_first < min_track_s:
             continue
-        smooth_t, speed, _ = history_sums(track.t_s, track.z_enu, track.r_enu,
-                                          [track.counted_until_t_s] * len(track.t_s),
-                                          config.kalman, None if f is None else f.scale,
-                                          prior)
+        # scored whether or not the service would withhold the speed (coherent)
+        smooth_t, speed, _, _ = history_sums(track.t_s, track.z_enu, track.r_enu,
+                                             [track.counted_until_t_s] * len(track.t_s),
+                                             config.kalman, None if f is None else f.scale,
+                                             prior)
         truth_at = _true_speed_at(person_truth[tid], smooth_t)
         t_true, v_true = (np.asarray(a, dtype=np.float64) for a in person_truth[tid])
         speed_sum, truth_sum, n = float(speed.sum()), float(truth_at.sum()), len(speed)

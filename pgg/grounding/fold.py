@@ -29,12 +29,13 @@ import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
 from pgg.grounding.kalman import KalmanConfig
-from pgg.grounding.robust import RobustScale, SpeedTrack, smooth_track
+from pgg.grounding.robust import RobustScale, SpeedTrack, coherent, smooth_track
 from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
@@ -180,13 +181,28 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     return out, k, smooth
 
 
+class HistorySpeeds(NamedTuple):
+    """:func:`history_sums`' answer: the uncounted inlier samples of a kept history.
+
+    Attributes:
+        t_s: (M,) their times (s), in time order.
+        speed_kmh, sigma_kmh: (M,) their smoothed speeds and 1-sigmas (km/h).
+        coherent: whether the history's scatter fits its observations' noise
+            (:func:`pgg.grounding.robust.coherent`); False: no speed to report.
+    """
+
+    t_s: FloatArray
+    speed_kmh: FloatArray
+    sigma_kmh: FloatArray
+    coherent: bool
+
+
 def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
                  r_enu: Sequence[FloatArray], since_t_s: Sequence[float],
                  config: KalmanConfig, scale: RobustScale | None = None,
-                 prior: Prior | None = None,
-                 ) -> tuple[FloatArray, FloatArray, FloatArray]:
+                 prior: Prior | None = None) -> HistorySpeeds:
     """Times (s), smoothed speeds and 1-sigmas (km/h) of a kept history's uncounted
-    samples.
+    samples, and whether the history is one object's.
 
     The history is smoothed as a whole (robust inliers); of its inlier samples,
     those after their observation's ``since_t_s`` (the track's
@@ -195,7 +211,9 @@ def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     state (:attr:`Folded.scale`, :attr:`Folded.prior`), as the folds used them.
     Needs at least two observations, or one and a prior.
     """
-    smooth = smooth_track(np.asarray(t_s), np.asarray(z_enu), np.asarray(r_enu), config,
-                          scale=scale, prior=prior)
+    r = np.asarray(r_enu)
+    smooth = smooth_track(np.asarray(t_s), np.asarray(z_enu), r, config, scale=scale,
+                          prior=prior)
     new = smooth.t_s > np.asarray(since_t_s, dtype=np.float64)[smooth.inliers]
-    return smooth.t_s[new], smooth.speed_kmh[new], smooth.speed_sigma_kmh[new]
+    return HistorySpeeds(smooth.t_s[new], smooth.speed_kmh[new], smooth.speed_sigma_kmh[new],
+                         coherent(smooth.residual_quartile_m, r))

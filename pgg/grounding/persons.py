@@ -27,7 +27,7 @@ from pgg.grounding.kalman import (
     kalman_init,
     kalman_step,
 )
-from pgg.grounding.robust import SpeedTrack, smooth_track
+from pgg.grounding.robust import SpeedTrack, coherent, smooth_track
 from pgg.schemas import Fact
 
 if TYPE_CHECKING:
@@ -87,7 +87,8 @@ class PersonTrack:
 def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
                    point: FloatArray, cov: FloatArray, persons: dict[str, PersonTrack],
                    pseudonyms: dict[str, str], cfg: GroundingConfig, touched: dict[str, str],
-                   skipped: dict[str, int], speeds: dict[str, tuple[float, float]]) -> None:
+                   skipped: dict[str, int],
+                   speeds: dict[str, tuple[float, float] | None]) -> None:
     """Kalman-update person tracks in time order (``rows`` not empty).
 
     A new track takes its name from ``pseudonyms`` (the gallery's, per state key).
@@ -97,7 +98,8 @@ def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
     ``cfg.person_history_max`` of them: a track with more folds its settled
     history once the window's observations are in (:func:`pgg.grounding.fold.fold`).
     With ``cfg.person_window_speed`` ``"smoothed"``, each track this window observed
-    gets its window speed and sigma (km/h) in ``speeds``.
+    gets its window speed and sigma (km/h) in ``speeds``, or None where its kept
+    history is not one object's (:func:`pgg.grounding.robust.coherent`): no speed.
     """
     seen, first_new = _person_updates(rows, tracks, t_s, point, cov, persons, pseudonyms,
                                       cfg, touched, skipped)
@@ -119,6 +121,9 @@ def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
             smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman,
                                   scale=None if f is None else f.scale,
                                   prior=None if f is None else f.prior)
+        if not coherent(smooth.residual_quartile_m, track.r_enu):
+            speeds[name] = None
+            continue
         # this window's inlier samples; none (all of them outliers for the smoother,
         # as after a track that jumped to another person): the latest inlier's
         lo = min(int(np.searchsorted(smooth.t_s, first_new[name], side="left")),
@@ -295,14 +300,13 @@ def person_speeds(tracks: Iterable[PersonTrack], kalman: KalmanConfig) -> list[F
                 n_samples += f.n_samples
             n_obs += sum(tr.n_observations for tr in segment)
             if len(rows) >= (1 if prior is not None else 2):
-                _, speed, sigma = history_sums([row[0] for row in rows],
-                                               [row[1] for row in rows],
-                                               [row[2] for row in rows],
-                                               [row[3] for row in rows], kalman,
-                                               pooled_scale(folds), prior)
-                speeds.append(speed)
-                sigmas.append(sigma)
-                n_samples += len(speed)
+                kept = history_sums([row[0] for row in rows], [row[1] for row in rows],
+                                    [row[2] for row in rows], [row[3] for row in rows],
+                                    kalman, pooled_scale(folds), prior)
+                if kept.coherent:  # else its samples are no one's speed: left out
+                    speeds.append(kept.speed_kmh)
+                    sigmas.append(kept.sigma_kmh)
+                    n_samples += len(kept.speed_kmh)
         if not n_samples:
             continue
         # With nothing folded the sums are 0.0 and this is the plain mean, to the bit.

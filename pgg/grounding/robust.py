@@ -30,6 +30,38 @@ from pgg.grounding.smoother import Prior
 FloatArray = npt.NDArray[np.float64]
 
 
+#: Largest robust residual scale of one object's track, in its observations' own
+#: 1-sigmas (:func:`coherent`).
+MAX_RESIDUAL_SIGMAS = 2.0
+
+
+def coherent(residual_quartile_m: float, r_enu: npt.ArrayLike) -> bool:
+    """Whether a smoothed track's scatter fits its observations' noise: one object.
+
+    ``residual_quartile_m`` is the lower quartile of the observations' distances
+    from their robust references (:attr:`SpeedTrack.residual_quartile_m`); for
+    measurement noise alone it is ~0.76 sigma (Rayleigh), less where the pose
+    error, common to the whole track, is part of the covariances ``r_enu``. Above
+    ``MAX_RESIDUAL_SIGMAS`` sigma (the median over the track of
+    ``sqrt(trace(R) / 2)``), three quarters of the observations lie beyond
+    2 sigma, each with probability e^-2 ~ 0.14 for one object under the model:
+    under 0.2 % for 5 observations, less for more. Such a track is no person
+    moving under the model: a false detection whose depth is drawn anew every
+    frame, or depths that never settled on one surface; the robust smoother
+    learns its scale from the track and keeps every observation, and the speed
+    it gives is noise (a two-frame jump along the ray reads as 100 km/h).
+    True where no scale was decided (NaN: under 5 observations).
+
+    Args:
+        residual_quartile_m: the track's robust residual quartile (m), or NaN.
+        r_enu: (N, 2, 2) the observations' position covariances (m^2), N >= 1.
+    """
+    if not math.isfinite(residual_quartile_m):
+        return True
+    var = np.trace(np.asarray(r_enu, dtype=np.float64), axis1=1, axis2=2) / 2.0
+    return residual_quartile_m <= MAX_RESIDUAL_SIGMAS * math.sqrt(float(np.median(var)))
+
+
 @dataclass(frozen=True)
 class SpeedTrack:
     """Smoothed kinematics of one track.

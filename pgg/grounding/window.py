@@ -406,7 +406,8 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     state, flat, persons, touched = work.state, work.flat, work.persons, work.touched
     gallery = state.gallery
     seen_at: dict[str, FloatArray] = {}
-    speeds: dict[str, tuple[float, float]] = {}  # smoothed window speeds (km/h, sigma)
+    # smoothed window speeds (km/h, sigma); None: the track is no one object's
+    speeds: dict[str, tuple[float, float] | None] = {}
     if len(work.labels):
         labels, tracks = work.labels, work.tracks
         person_rows = [i for i, lab in enumerate(labels) if lab == "person"]
@@ -724,14 +725,16 @@ def _where_fields(where: tuple[float, float] | None) -> _Where:
 def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
               persons: dict[str, PersonTrack],
               relative: dict[str, tuple[float, float]] | None = None,
-              speeds: Mapping[str, tuple[float, float]] | None = None) -> list[Fact]:
+              speeds: Mapping[str, tuple[float, float] | None] | None = None,
+              ) -> list[Fact]:
     """Facts of the named tracks (``touched``: state key -> kind), sorted by key.
 
     ``relative`` gives, per state key, the object's distance (m) and bearing (deg)
     from the robot at the window's end; rounded into the facts where present.
     ``speeds``: per person state key, the window's smoothed speed and its sigma
-    (km/h, ``GroundingConfig.person_window_speed``); a person without one gets the
-    online filter's.
+    (km/h, ``GroundingConfig.person_window_speed``), or None: the track is no one
+    object's (:func:`pgg.grounding.robust.coherent`) and its fact has no speed; a
+    person not in ``speeds`` gets the online filter's.
     """
     facts: list[Fact] = []
     where = relative or {}
@@ -744,19 +747,25 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
                                      where.get(name))
         else:
             track = persons[name]
-            smoothed = (speeds or {}).get(name)
-            if smoothed is None:
+            given = speeds or {}
+            value: float | None
+            spread: float | None
+            if name in given:
+                value, spread = given[name] or (None, None)
+            else:
                 speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
-                smoothed = (float(speed[0]), float(sigma[0]))
-            fact = Fact(kind="person", track_id=track.pseudonym,
-                        speed_kmh=smoothed[0], speed_sigma_kmh=smoothed[1],
-                        n_observations=track.state.n, **_where_fields(where.get(name)))
+                value, spread = float(speed[0]), float(sigma[0])
+            fact = Fact(kind="person", track_id=track.pseudonym, speed_kmh=value,
+                        speed_sigma_kmh=spread, n_observations=track.state.n,
+                        **_where_fields(where.get(name)))
         facts.append(fact)
     return facts
 
 
 def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
-    """RTS-smoothed speeds of every person with at least two observations.
+    """RTS-smoothed speeds of every person with at least two observations that are
+    one object's (:func:`pgg.grounding.robust.coherent`; a history that is not,
+    such as a false detection whose depth jumps along its ray, gives no speed).
 
     The tracks of one re-identified person (one pseudonym) are smoothed as one
     history, in time order, where they are physically consistent

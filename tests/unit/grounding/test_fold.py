@@ -121,13 +121,13 @@ def random_walker(seed: int, duration_s: float) -> Walk:
 
 
 def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
-         window_speeds: list[tuple[float, float]] | None = None,
+         window_speeds: list[tuple[float | None, float]] | None = None,
          ) -> tuple[RecordingState, list[int]]:
     """The walk through ``update_persons`` window by window; the state and the person
     record's size after each window. ``names``: each observation's track id (all
     ``"p"`` if None), every track the pseudonym ``Person_01``. ``window_speeds``
-    gets, per window, the speed its fact reports and the true mean speed over the
-    window's observations (km/h)."""
+    gets, per window, the speed its fact reports (None: withheld) and the true mean
+    speed over the window's observations (km/h)."""
     ids = np.full(len(w.t_s), "p") if names is None else names
     pseudonyms = {f"person:{i}": "Person_01" for i in set(ids.tolist())}
     state = RecordingState()
@@ -141,16 +141,15 @@ def feed(w: Walk, cfg: GroundingConfig, names: np.ndarray | None = None,
         persons = dict(state.persons)
         touched: dict[str, str] = {}
         skipped: dict[str, int] = {}
-        smoothed: dict[str, tuple[float, float]] = {}
+        smoothed: dict[str, tuple[float, float] | None] = {}
         update_persons(list(range(len(rows))), ids[rows].tolist(), w.t_s[rows], w.z[rows],
-                 w.R[rows], persons, pseudonyms, cfg, touched, skipped, smoothed)
+                       w.R[rows], persons, pseudonyms, cfg, touched, skipped, smoothed)
         state = RecordingState(persons=persons)
         name = f"person:{ids[rows[-1]]}"
         if window_speeds is not None:
             # a person's fact needs no map
             (fact,) = facts_for(None, {name: "person"}, {}, persons, None,  # type: ignore[arg-type]
                                 smoothed)
-            assert fact.speed_kmh is not None
             window_speeds.append((fact.speed_kmh, float(w.speed_kmh[rows].mean())))
         sizes.append(len(encode_person(persons[name])))
     return state, sizes
@@ -402,15 +401,22 @@ def test_window_speeds_are_smoothed_and_nearer_the_truth_than_the_filters() -> N
     the window's observations, for windows of tracks >= 3 s old: the smoothed window
     speed (the default) against the online filter's (person_window_speed="filter")."""
     errors: dict[str, list[float]] = {"smoothed": [], "filter": []}
+    withheld = dict.fromkeys(errors, 0)
     for seed in range(12):
         w = walk(100 + seed, 30.0, stops=seed % 2 == 1)
         for mode in errors:
-            said: list[tuple[float, float]] = []
+            said: list[tuple[float | None, float]] = []
             feed(w, GroundingConfig(person_window_speed=mode), window_speeds=said)  # type: ignore[arg-type]
-            errors[mode] += [a - b for a, b in said[1:]]  # the first window: < 3 s old
+            # the first window: < 3 s old
+            errors[mode] += [a - b for a, b in said[1:] if a is not None]
+            withheld[mode] += sum(a is None for a, _ in said[1:])
     smoothed, filtered = (rms(np.array(errors[m])) for m in ("smoothed", "filter"))
     assert smoothed < 0.6 * filtered
     assert smoothed < 1.0
+    # the filter's speed is never withheld; a smoothed one where the kept history
+    # is no one object's (coherent): rarely, on these walkers
+    assert withheld["filter"] == 0
+    assert withheld["smoothed"] <= 0.05 * len(errors["filter"])
 
 
 def test_a_window_speed_is_the_mean_smoothed_speed_of_its_observations() -> None:
@@ -448,3 +454,29 @@ def test_a_window_of_outliers_reports_the_latest_inliers_speed() -> None:
     (fact,) = facts_for(None, {"person:p": "person"}, {}, persons, None,  # type: ignore[arg-type]
                         smoothed)
     assert fact.speed_kmh == smoothed["person:p"][0]
+
+
+def test_a_false_detection_gets_no_speed_in_its_windows_nor_at_the_end() -> None:
+    """A false person box whose depth is drawn anew each frame (3-80 m along its ray,
+    2 s at 20 Hz): its kept history is no one object's (robust.coherent), so neither
+    its window facts nor finalize give a speed; a walker beside it keeps its own."""
+    rng = np.random.default_rng(3)
+    t = np.arange(40) * 0.05
+    ray = np.array([math.cos(1.1), math.sin(1.1)])
+    z = rng.uniform(3.0, 80.0, len(t))[:, None] * ray + rng.normal(scale=0.2, size=(40, 2))
+    R = np.tile(np.eye(2) * 1.6**2, (len(t), 1, 1))
+    ghost = Walk(t, z, R, np.zeros(len(t)), np.zeros(len(t), dtype=bool))
+    said: list[tuple[float | None, float]] = []
+    state, _ = feed(ghost, GroundingConfig(), window_speeds=said)
+    assert [s for s, _ in said] == [None]
+    assert finalize(state) == []
+    # what the smoother makes of it, unchecked: no walker's speed
+    track = state.persons["person:p"]
+    raw = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), KalmanConfig())
+    assert raw.mean_speed_kmh > 20.0
+    real = walk(21, 6.0, stops=False)
+    said = []
+    state, _ = feed(real, GroundingConfig(), window_speeds=said)
+    assert all(s is not None for s, _ in said)
+    (fact,) = finalize(state)
+    assert fact.speed_kmh == pytest.approx(float(real.speed_kmh.mean()), abs=1.0)

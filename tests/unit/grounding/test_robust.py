@@ -10,7 +10,14 @@ from test_kalman import reference_filter_smoother
 
 from pgg.errors import InvalidInput
 from pgg.grounding import KalmanConfig, smooth_track
-from pgg.grounding.robust import lower_quartile, robust_inliers, running_median, running_medians
+from pgg.grounding.robust import (
+    MAX_RESIDUAL_SIGMAS,
+    coherent,
+    lower_quartile,
+    robust_inliers,
+    running_median,
+    running_medians,
+)
 from pgg.grounding.smoother import Prior
 
 PLAIN = KalmanConfig(outlier_k=None)
@@ -164,3 +171,47 @@ def test_lower_quartile_is_numpys_to_the_bit(seed: int) -> None:
         if seed % 2:
             d = np.round(d, 1)
         assert lower_quartile(d) == float(np.quantile(d, 0.25))
+
+
+def test_coherent_by_hand() -> None:
+    """The quartile against MAX_RESIDUAL_SIGMAS times sqrt(median(trace(R) / 2))."""
+    R = np.stack([np.diag([4.0, 0.0]), np.diag([1.0, 1.0]), np.diag([0.5, 0.5])])
+    sigma = 1.0  # trace / 2: 2, 1, 0.5 -> median 1
+    assert MAX_RESIDUAL_SIGMAS == 2.0
+    assert coherent(2.0 * sigma, R)
+    assert not coherent(2.0 * sigma + 1e-9, R)
+    assert coherent(math.nan, R)  # no scale decided (under 5 observations): no verdict
+    assert not coherent(0.3, np.tile(np.eye(2) * 0.01, (3, 1, 1)))  # 0.3 m > 2 x 0.1 m
+
+
+def test_one_object_under_its_noise_is_coherent() -> None:
+    """Walkers observed with exactly their stated noise (position sigma 0.2-2 m, no
+    bleed), 5-60 observations at 20 Hz: the check withholds almost none (the bound
+    is e^-2 per observation beyond 2 sigma, under 0.2 % of tracks of 5)."""
+    rng = np.random.default_rng(5)
+    verdicts = []
+    for _ in range(400):
+        n = int(rng.integers(5, 61))
+        t = np.arange(n) * 0.05
+        v = rng.uniform(0.8, 1.7) * np.array([math.cos(a := rng.uniform(0, 6.3)), math.sin(a)])
+        sigma = rng.uniform(0.2, 2.0)
+        z = t[:, None] * v + rng.normal(scale=sigma, size=(n, 2))
+        R = np.tile(np.eye(2) * sigma**2, (n, 1, 1))
+        sm = smooth_track(t, z, R)
+        verdicts.append(coherent(sm.residual_quartile_m, R))
+    assert sum(verdicts) >= 0.995 * len(verdicts)
+
+
+def test_a_false_detection_whose_depth_jumps_along_its_ray_is_not_coherent() -> None:
+    """A false person box 40 m off whose depth is drawn anew each frame (3-80 m, as the
+    simulator's false positives and a segmenter that finds no surface give): the
+    robust smoother keeps it whole and its speed is absurd; the check says so."""
+    rng = np.random.default_rng(17)
+    n = 21
+    t = np.arange(n) * 0.05
+    ray = np.array([math.cos(0.4), math.sin(0.4)])
+    z = rng.uniform(3.0, 80.0, n)[:, None] * ray + rng.normal(scale=0.2, size=(n, 2))
+    R = np.tile(np.eye(2) * 1.6**2, (n, 1, 1))  # what stereo + pose give a point at 40 m
+    sm = smooth_track(t, z, R)
+    assert sm.mean_speed_kmh > 30.0  # no person walks this
+    assert not coherent(sm.residual_quartile_m, R)
