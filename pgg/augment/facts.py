@@ -19,7 +19,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from pgg.augment.template import MAX_SPEED_SIGMA_KMH, MIN_PROBABILITY
+from pgg.augment.template import MAX_SPEED_SIGMA_KMH, MIN_PROBABILITY, usage_words
 from pgg.schemas import Fact
 
 DIRECTIONS = ("ahead", "ahead-left", "left", "behind-left", "behind", "behind-right", "right",
@@ -92,7 +92,8 @@ def place_of(facts: Iterable[Fact]) -> Place:
 
 @dataclass(frozen=True)
 class PathFact:
-    """A matched path: OSM ``highway`` usage and ``surface`` (underscores as spaces)."""
+    """A matched path: its OSM ``highway`` usage as a phrase (:func:`usage_words`) and
+    ``surface`` (underscores as spaces)."""
 
     usage: str
     surface: str | None
@@ -174,7 +175,7 @@ def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None) -
         if f.osm_id in seen:
             continue
         seen.add(f.osm_id or "")
-        paths.append(PathFact(usage=_words(f.usage) or "path", surface=_words(f.surface),
+        paths.append(PathFact(usage=usage_words(f.usage), surface=_words(f.surface),
                               name=f.name, robot_on_it=f.track_id == "robot",
                               place=place_of(g for g in path_facts if g.osm_id == f.osm_id)))
     persons = tuple(

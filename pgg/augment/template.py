@@ -16,8 +16,26 @@ MAX_SPEED_SIGMA_KMH = 1.5
 """A speed less certain than this (1-sigma, km/h) is not stated (a track just begun)."""
 
 
+#: OSM ``highway`` values that are no noun of their own in a sentence ("along an
+#: asphalt service"), as the phrase OSM's wiki gives them; every other value reads
+#: as it is, underscores as spaces ("footway", "steps", "living street").
+HIGHWAY_PHRASES = {
+    "service": "service road", "residential": "residential street",
+    "pedestrian": "pedestrian street", "unclassified": "minor road",
+    "primary": "primary road", "secondary": "secondary road", "tertiary": "tertiary road",
+    "trunk": "trunk road",
+}
+
+
+def usage_words(usage: str | None) -> str:
+    """The English phrase of a path's OSM ``highway`` value ("path" where unknown)."""
+    if not usage:
+        return "path"
+    return HIGHWAY_PHRASES.get(usage, usage.replace("_", " "))
+
+
 def _path_phrase(fact: Fact) -> str:
-    usage = (fact.usage or "path").replace("_", " ")
+    usage = usage_words(fact.usage)
     surface = f"{fact.surface.replace('_', ' ')} " if fact.surface else ""
     name = f" ({fact.name})" if fact.name else ""
     return f"{surface}{usage}{name}"

@@ -9,7 +9,7 @@ from augment_scene import BASELINE, COUNTS, FACTS, answer
 
 from pgg.augment.facts import fact_sheet
 from pgg.augment.prompt import ANSWER_SCHEMA, load_prompt, parse_answer, problems
-from pgg.augment.template import complete_description, template_description
+from pgg.augment.template import complete_description, template_description, usage_words
 from pgg.augment.validate import Verdict, check
 from pgg.errors import NotFound
 from pgg.schemas import Fact
@@ -90,3 +90,21 @@ def test_parse_answer(content: str, expected: str | None) -> None:
 
 def test_answer_schema_is_an_object_with_a_description() -> None:
     assert ANSWER_SCHEMA["required"] == ["description"]
+
+
+@pytest.mark.parametrize(("usage", "words"), [
+    ("service", "service road"), ("residential", "residential street"),
+    ("pedestrian", "pedestrian street"), ("footway", "footway"),
+    ("living_street", "living street"), ("primary_link", "primary link"), (None, "path"),
+])
+def test_usage_words(usage: str | None, words: str) -> None:
+    assert usage_words(usage) == words
+
+
+def test_a_service_way_reads_as_a_service_road_and_the_check_asks_for_it() -> None:
+    facts = [Fact(kind="path", track_id="robot", osm_id="way/9", usage="service",
+                  surface="asphalt", name="Marktgass")]
+    text = template_description(facts, {})
+    assert "asphalt service road (Marktgass)" in text, text
+    assert check(text, facts, {}, None).ok
+    assert not check(text.replace("service road", "service"), facts, {}, None).ok
