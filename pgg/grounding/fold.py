@@ -127,9 +127,12 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     prior), adds the speeds of the inlier samples with
     ``counted_until < t <= t_last - lag_s`` to the sums, keeps the filtered state
     after the last of them as the next prior and drops every observation up to
-    ``t_last - lag_s``. At most ``history_max`` observations remain: where the
-    history is denser than ``history_max / lag_s`` Hz, the lag shrinks (the
-    counting boundary moves to the last dropped observation).
+    ``t_last - lag_s``. A history that is no one object's
+    (:func:`pgg.grounding.robust.coherent`) adds nothing (its residual quartile
+    neither) and keeps the old prior; its observations are dropped all the same.
+    At most ``history_max`` observations remain: where the history is denser than
+    ``history_max / lag_s`` Hz, the lag shrinks (the counting boundary moves to the
+    last dropped observation).
 
     Args:
         t_s: (N,) strictly increasing times (s), N > ``history_max`` >= 1, all after
@@ -158,8 +161,11 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
                           scale=None if folded is None else folded.scale,
                           prior=None if folded is None else folded.prior)
     lo, hi = np.searchsorted(smooth.t_s, [since, cut], side="right").tolist()
+    one_object = coherent(smooth.residual_quartile_m, r_enu)
+    if not one_object:
+        hi = lo  # no one's speeds: dropped uncounted, as finalize would leave them out
     speeds, sigmas = smooth.speed_kmh[lo:hi], smooth.speed_sigma_kmh[lo:hi]
-    n_new = int(np.count_nonzero((t > since) & (t <= cut)))
+    n_new = int(np.count_nonzero((t > since) & (t <= cut))) if one_object else 0
     if folded is None:
         r0 = np.asarray(r_enu[0], dtype=np.float64).reshape(4).tolist()
         first = (float(t_s[0]), (float(z_enu[0][0]), float(z_enu[0][1])),

@@ -480,3 +480,22 @@ def test_a_false_detection_gets_no_speed_in_its_windows_nor_at_the_end() -> None
     assert all(s is not None for s, _ in said)
     (fact,) = finalize(state)
     assert fact.speed_kmh == pytest.approx(float(real.speed_kmh.mean()), abs=1.0)
+
+
+def test_a_long_false_detection_folds_but_counts_nothing() -> None:
+    """The same ghost for 8 s (more than person_history_max observations): its folds
+    drop the observations, count no speed and pool no residual scale, so finalize
+    still has nothing to say of it."""
+    rng = np.random.default_rng(8)
+    t = np.arange(160) * 0.05
+    ray = np.array([math.cos(2.0), math.sin(2.0)])
+    z = rng.uniform(3.0, 80.0, len(t))[:, None] * ray + rng.normal(scale=0.2, size=(160, 2))
+    R = np.tile(np.eye(2) * 1.6**2, (len(t), 1, 1))
+    ghost = Walk(t, z, R, np.zeros(len(t)), np.zeros(len(t), dtype=bool))
+    said: list[tuple[float | None, float]] = []
+    state, _ = feed(ghost, GroundingConfig(), window_speeds=said)
+    folded = state.persons["person:p"].folded
+    assert folded is not None and folded.n_obs > 0
+    assert (folded.n_samples, folded.speed_sum_kmh, folded.quartile_weight) == (0, 0.0, 0)
+    assert said and all(s is None for s, _ in said)
+    assert finalize(state) == []
