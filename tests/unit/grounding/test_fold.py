@@ -456,18 +456,23 @@ def test_a_window_of_outliers_reports_the_latest_inliers_speed() -> None:
     assert fact.speed_kmh == smoothed["person:p"][0]
 
 
+def ghost(seed: int, n: int, bearing_rad: float) -> Walk:
+    """A false person box whose depth is drawn anew each frame: ``n`` frames at 20 Hz,
+    3-80 m along one ray from the origin, with the covariance stereo and the pose
+    give a point at 40 m."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.05
+    ray = np.array([math.cos(bearing_rad), math.sin(bearing_rad)])
+    z = rng.uniform(3.0, 80.0, n)[:, None] * ray + rng.normal(scale=0.2, size=(n, 2))
+    R = np.tile(np.eye(2) * 1.6**2, (n, 1, 1))
+    return Walk(t, z, R, np.zeros(n), np.zeros(n, dtype=bool))
+
+
 def test_a_false_detection_gets_no_speed_in_its_windows_nor_at_the_end() -> None:
-    """A false person box whose depth is drawn anew each frame (3-80 m along its ray,
-    2 s at 20 Hz): its kept history is no one object's (robust.coherent), so neither
-    its window facts nor finalize give a speed; a walker beside it keeps its own."""
-    rng = np.random.default_rng(3)
-    t = np.arange(40) * 0.05
-    ray = np.array([math.cos(1.1), math.sin(1.1)])
-    z = rng.uniform(3.0, 80.0, len(t))[:, None] * ray + rng.normal(scale=0.2, size=(40, 2))
-    R = np.tile(np.eye(2) * 1.6**2, (len(t), 1, 1))
-    ghost = Walk(t, z, R, np.zeros(len(t)), np.zeros(len(t), dtype=bool))
+    """A ghost for 2 s: its kept history is no one object's (robust.coherent), so
+    neither its window facts nor finalize give a speed; a walker keeps its own."""
     said: list[tuple[float | None, float]] = []
-    state, _ = feed(ghost, GroundingConfig(), window_speeds=said)
+    state, _ = feed(ghost(3, 40, 1.1), GroundingConfig(), window_speeds=said)
     assert [s for s, _ in said] == [None]
     assert finalize(state) == []
     # what the smoother makes of it, unchecked: no walker's speed
@@ -483,17 +488,11 @@ def test_a_false_detection_gets_no_speed_in_its_windows_nor_at_the_end() -> None
 
 
 def test_a_long_false_detection_folds_but_counts_nothing() -> None:
-    """The same ghost for 8 s (more than person_history_max observations): its folds
+    """A ghost for 8 s (more than person_history_max observations): its folds
     drop the observations, count no speed and pool no residual scale, so finalize
     still has nothing to say of it."""
-    rng = np.random.default_rng(8)
-    t = np.arange(160) * 0.05
-    ray = np.array([math.cos(2.0), math.sin(2.0)])
-    z = rng.uniform(3.0, 80.0, len(t))[:, None] * ray + rng.normal(scale=0.2, size=(160, 2))
-    R = np.tile(np.eye(2) * 1.6**2, (len(t), 1, 1))
-    ghost = Walk(t, z, R, np.zeros(len(t)), np.zeros(len(t), dtype=bool))
     said: list[tuple[float | None, float]] = []
-    state, _ = feed(ghost, GroundingConfig(), window_speeds=said)
+    state, _ = feed(ghost(8, 160, 2.0), GroundingConfig(), window_speeds=said)
     folded = state.persons["person:p"].folded
     assert folded is not None and folded.n_obs > 0
     assert (folded.n_samples, folded.speed_sum_kmh, folded.quartile_weight) == (0, 0.0, 0)
