@@ -17,6 +17,7 @@ import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -220,13 +221,13 @@ def gated_predict_update(x: FloatArray, P: FloatArray, dt_s: float, z: FloatArra
     """:func:`predict_update`, or None when the innovation ``y^T S^-1 y`` exceeds
     ``gate_chi2`` (the prediction is computed once for both; None: no gate).
 
-    One step of :func:`gated_filter_run`'s arithmetic (:func:`_gated_steps`).
+    One step of :func:`gated_filter_run`'s arithmetic (:func:`filter_steps`).
 
     Raises:
         InvalidInput: ``dt_s`` is not > 0.
     """
     # one observation dt_s after a state at time 0, under a gate that always applies
-    x_new, upper, _, _, rejected, _ = _gated_steps(
+    x_new, upper, _, _, rejected, _ = filter_steps(
         x.tolist(), P.ravel().tolist(), 0.0, 0, (float(dt_s),), (z.tolist(),), (R.tolist(),),
         config.accel_sigma_mps2 ** 2, gate_chi2, 0, math.inf)
     if upper is None:
@@ -282,7 +283,7 @@ def gated_filter_run(state: KalmanState, t_s: Sequence[float], z: FloatArray, R:
         rejected or skipped.
     """
     cfg = config or KalmanConfig()
-    x, upper, t_last, n, rejected, skipped = _gated_steps(
+    x, upper, t_last, n, rejected, skipped = filter_steps(
         state.x.tolist(), state.P.ravel().tolist(), state.t_s, state.n, t_s, z.tolist(),
         R.tolist(), cfg.accel_sigma_mps2 ** 2, cfg.gate_chi2, cfg.gate_after_n,
         cfg.gate_max_gap_s)
@@ -292,12 +293,32 @@ def gated_filter_run(state: KalmanState, t_s: Sequence[float], z: FloatArray, R:
     return GatedRun(state, accepted, tuple(rejected), tuple(skipped))
 
 
-def _gated_steps(x: list[float], P: list[float], t_s: float, n: int, t: Sequence[float],
+class StepRecord(NamedTuple):
+    """Per accepted update of :func:`filter_steps`, what an RTS smoother's backward
+    pass needs (:mod:`pgg.grounding.smoother`), appended in order.
+
+    Attributes:
+        xs: the filtered states, 4 floats each, flat.
+        ps: the row-major upper triangles of their covariances, 10 floats each, flat.
+        gains: the gains ``K`` (4x2, row-major, 8 floats).
+        resid: ``S^-1 y`` (2 floats).
+        s_inv: ``S^-1`` as (00, symmetrized 01, 11).
+    """
+
+    xs: list[float]
+    ps: list[float]
+    gains: list[tuple[float, ...]]
+    resid: list[tuple[float, float]]
+    s_inv: list[tuple[float, float, float]]
+
+
+def filter_steps(x: list[float], P: list[float], t_s: float, n: int, t: Sequence[float],
                  z: Sequence[Sequence[float]], R: Sequence[Sequence[Sequence[float]]],
                  accel_var: float, gate_chi2: float | None, gate_after_n: int,
-                 gate_max_gap_s: float,
+                 gate_max_gap_s: float, record: StepRecord | None = None,
                  ) -> tuple[list[float], list[float] | None, float, int, list[int], list[int]]:
-    """The steps of :func:`gated_filter_run` on Python floats.
+    """The constant-velocity filter's steps on Python floats: :func:`gated_filter_run`'s,
+    and the forward pass of :mod:`pgg.grounding.smoother` (no gate, ``record``).
 
     filterpy's functional ``predict(x, P, F, Q)`` then ``update(x, P, z, R, H)``
     (Joseph form), written out for the constant-velocity ``F`` and the 0/1 ``H``.
@@ -308,6 +329,8 @@ def _gated_steps(x: list[float], P: list[float], t_s: float, n: int, t: Sequence
         t: (N,) times (s); z: (N, 2) positions (m); R: (N, 2, 2) covariances (m^2).
         accel_var: white-noise acceleration variance (m^2/s^4).
         gate_chi2, gate_after_n, gate_max_gap_s: the gate (:class:`KalmanConfig`).
+        record: where each accepted update's state, covariance, gain and
+            innovation terms are appended; None: not kept.
 
     Returns:
         ``(x (4,), upper (10,), t_s, n, rejected, skipped)``: the final state with
@@ -383,6 +406,12 @@ def _gated_steps(x: list[float], P: list[float], t_s: float, n: int, t: Sequence
         p33 = (p33 + q11) - k30 * a30 - k31 * a32
         t_s = t_k
         n += 1
+        if record is not None:
+            record.xs.extend((x0, x1, x2, x3))
+            record.ps.extend((p00, p01, p02, p03, p11, p12, p13, p22, p23, p33))
+            record.gains.append((k00, k01, k10, k11, k20, k21, k30, k31))
+            record.resid.append((i00 * y0 + i01 * y1, i10 * y0 + i11 * y1))
+            record.s_inv.append((i00, 0.5 * (i01 + i10), i11))
     upper = None if n == n_given else [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
     return [x0, x1, x2, x3], upper, t_s, n, rejected, skipped
 

@@ -8,17 +8,12 @@ increasing times, finite values, positive-definite ``R``).
 Why not filterpy: its ``rts_smoother`` and a per-observation ``kalman_step`` cost
 about 50 us a step in numpy 4x4 calls and one 4x4 inverse per step, and person
 history is smoothed every window once it is folded (:mod:`pgg.grounding.fold`).
-Here the forward pass is :func:`pgg.grounding.kalman.gated_predict_update`
-written out on Python floats in one loop (the same operations in the same
-order, so the filtered states equal :func:`pgg.grounding.kalman.filter_track`'s
-to the bit for symmetric ``R``). The online filter's loop
-(:func:`pgg.grounding.kalman.gated_filter_run`) is the same arithmetic, kept
-apart on purpose: it gates and carries a covariance that may not be symmetric
-(a new track's is its first ``R`` as given), where this one keeps the upper
-triangle and records every step's gain for the backward pass, in the fold's hot
-loop (a shared loop would pay the other's work on every step). The backward
-pass is the modified Bryson-Frazier form of the RTS smoother (Bierman 1977): it
-runs on the adjoint
+Here the forward pass is the online filter's own loop on Python floats
+(:func:`pgg.grounding.kalman.filter_steps`, ungated, recording each step's gain
+and innovation terms), so the filtered states equal
+:func:`pgg.grounding.kalman.filter_track`'s to the bit for symmetric ``R``. The
+backward pass is the modified Bryson-Frazier form of the RTS smoother (Bierman
+1977): it runs on the adjoint
 ``lambda = -P^-1 (x_smooth - x_filtered)`` and needs no 4x4 inverse, only the
 filter's gains and inverted 2x2 innovation covariances. Smoothed means need the
 vector recursion alone (a few flops a step); smoothed covariances add a 4x4
@@ -36,11 +31,14 @@ observation given.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+
+from pgg.grounding.kalman import StepRecord, filter_steps
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -152,86 +150,27 @@ def smooth(t_s: FloatArray, z: FloatArray, R: FloatArray, accel_var: float,
 def _forward(t: list[float], z: list[list[float]], R: list[list[list[float]]],
              var: float, v0_var: float,
              start: tuple[float, list[float], list[float]] | None = None,
-             ) -> tuple[list[float], list[float], list[tuple[float, ...]],
-                        list[tuple[float, float]], list[tuple[float, float, float]]]:
-    """Kalman filter: per step the filtered state (4, flat), the upper triangle of
-    its covariance (10, flat), and for the backward pass the gain ``K`` (4x2, row-major),
-    ``S^-1 y`` (2) and ``S^-1`` (00, symmetrized 01, 11); step 0 has no update
-    (its gain and residual are zeros, never read). Step 0 is the first observation,
-    or ``start`` (time, state, covariance's upper triangle) when given: then every
-    observation is an update, one step each after it."""
+             ) -> StepRecord:
+    """Kalman filter (:func:`pgg.grounding.kalman.filter_steps`, no gate): per step
+    the filtered state (4, flat), the upper triangle of its covariance (10, flat),
+    and for the backward pass the gain ``K`` (4x2, row-major), ``S^-1 y`` (2) and
+    ``S^-1`` (00, symmetrized 01, 11); step 0 has no update (its gain and residual
+    are zeros, never read). Step 0 is the first observation, or ``start`` (time,
+    state, covariance's upper triangle) when given: then every observation is an
+    update, one step each after it."""
     if start is None:
         (z0, z1), ((r00, r01), (_, r11)) = z[0], R[0]
-        x0, x1, x2, x3 = z0, 0.0, z1, 0.0
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = (
-            r00, 0.0, r01, 0.0, v0_var, 0.0, 0.0, r11, 0.0, v0_var)
-        t_prev, first = t[0], 1
+        t0, x, upper = t[0], [z0, 0.0, z1, 0.0], [r00, 0.0, r01, 0.0, v0_var, 0.0, 0.0,
+                                                   r11, 0.0, v0_var]
+        t, z, R = t[1:], z[1:], R[1:]
     else:
-        t_prev, (x0, x1, x2, x3), (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33) = start
-        first = 0
-    xs = [x0, x1, x2, x3]
-    ps = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
-    gains: list[tuple[float, ...]] = [(0.0,) * 8]
-    resid = [(0.0, 0.0)]
-    s_inv = [(0.0, 0.0, 0.0)]
-    for k in range(first, len(t)):
-        tk = t[k]
-        dt = tk - t_prev
-        t_prev = tk
-        # predict, as gated_predict_update: rows 0 and 2 += dt * rows 1 and 3, then
-        # columns 0 and 2 += dt * columns 1 and 3, then Q. Only (0, 2) and (2, 0)
-        # round differently; both are kept.
-        b01 = p01 + dt * p11
-        b03 = p03 + dt * p13
-        a00 = (p00 + dt * p01) + dt * b01
-        a02 = (p02 + dt * p12) + dt * b03
-        c1 = p12 + dt * p13
-        c3 = p23 + dt * p33
-        a20 = (p02 + dt * p03) + dt * c1
-        a22 = (p22 + dt * p23) + dt * c3
-        a10 = b01
-        a12 = c1
-        a30 = b03
-        a32 = c3
-        q00, q01, q11 = .25 * dt**4 * var, .5 * dt**3 * var, dt**2 * var
-        a00 += q00
-        a22 += q00
-        a10 += q01
-        a32 += q01
-        a11 = p11 + q11
-        a33 = p33 + q11
-        # a01 = a10, a03 = a30, a12 = a21, a13 = a31 = p13, a23 = a32 (bit for bit)
-        x0 += dt * x1
-        x2 += dt * x3
-        (r00, r01), (r10, r11) = R[k]
-        zk = z[k]
-        y0, y1 = zk[0] - x0, zk[1] - x2
-        s00, s01, s10, s11 = a00 + r00, a02 + r01, a20 + r10, a22 + r11
-        det = s00 * s11 - s01 * s10
-        i00, i01, i10, i11 = s11 / det, -s01 / det, -s10 / det, s00 / det
-        k00, k01 = a00 * i00 + a02 * i10, a00 * i01 + a02 * i11
-        k10, k11 = a10 * i00 + a12 * i10, a10 * i01 + a12 * i11
-        k20, k21 = a20 * i00 + a22 * i10, a20 * i01 + a22 * i11
-        k30, k31 = a30 * i00 + a32 * i10, a30 * i01 + a32 * i11
-        x0, x1, x2, x3 = (x0 + k00 * y0 + k01 * y1, x1 + k10 * y0 + k11 * y1,
-                          x2 + k20 * y0 + k21 * y1, x3 + k30 * y0 + k31 * y1)
-        # (I - K H) P, upper triangle (gated_predict_update's update)
-        p00 = a00 - k00 * a00 - k01 * a02
-        p01 = a10 - k00 * a10 - k01 * a12
-        p02 = a02 - k00 * a20 - k01 * a22
-        p03 = a30 - k00 * a30 - k01 * a32
-        p11 = a11 - k10 * a10 - k11 * a12
-        p12 = a12 - k10 * a20 - k11 * a22
-        p13 = p13 - k10 * a30 - k11 * a32
-        p22 = a22 - k20 * a20 - k21 * a22
-        p23 = a32 - k20 * a30 - k21 * a32
-        p33 = a33 - k30 * a30 - k31 * a32
-        xs += (x0, x1, x2, x3)
-        ps += (p00, p01, p02, p03, p11, p12, p13, p22, p23, p33)
-        gains.append((k00, k01, k10, k11, k20, k21, k30, k31))
-        resid.append((i00 * y0 + i01 * y1, i10 * y0 + i11 * y1))
-        s_inv.append((i00, 0.5 * (i01 + i10), i11))
-    return xs, ps, gains, resid, s_inv
+        t0, x, upper = start
+    u = upper
+    full = [u[0], u[1], u[2], u[3], u[1], u[4], u[5], u[6], u[2], u[5], u[7], u[8],
+            u[3], u[6], u[8], u[9]]
+    record = StepRecord(list(x), list(upper), [(0.0,) * 8], [(0.0, 0.0)], [(0.0, 0.0, 0.0)])
+    filter_steps(list(x), full, t0, 0, t, z, R, var, None, 0, math.inf, record)
+    return record
 
 
 def _adjoint_means(dts: list[float], gains: list[tuple[float, ...]],
