@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.grounding.kalman import KalmanConfig
-from pgg.grounding.robust import RobustScale, SpeedTrack, coherent, smooth_track
+from pgg.grounding.robust import RobustScale, SpeedTrack, smooth_track
 from pgg.grounding.smoother import Prior
 
 FloatArray = npt.NDArray[np.float64]
@@ -161,7 +161,7 @@ def fold(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
                           scale=None if folded is None else folded.scale,
                           prior=None if folded is None else folded.prior)
     lo, hi = np.searchsorted(smooth.t_s, [since, cut], side="right").tolist()
-    one_object = coherent(smooth.residual_quartile_m, r_enu)
+    one_object = smooth.one_object
     if not one_object:
         hi = lo  # no one's speeds: dropped uncounted, as finalize would leave them out
     speeds, sigmas = smooth.speed_kmh[lo:hi], smooth.speed_sigma_kmh[lo:hi]
@@ -193,14 +193,14 @@ class HistorySpeeds(NamedTuple):
     Attributes:
         t_s: (M,) their times (s), in time order.
         speed_kmh, sigma_kmh: (M,) their smoothed speeds and 1-sigmas (km/h).
-        coherent: whether the history's scatter fits its observations' noise
+        one_object: whether the history's scatter fits its observations' noise
             (:func:`pgg.grounding.robust.coherent`); False: no speed to report.
     """
 
     t_s: FloatArray
     speed_kmh: FloatArray
     sigma_kmh: FloatArray
-    coherent: bool
+    one_object: bool
 
 
 def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
@@ -217,9 +217,8 @@ def history_sums(t_s: Sequence[float], z_enu: Sequence[tuple[float, float]],
     state (:attr:`Folded.scale`, :attr:`Folded.prior`), as the folds used them.
     Needs at least two observations, or one and a prior.
     """
-    r = np.asarray(r_enu)
-    smooth = smooth_track(np.asarray(t_s), np.asarray(z_enu), r, config, scale=scale,
-                          prior=prior)
+    smooth = smooth_track(np.asarray(t_s), np.asarray(z_enu), np.asarray(r_enu), config,
+                          scale=scale, prior=prior)
     new = smooth.t_s > np.asarray(since_t_s, dtype=np.float64)[smooth.inliers]
     return HistorySpeeds(smooth.t_s[new], smooth.speed_kmh[new], smooth.speed_sigma_kmh[new],
-                         coherent(smooth.residual_quartile_m, r))
+                         smooth.one_object)

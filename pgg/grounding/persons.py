@@ -27,7 +27,7 @@ from pgg.grounding.kalman import (
     kalman_init,
     kalman_step,
 )
-from pgg.grounding.robust import SpeedTrack, coherent, smooth_track
+from pgg.grounding.robust import SpeedTrack, smooth_track
 from pgg.schemas import Fact
 
 if TYPE_CHECKING:
@@ -121,7 +121,7 @@ def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
             smooth = smooth_track(track.t_s, track.z_enu, np.asarray(track.r_enu), cfg.kalman,
                                   scale=None if f is None else f.scale,
                                   prior=None if f is None else f.prior)
-        if not coherent(smooth.residual_quartile_m, track.r_enu):
+        if not smooth.one_object:
             speeds[name] = None
             continue
         # this window's inlier samples; none (all of them outliers for the smoother,
@@ -303,7 +303,7 @@ def person_speeds(tracks: Iterable[PersonTrack], kalman: KalmanConfig) -> list[F
                 kept = history_sums([row[0] for row in rows], [row[1] for row in rows],
                                     [row[2] for row in rows], [row[3] for row in rows],
                                     kalman, pooled_scale(folds), prior)
-                if kept.coherent:  # else its samples are no one's speed: left out
+                if kept.one_object:  # else its samples are no one's speed: left out
                     speeds.append(kept.speed_kmh)
                     sigmas.append(kept.sigma_kmh)
                     n_samples += len(kept.speed_kmh)

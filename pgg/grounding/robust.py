@@ -80,6 +80,9 @@ class SpeedTrack:
         x_filtered, P_filtered: (T, 4) and (T, 4, 4) the forward filter's states
             and covariances (a fold keeps one as the next smoothing's
             :class:`Prior`); None where not given.
+        one_object: whether the observations' scatter fits their noise
+            (:func:`coherent` of ``residual_quartile_m`` and their covariances);
+            False: the speeds are no one's and are not reported.
     """
 
     t_s: FloatArray
@@ -91,6 +94,7 @@ class SpeedTrack:
     residual_quartile_m: float = math.nan
     x_filtered: FloatArray | None = None
     P_filtered: FloatArray | None = None
+    one_object: bool = True
 
     def prior_at(self, i: int) -> Prior:
         """The filtered state after smoothed sample ``i``, as a :class:`Prior`."""
@@ -367,4 +371,5 @@ def smooth_track(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None =
         xs_s = smoother.smoothed_means(fp)
     Ps_s = smoother.smoothed_covariances(fp)
     speed, sigma = speed_kmh(xs_s, Ps_s)
-    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use, quartile, fp.x, fp.P)
+    return SpeedTrack(t[use], xs_s, Ps_s, speed, sigma, use, quartile, fp.x, fp.P,
+                      coherent(quartile, rr))

@@ -738,6 +738,7 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
     """
     facts: list[Fact] = []
     where = relative or {}
+    given = speeds or {}
     latest = latest_person_tracks(persons, [n for n, k in touched.items() if k == "person"])
     for name, kind in sorted(touched.items()):
         if kind == "person" and latest[persons[name].pseudonym] != name:
@@ -747,7 +748,6 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
                                      where.get(name))
         else:
             track = persons[name]
-            given = speeds or {}
             value: float | None
             spread: float | None
             if name in given:
