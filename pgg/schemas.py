@@ -12,6 +12,7 @@ import base64
 import binascii
 import itertools
 import math
+from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -34,6 +35,9 @@ LABELS: tuple[str, ...] = (
 every class except buildings and paths is counted."""
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: Slack (s) of a frame's time against its window's ``[t_start_s, t_end_s]``: clocks
+#: written with a few decimals round the bounds and the frame times differently.
+FRAME_TIME_SLACK_S = 1.0e-3
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 
 
@@ -224,10 +228,19 @@ class Window(_Model):
     @model_validator(mode="after")
     def _times(self) -> Window:
         if self.t_end_s < self.t_start_s:
-            raise ValueError("t_end_s must not precede t_start_s")
-        times = [f.t_s for f in self.frames]
-        if any(b < a for a, b in itertools.pairwise(times)):
-            raise ValueError("frames must be in non-decreasing t_s order")
+            raise FieldError(("t_end_s",), f"{self.t_end_s} precedes t_start_s "
+                                           f"{self.t_start_s}")
+        lo, hi = self.t_start_s - FRAME_TIME_SLACK_S, self.t_end_s + FRAME_TIME_SLACK_S
+        for i, frame in enumerate(self.frames):
+            if not lo <= frame.t_s <= hi:
+                raise FieldError(("frames", i, "t_s"),
+                                 f"{frame.t_s} lies outside the window's t_start_s .. t_end_s "
+                                 f"({self.t_start_s} .. {self.t_end_s})")
+        for i, (a, b) in enumerate(itertools.pairwise(self.frames), start=1):
+            if b.t_s < a.t_s:
+                raise FieldError(("frames", i, "t_s"),
+                                 f"{b.t_s} precedes frames[{i - 1}].t_s {a.t_s}: frames must "
+                                 "be in non-decreasing t_s order")
         return self
 
 
@@ -288,7 +301,34 @@ class GroundedResult(_Model):
     augmentation: AugmentationReport = Field(default_factory=AugmentationReport)
 
 
-def _field_path(loc: tuple[int | str, ...]) -> str:
+class FieldError(ValueError):
+    """A model validator's error about one field of the model (or deeper).
+
+    pydantic locates an error raised by a model validator at the model itself;
+    :func:`error_loc` appends ``loc`` so that the caller is told which field it is.
+
+    Args:
+        loc: the field's location relative to the model, e.g. ``("frames", 3, "t_s")``.
+        reason: what is wrong with it.
+    """
+
+    def __init__(self, loc: tuple[int | str, ...], reason: str) -> None:
+        super().__init__(reason)
+        self.loc = loc
+
+
+def error_loc(error: Mapping[str, Any]) -> tuple[int | str, ...]:
+    """The location of one pydantic error (an item of ``ValidationError.errors()``),
+    with the field a :class:`FieldError` names appended."""
+    loc = tuple(error.get("loc", ()))
+    ctx = error.get("ctx")
+    cause = ctx.get("error") if isinstance(ctx, Mapping) else None
+    return loc + cause.loc if isinstance(cause, FieldError) else loc
+
+
+def field_path(loc: tuple[int | str, ...]) -> str:
+    """pydantic ``loc`` -> dotted field path: ``("frames", 2, "t_s")`` -> ``"frames[2].t_s"``
+    (``"body"`` for the empty location)."""
     path = ""
     for part in loc:
         if isinstance(part, int):
@@ -309,4 +349,4 @@ def parse_window(data: Any) -> Window:
         return Window.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise InvalidInput(_field_path(tuple(first["loc"])), first["msg"]) from exc
+        raise InvalidInput(field_path(error_loc(first)), first["msg"]) from exc

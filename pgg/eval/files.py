@@ -55,7 +55,7 @@ from pgg.eval.report import (
     grounding_table,
 )
 from pgg.eval.tables import CATEGORIES
-from pgg.schemas import Fact
+from pgg.schemas import Fact, error_loc, field_path
 
 RATING_COLUMNS = ("window_id", "category", "label")
 
@@ -164,8 +164,8 @@ def _fact(where: str, value: Any) -> Fact:
         return Fact.model_validate(value)
     except ValidationError as exc:
         first = exc.errors()[0]
-        loc = ".".join(str(p) for p in first["loc"])
-        raise InvalidInput(f"{where}{'.' + loc if loc else ''}", first["msg"]) from exc
+        loc = error_loc(first)
+        raise InvalidInput(f"{where}.{field_path(loc)}" if loc else where, first["msg"]) from exc
 
 
 def read_descriptions(path: str | Path) -> list[DescriptionRecord]:

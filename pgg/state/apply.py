@@ -7,12 +7,20 @@ rejected with :class:`Conflict` (409); gaps in ``seq`` are allowed (dropped
 windows). Concurrent windows of one recording are serialized by optimistic
 concurrency: every window writes ``"_meta"``, so of two racing commits one sees a
 :class:`VersionConflict` and re-reads, then usually finds the window applied.
+
+"The same window" is the same ``window_id`` with the same ``seq`` and frame times
+(:func:`window_stamp`, stored with the result): a retry whose detections differ (a
+detector re-run on the robot) still gets the stored result, but a body under an
+applied ``window_id`` that is another window (a robot that restarted its window
+counter within the result TTL) is a :class:`Conflict`, not someone else's result.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import random
+import struct
 from collections.abc import Awaitable, Callable, Mapping, Sequence
 from typing import TypeVar
 
@@ -46,6 +54,40 @@ def key_for(window: Window) -> RecordingKey:
     return RecordingKey(window.robot_id, window.recording_id)
 
 
+_STAMP = struct.Struct("<4s8sq")  # magic, digest of the frame times, seq
+_STAMP_MAGIC = b"pgW1"
+
+
+def window_stamp(window: Window) -> bytes:
+    """What identifies a window besides its id: its ``seq``, time span and frame times.
+
+    Stored before the window's result, so that a later body under the same
+    ``window_id`` is recognised as a retry of it or as another window.
+    """
+    times = struct.pack(f"<{2 + len(window.frames)}d", window.t_start_s, window.t_end_s,
+                        *(f.t_s for f in window.frames))
+    return _STAMP.pack(_STAMP_MAGIC, hashlib.blake2b(times, digest_size=8).digest(),
+                       window.seq)
+
+
+def _stored_result(window: Window, stamp: bytes, stored: bytes) -> bytes:
+    """The result part of a stored result, after checking that it is ``window``'s.
+
+    Raises:
+        Conflict: the stored result is another window's with the same ``window_id``.
+    """
+    head = stored[:_STAMP.size]
+    if head == stamp:
+        return stored[_STAMP.size:]
+    if len(head) == _STAMP.size and head.startswith(_STAMP_MAGIC):
+        seq = _STAMP.unpack(head)[2]
+        other = (f"seq {seq}, not {window.seq}" if seq != window.seq
+                 else "other frame times or time span")
+        raise Conflict(f"window_id {window.window_id!r} was applied already to another "
+                       f"window ({other}); window ids must be unique within a recording")
+    return stored  # stored without a stamp (by a version before stamps)
+
+
 def _late(seq: int, hwm: int) -> Conflict:
     return Conflict(f"window seq {seq} is not after the last applied seq {hwm}; "
                     "late windows are rejected")
@@ -76,7 +118,8 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
 
     Raises:
         InvalidInput: the window's ids do not form or match ``key``.
-        Conflict: the window is late, or the state kept changing for every retry.
+        Conflict: the window is late, its ``window_id`` was applied to another window
+            (:func:`window_stamp`), or the state kept changing for every retry.
         UpstreamUnavailable: the store is unreachable (nothing was written, or all of
             it was: a commit is atomic).
         PggError: a stored record does not decode.
@@ -125,6 +168,7 @@ async def _apply(store: StateStore, key: RecordingKey, window: Window,
                                            f"{window.recording_id!r}, not {key.robot_id!r}/"
                                            f"{key.recording_id!r}")
     wanted = sorted({*names, META})
+    stamp = window_stamp(window)
     for attempt in range(max_retries + 1):
         # A second read adds the records the first one names (``more``). Should
         # those change again in between, the commit's version check catches it
@@ -132,7 +176,7 @@ async def _apply(store: StateStore, key: RecordingKey, window: Window,
         for _ in range(2):
             snap = await store.read(key, window.window_id, wanted)
             if snap.cached_result is not None:
-                return snap.cached_result, True
+                return _stored_result(window, stamp, snap.cached_result), True
             if window.seq <= snap.hwm_seq:
                 raise _late(window.seq, snap.hwm_seq)
             state = view(snap.tracks)
@@ -144,11 +188,11 @@ async def _apply(store: StateStore, key: RecordingKey, window: Window,
         versions = {n: snap.versions.get(n, 0) for n in {*wanted, *records}}
         changed = {n: b for n, b in records.items() if snap.tracks.get(n) != b}
         outcome = await store.commit(key, window.window_id, window.seq, versions, changed,
-                                     result)
+                                     stamp + result)
         if isinstance(outcome, Committed):
             return result, False
         if isinstance(outcome, Duplicate):
-            return outcome.result, True
+            return _stored_result(window, stamp, outcome.result), True
         if isinstance(outcome, Late):
             raise _late(window.seq, outcome.hwm_seq)
         # A record we did not ask for may exist already: read it next time.

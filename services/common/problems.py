@@ -19,6 +19,8 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from pgg.errors import PggError, mapping_for
+from pgg.schemas import error_loc
+from pgg.schemas import field_path as schema_field_path
 from services.common.body import add_body_schemas
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
@@ -61,16 +63,10 @@ def field_path(loc: Sequence[int | str]) -> str:
 
     ``("body", "frames", 2, "pose", "lat_deg")`` -> ``"frames[2].pose.lat_deg"``.
     """
-    parts = list(loc)
+    parts = tuple(loc)
     if parts and parts[0] in ("body", "query", "path", "header", "cookie"):
         parts = parts[1:]
-    path = ""
-    for part in parts:
-        if isinstance(part, int):
-            path += f"[{part}]"
-        else:
-            path += ("." if path else "") + str(part)
-    return path or "body"
+    return schema_field_path(parts)
 
 
 def problem_response(request: Request, status: int, title: str, detail: str, *,
@@ -109,7 +105,7 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
         where = f" at character {loc[-1]}" if len(loc) > 1 else ""  # pydantic: in reason
         return problem_response(request, 422, "invalid input",
                                 f"body: not valid JSON{where} ({reason})", field="body")
-    path = field_path(tuple(first.get("loc", ("body",))))
+    path = field_path(error_loc(first) or ("body",))
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
     return problem_response(request, 422, "invalid input", f"{path}: {first['msg']}{more}",
                             field=path)

@@ -71,7 +71,10 @@ def _set(doc: dict[str, Any], path: tuple[Any, ...], value: Any) -> None:
         (("camera", "body_from_camera"), {"rotation_xyzw": [0, 0, 0, 0]},
          "camera.body_from_camera.rotation_xyzw", "unit quaternion"),
         (("frames",), [], "frames", "at least 1"),
-        (("t_end_s",), 100.0, "body", "t_end_s must not precede"),
+        (("t_end_s",), 100.0, "t_end_s", "100.0 precedes t_start_s 126.0"),
+        (("frames", 0, "t_s"), 129.5, "frames[0].t_s",
+         "129.5 lies outside the window's t_start_s .. t_end_s (126.0 .. 129.0)"),
+        (("frames", 0, "t_s"), 125.9, "frames[0].t_s", "lies outside"),
     ],
 )
 def test_bad_field_is_named(path: tuple[Any, ...], value: Any, field: str, reason: str) -> None:
@@ -81,6 +84,30 @@ def test_bad_field_is_named(path: tuple[Any, ...], value: Any, field: str, reaso
         parse_window(doc)
     assert info.value.field == field
     assert reason in info.value.reason
+
+
+def _two_frames(t0: float, t1: float) -> dict[str, Any]:
+    doc = _window()
+    doc["frames"].append(copy.deepcopy(doc["frames"][0]))
+    doc["frames"][0]["t_s"], doc["frames"][1]["t_s"] = t0, t1
+    return doc
+
+
+def test_frames_out_of_order_name_the_later_frame() -> None:
+    with pytest.raises(InvalidInput) as info:
+        parse_window(_two_frames(126.5, 126.25))
+    assert info.value.field == "frames[1].t_s"
+    assert "126.25 precedes frames[0].t_s 126.5" in info.value.reason
+
+
+@pytest.mark.parametrize(("t0", "t1"), [
+    (126.0, 129.0),             # on the bounds
+    (126.0 - 0.0009, 129.0009),  # rounded clocks: within FRAME_TIME_SLACK_S
+    (127.0, 127.0),             # two frames at one time (a second camera)
+])
+def test_frame_times_within_the_window_parse(t0: float, t1: float) -> None:
+    window = parse_window(_two_frames(t0, t1))
+    assert [f.t_s for f in window.frames] == [t0, t1]
 
 
 def test_unknown_field_rejected() -> None:

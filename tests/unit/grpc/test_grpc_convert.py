@@ -189,6 +189,9 @@ _DELETE = object()
 INVALID: list[tuple[str, Any, str, str]] = [
     ("frames[0].pose.lat_deg", 95.0, "frames[0].pose.lat_deg", "less than or equal to 90"),
     ("frames[1].t_s", math.nan, "frames[1].t_s", "finite"),
+    ("frames[1].t_s", 126.0, "frames[1].t_s", "precedes frames[0].t_s 126.05"),
+    ("frames[1].t_s", 130.0, "frames[1].t_s", "outside the window's t_start_s .. t_end_s"),
+    ("t_end_s", 125.0, "t_end_s", "precedes t_start_s 126.0"),
     ("frames[0].detections[0].bbox_xyxy_px", [900, 200, 100, 1100],
      "frames[0].detections[0].bbox_xyxy_px", "x1 > x0"),
     ("frames[0].detections[1].label", "unicorn", "frames[0].detections[1].label",

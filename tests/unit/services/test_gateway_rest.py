@@ -61,6 +61,17 @@ def test_duplicate_window_gets_the_same_result(api: AppClient, walk: list[Window
     assert again.headers["x-pgg-duplicate"] == "true"
 
 
+def test_another_window_under_an_applied_window_id_is_409(api: AppClient,
+                                                          walk: list[Window]) -> None:
+    first = api.post("/v1/windows", json=_body(walk[0]))
+    reused = _body(walk[1])
+    reused["window_id"] = walk[0].window_id
+    body = _problem(api.post("/v1/windows", json=reused), 409)
+    assert f"seq {walk[0].seq}, not {walk[1].seq}" in body["detail"]
+    again = api.post("/v1/windows", json=_body(walk[0]))
+    assert again.content == first.content and again.headers["x-pgg-duplicate"] == "true"
+
+
 def test_late_window_is_409(api: AppClient, walk: list[Window]) -> None:
     assert api.post("/v1/windows", json=_body(walk[1])).status_code == 200
     late = api.post("/v1/windows", json=_body(walk[0]))
@@ -77,6 +88,8 @@ def test_late_window_is_409(api: AppClient, walk: list[Window]) -> None:
     (lambda d: d.update(colour="red"), "colour"),
     (lambda d: d["camera"].update(fx_px=-1.0), "camera.fx_px"),
     (lambda d: d.update(seq=-1), "seq"),
+    (lambda d: d["frames"][3].update(t_s=d["t_end_s"] + 60.0), "frames[3].t_s"),
+    (lambda d: d.update(t_end_s=d["t_start_s"] - 1.0), "t_end_s"),
     (lambda d: d.update(recording_id="a{b}"), "recording_id"),
     (lambda d: d["frames"][0]["detections"][0].update(bbox_xyxy_px=[-500, -500, -400, -400]),
      "frames[0].detections[0].bbox_xyxy_px"),

@@ -17,8 +17,9 @@ from pgg.errors import Conflict, InvalidInput
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.window import RecordingState
-from pgg.schemas import Window
+from pgg.schemas import Detection, Frame, Window
 from pgg.state import MemoryStore, RecordingKey, apply_records, apply_window, store_from_url
+from pgg.state.apply import window_stamp
 from pgg.state.redis_store import RedisStore
 from pgg.state.store import (
     CommitOutcome,
@@ -241,3 +242,56 @@ def test_apply_records_passes_the_bytes_through_and_commits_only_changed_ones() 
                            "path:p1": b"\x01\x02", "path:p2": b"\x01\x02"}
     # Written once each: "building:b" and "path:p1" came back unchanged the second time.
     assert snap.versions == {"_meta": 2, "building:b": 1, "path:p1": 1, "path:p2": 1}
+
+
+def test_a_retry_with_other_detections_gets_the_stored_result() -> None:
+    """Same ``window_id``, ``seq`` and frame times: the same window (a detector re-run)."""
+    store = MemoryStore()
+    window = _window(seq=2)
+    frame = window.frames[0].model_copy(update={"detections": [Detection(
+        label="car", bbox_xyxy_px=(1.0, 1.0, 4.0, 4.0), depth_m=5.0)]})
+    retry = window.model_copy(update={"frames": [frame]})
+
+    async def scenario() -> tuple[Any, Any]:
+        first = await apply_window(store, KEY, window, _count, [])
+        return first, await apply_window(store, KEY, retry, _count, [])
+
+    assert asyncio.run(scenario()) == ((b"ok", False), (b"ok", True))
+
+
+@pytest.mark.parametrize(("update", "reason"), [
+    ({"seq": 5}, "seq 2, not 5"),
+    ({"t_end_s": 2.0}, "other frame times or time span"),
+    ({"frames": [Frame.model_validate({"t_s": 0.5, "pose": {"lat_deg": 47.0,
+                                                             "lon_deg": 9.5}})]},
+     "other frame times or time span"),
+])
+def test_an_applied_window_id_on_another_window_is_a_conflict(update: dict[str, Any],
+                                                              reason: str) -> None:
+    """A robot that restarted its window counter must not be handed old results."""
+    store = MemoryStore()
+    window = _window(seq=2)
+    other = window.model_copy(update=update)
+
+    async def scenario() -> None:
+        await apply_window(store, KEY, window, _count, [])
+        await apply_window(store, KEY, other, _count, [])
+
+    with pytest.raises(Conflict) as info:
+        asyncio.run(scenario())
+    assert f"window_id 'w2' was applied already to another window ({reason})" \
+        in info.value.message
+    # nothing stored was touched: the first window's result still answers its retries
+    assert asyncio.run(apply_window(store, KEY, window, _count, [])) == (b"ok", True)
+
+
+def test_a_raced_duplicate_is_checked_like_a_stored_one() -> None:
+    """The commit that finds the window applied (a racing gateway) checks the stamp too."""
+    class Raced(MemoryStore):
+        async def commit(self, *args: Any, **kwargs: Any) -> CommitOutcome:
+            return Duplicate(window_stamp(_window(seq=0)) + b"theirs")
+
+    assert asyncio.run(apply_window(Raced(), KEY, _window(seq=0), _count, [])) \
+        == (b"theirs", True)
+    with pytest.raises(Conflict, match="seq 0, not 1"):
+        asyncio.run(apply_window(Raced(), KEY, _window(seq=1), _count, []))
