@@ -138,7 +138,7 @@ def _online_speed_errors(facts: Sequence[Fact], state: RecordingState,
     """``(age s, error km/h)`` of a window's person facts against the truth.
 
     A person fact speaks for the latest track of its pseudonym (as
-    :func:`pgg.grounding.window.facts_for` picks it); its truth is that simulated
+    :func:`pgg.grounding.facts.facts_for` picks it); its truth is that simulated
     person's true speed at the track's last observation, its age the time since
     the track's first observation.
     """
@@ -172,7 +172,7 @@ def _speed_errors(state: RecordingState, person_truth: Mapping[str, tuple[list[f
                   ) -> tuple[list[float], list[float]]:
     """Mean-speed error per person track (and per sample) for tracks >= ``min_track_s``.
 
-    A track's speed is what :func:`pgg.grounding.window.finalize` makes of it alone:
+    A track's speed is what :func:`pgg.grounding.facts.finalize` makes of it alone:
     its folded sums (:mod:`pgg.grounding.fold`) plus the smoothing of its kept
     history (from the folds' prior) after ``counted_until_t_s``. The folded
     samples' times are not kept, so their truth is the true speed's mean over the

@@ -1,6 +1,6 @@
 """Fold a person track's settled history into sums, so its record stays bounded.
 
-The speed a recording reports at the end (:func:`pgg.grounding.window.finalize`)
+The speed a recording reports at the end (:func:`pgg.grounding.facts.finalize`)
 is the mean of the RTS-smoothed speeds of a track's inlier observations. Once a
 track holds more than ``history_max`` observations, its kept history is smoothed
 with the same robust smoother as at the end (:func:`pgg.grounding.robust.smooth_track`),

@@ -275,7 +275,7 @@ def person_segments(tracks: Sequence[PersonTrack]) -> list[list[PersonTrack]]:
 
 
 def person_speeds(tracks: Iterable[PersonTrack], kalman: KalmanConfig) -> list[Fact]:
-    """:func:`pgg.grounding.window.finalize`'s speeds of ``tracks`` (a recording's
+    """:func:`pgg.grounding.facts.finalize`'s speeds of ``tracks`` (a recording's
     person tracks), smoothed with ``kalman``."""
     by_person: dict[str, list[PersonTrack]] = {}
     for track in tracks:

@@ -7,19 +7,24 @@ tracks update their association beliefs against the map (:mod:`pgg.osm`,
 under the robot" track, and person tracks run the constant-velocity Kalman
 filter. State in, state out: :class:`RecordingState` holds every track's
 record between windows and is what a state store keeps.
+
+The window's phases (prepare: track, check, project; associate; finish:
+persons, counts, facts) live here; the configuration, state and result types in
+:mod:`pgg.grounding.recording`, the tracking glue and state keys in
+:mod:`pgg.grounding.window_tracking`, fact building and :func:`finalize` in
+:mod:`pgg.grounding.facts`. Their names are re-exported here.
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal, TypedDict
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
-from pgg.errors import Conflict, InvalidInput
+from pgg.errors import InvalidInput
 from pgg.geo import (
     CameraModel,
     bearing_interval,
@@ -28,163 +33,34 @@ from pgg.geo import (
     project_pixels,
 )
 from pgg.geo.rotations import rpy_to_matrix
-from pgg.grounding.association import summarize
 from pgg.grounding.belief import TrackBelief
-from pgg.grounding.config import AssociationConfig
 from pgg.grounding.counts import count_tracks
 from pgg.grounding.exclusion import covisible_pairs, exclude
-from pgg.grounding.kalman import KalmanConfig, speed_kmh
+from pgg.grounding.facts import EVIDENCE_TOP, distance_bearing, facts_for, finalize
 from pgg.grounding.observations import Observations
 from pgg.grounding.osm_link import associate, own_path_updates
-from pgg.grounding.persons import (
-    MIN_PERSON_HISTORY,
-    PersonTrack,
-    latest_person_tracks,
-    person_speeds,
-    update_persons,
+from pgg.grounding.persons import PersonTrack, update_persons
+from pgg.grounding.recording import (
+    GALLERY,
+    ROBOT_PATH_TRACK,
+    STATEFUL,
+    TRACK_PREFIX,
+    TRACKER_PREFIX,
+    GroundingConfig,
+    RecordingState,
+    WindowResult,
 )
-from pgg.grounding.reid import Gallery, ReidConfig, assign_many
-from pgg.osm.features import key_to_id
+from pgg.grounding.reid import Gallery, assign_many
+from pgg.grounding.window_tracking import (
+    touched_tracks,
+    track_window,
+    tracker_tracks,
+    untracked_labels,
+)
 from pgg.osm.map import OsmMap
-from pgg.schemas import LABELS, CandidateEvidence, Detection, Fact, Frame, Window
-from pgg.tracking import ByteTrackConfig, TrackerState
-from pgg.tracking import update as bytetrack_update
+from pgg.schemas import LABELS, Window
 
 FloatArray = npt.NDArray[np.float64]
-ROBOT_PATH_TRACK = "robot"
-"""Track id of the path under the robot (updated from poses, no detection needed)."""
-EVIDENCE_TOP = 3
-TRACKER_PREFIX = "_tracker:"
-"""Record name prefix of a label's ByteTrack state (``"_tracker:person"``)."""
-TRACK_PREFIX = "pgg-"
-"""Track ids that pgg's tracker assigns (``"pgg-7"``) start with this."""
-STATEFUL = ("building", "path", "person")
-"""Labels whose tracks keep state between windows (the rest are only counted)."""
-GALLERY = "_gallery"
-"""Record name of the recording's re-ID gallery (person pseudonyms)."""
-
-
-@dataclass(frozen=True)
-class GroundingConfig:
-    """Parameters of window grounding.
-
-    Attributes:
-        association: the OSM association filter (paper or default).
-        kalman: the speed filter.
-        sigma_disp_px: stereo disparity 1-sigma (px) for the depth model.
-        sigma_px: detection-centre pixel 1-sigma.
-        tracking: ByteTrack for detections that arrive without ``track_id`` (one
-            tracker per label, its state kept with the recording); None makes each
-            such detection its own one-frame track instead. Frames elapsed are
-            counted at ``frame_rate`` (20 Hz, the robots' pose rate).
-        reid: re-ID matching of new person tracks against the recording's
-            gallery (a person who comes back under a new track id keeps their
-            pseudonym when the detections carry embeddings).
-        reid_memory_s: an identity unseen for longer than this (s) forgets its
-            appearance and is no longer matched, which bounds the gallery's
-            size on long recordings (the pseudonym bindings stay).
-        body_height_m: height (m) of the pose's origin (the body frame) above the
-            ground it stands on; the local ground for ``ground_height`` is the
-            pose's altitude minus this.
-        person_history_max: most raw observations a person track keeps for the
-            smoother at the end; beyond it, a window folds the settled part of the
-            history into sums and a prior (:mod:`pgg.grounding.fold`), so a
-            person's state record stays small (64: at most 356 + 48 + pseudonym +
-            56 x 64 bytes, under 4 KB, and 3.5 KB with symmetric covariances, as the
-            projection makes them) however long the person is tracked, and the cost
-            of a window does not grow with the track's age. None keeps every
-            observation: the end smooths each whole track, as the paper does, at
-            48 B per observation. Both association models (``paper``,
-            ``default``) fold by default: it is a bound on stored state, not part
-            of either model, and what it changes in a speed (RMS 0.03 km/h on
-            simulated walkers, ``tests/unit/grounding/test_fold.py``) is below
-            the speeds' own error.
-        person_fold_lag_s: a fold counts the smoothed speeds of samples at least
-            this long (s) before the newest observation and drops every observation
-            up to there; newer ones wait for more future data. The dropped part
-            lives on as the filter state after its last counted sample, which the
-            next smoothing starts from, so the lag is the fold's only approximation
-            of the whole track's smoothing (without robust inliers, exact to
-            rounding for a long lag). 1.5 s, measured on 24 simulated walkers:
-            without robust inliers (the lag's effect alone) the folded speed is
-            0.022 km/h RMS from whole-track smoothing (1 s: 0.069; 0.5 s: 0.14);
-            with them 0.029 (1 s: 0.036; 0.5 s: 0.029), outlier decisions per kept
-            history dominating. The kept history is about a lag plus a window of
-            observations (27 + 54 at 18 Hz and 3 s windows), which is what a
-            window smooths per person; denser tracks shrink the lag to fit
-            ``person_history_max``.
-        person_window_speed: what a window's person fact gives as the speed.
-            ``"smoothed"``: the mean RTS-smoothed speed (robust inliers, as at the
-            end) over the track's observations in this window, with its kept
-            history and fold prior before them: the same smoothing a fold makes
-            anyway (a track that does not fold this window is smoothed once, at
-            most ``person_history_max`` observations). ``"filter"``: the online
-            filter's latest speed. A track with fewer than
-            ``MIN_SMOOTHED_OBSERVATIONS`` kept observations reports the filter's.
-    """
-
-    association: AssociationConfig = field(default_factory=AssociationConfig.default)
-    kalman: KalmanConfig = field(default_factory=KalmanConfig)
-    tracking: ByteTrackConfig | None = field(
-        default_factory=lambda: ByteTrackConfig(frame_rate=20.0))
-    reid: ReidConfig = field(default_factory=ReidConfig)
-    reid_memory_s: float = 600.0
-    sigma_disp_px: float = 0.5
-    sigma_px: float = 2.0
-    body_height_m: float = 0.0
-    person_history_max: int | None = 64
-    person_fold_lag_s: float = 1.5
-    person_window_speed: Literal["smoothed", "filter"] = "smoothed"
-
-    def __post_init__(self) -> None:
-        if self.person_window_speed not in ("smoothed", "filter"):
-            raise InvalidInput("person_window_speed", "must be 'smoothed' or 'filter', got "
-                                                      f"{self.person_window_speed!r}")
-        limit = self.person_history_max
-        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int)
-                                  or limit < MIN_PERSON_HISTORY):
-            raise InvalidInput("person_history_max", f"must be None or an integer >= "
-                                                     f"{MIN_PERSON_HISTORY}, got {limit!r}")
-        lag = self.person_fold_lag_s
-        if not (isinstance(lag, int | float) and math.isfinite(lag) and lag >= 0.0):
-            raise InvalidInput("person_fold_lag_s", f"must be a finite number >= 0, "
-                                                    f"got {lag!r}")
-
-
-@dataclass
-class RecordingState:
-    """What pgg remembers about one recording between windows.
-
-    It may be partial: a state store loads only the tracks a window touches
-    (:func:`touched_tracks`) plus the recording's counters, so nothing here may
-    depend on tracks that are absent.
-
-    Attributes:
-        beliefs: association state per track, keyed ``"<label>:<track_id>"``.
-        persons: Kalman state and history per person track, ``"person:<track_id>"``.
-        n_persons: persons seen so far in the recording (pseudonyms Person_01...).
-        windows_applied: windows folded in so far.
-        trackers: ByteTrack state per label, for detections without track ids.
-        gallery: the re-ID gallery (None until a window with persons); with it,
-            ``n_persons`` is its number of identities.
-    """
-
-    beliefs: dict[str, TrackBelief] = field(default_factory=dict)
-    persons: dict[str, PersonTrack] = field(default_factory=dict)
-    trackers: dict[str, TrackerState] = field(default_factory=dict)
-    gallery: Gallery | None = None
-    n_persons: int = 0
-    windows_applied: int = 0
-
-
-@dataclass(frozen=True)
-class WindowResult:
-    """Facts grounded from one window."""
-
-    window_id: str
-    facts: list[Fact]
-    counts: dict[str, int]
-    skipped: dict[str, int]
 
 
 @dataclass(frozen=True)
@@ -427,7 +303,7 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
             seen_at[name] = persons[name].state.x[[0, 2]].copy()  # [e, ve, n, vn]
     rot_end = work.rot_f[-1]
     yaw_end = float(np.arctan2(rot_end[1, 0], rot_end[0, 0]))
-    relative = {name: _relative(point, work.pos_f[-1, :2], yaw_end)
+    relative = {name: distance_bearing(point, work.pos_f[-1, :2], yaw_end)
                 for name, point in seen_at.items()}
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
@@ -461,131 +337,6 @@ def foot_heights(camera: CameraModel, body_from_camera_rot: FloatArray,
     out: FloatArray = camera_height_m + depth_m * (up[:, 0] * xy[:, 0] + up[:, 1] * xy[:, 1]
                                                    + up[:, 2])
     return out
-
-
-def untracked_labels(window: Window) -> list[str]:
-    """Labels with at least one detection that arrived without a ``track_id``."""
-    return sorted({d.label for f in window.frames for d in f.detections if d.track_id is None})
-
-
-def _scan(window: Window) -> tuple[set[str], set[str], bool]:
-    """One pass over the detections (a gateway makes it per request): the state keys
-    of the tracked detections of stateful labels, the labels of id-less detections
-    and whether any is a person."""
-    keys: set[str] = set()
-    untracked: set[str] = set()
-    person = False
-    for frame in window.frames:
-        for d in frame.detections:
-            label, track = d.label, d.track_id
-            if track is None:
-                untracked.add(label)
-            elif label in STATEFUL:
-                keys.add(f"{label}:{track}")
-            if label == "person":
-                person = True
-    return keys, untracked, person
-
-
-def track_window(window: Window, trackers: dict[str, TrackerState],
-                 config: ByteTrackConfig | None) -> tuple[Window, dict[str, TrackerState], int]:
-    """Give detections without ``track_id`` the ids of pgg's ByteTrack (one per label).
-
-    Each label's tracker folds in the window's frames in time order; a detection
-    gets ``"pgg-<id>"`` of the confirmed track it joined. Detections the tracker
-    does not report (a track's first frame before confirmation, low-score
-    background) are dropped and counted. Detections that came with ids pass
-    unchanged. With ``config`` None nothing changes.
-
-    Returns:
-        ``(window, trackers, dropped)``: the window with ids filled in, the new
-        tracker states (only labels that were tracked change) and the count of
-        dropped detections.
-
-    Raises:
-        InvalidInput: a frame time not after the tracker's last one (naming
-            ``frames[i].t_s``): the recording's clock went backwards.
-    """
-    labels = untracked_labels(window)
-    if config is None or not labels:
-        return window, trackers, 0
-    out = dict(trackers)
-    ids: dict[tuple[int, int], str | None] = {}
-    for label in labels:
-        state = out.get(label, TrackerState.empty())
-        for f, frame in enumerate(window.frames):
-            rows = [d for d, det in enumerate(frame.detections)
-                    if det.label == label and det.track_id is None]
-            if not rows:
-                continue
-            if state.last_t_s is not None and frame.t_s <= state.last_t_s:
-                if f > 0 and frame.t_s == window.frames[f - 1].t_s:
-                    ids.update(dict.fromkeys(((f, d) for d in rows), None))
-                    continue  # a second image at the same instant: nothing to track
-                raise InvalidInput(f"frames[{f}].t_s", f"{frame.t_s} s is not after the "
-                                   f"tracker's last frame at {state.last_t_s} s "
-                                   "(the recording's clock must not go backwards)")
-            boxes = [frame.detections[d].bbox_xyxy_px for d in rows]
-            scores = [frame.detections[d].score for d in rows]
-            try:
-                state, assigned = bytetrack_update(state, boxes, scores, frame.t_s, config)
-            except Conflict as exc:  # defensive: the time check above runs first
-                raise InvalidInput(f"frames[{f}].t_s", exc.message) from exc
-            for d, tid in zip(rows, assigned.tolist(), strict=True):
-                ids[(f, d)] = f"{TRACK_PREFIX}{tid}" if tid >= 0 else None
-        out[label] = state
-    frames: list[Frame] = []
-    dropped = 0
-    for f, frame in enumerate(window.frames):
-        dets: list[Detection] = []
-        for d, det in enumerate(frame.detections):
-            if det.track_id is not None:
-                dets.append(det)
-                continue
-            tid = ids.get((f, d))
-            if tid is None:
-                dropped += 1
-            else:
-                dets.append(det.model_copy(update={"track_id": tid}))
-        frames.append(frame.model_copy(update={"detections": dets}))
-    return window.model_copy(update={"frames": frames}), out, dropped
-
-
-def touched_tracks(window: Window, config: GroundingConfig | None = None) -> list[str]:
-    """State keys (``"<label>:<track_id>"``) that grounding ``window`` reads and writes.
-
-    With tracking on, the trackers of labels with id-less detections are read
-    too; the tracks they may continue are known only from those trackers
-    (:func:`tracker_tracks`). With tracking off, id-less detections are
-    one-window tracks and need no stored state.
-    """
-    cfg = config or GroundingConfig()
-    names, untracked, person = _scan(window)
-    if cfg.tracking is not None:
-        names.update(f"{TRACKER_PREFIX}{label}" for label in untracked)
-    if person:
-        names.add(GALLERY)
-    if cfg.association.own_path:
-        names.add(f"path:{ROBOT_PATH_TRACK}")
-    return sorted(names)
-
-
-def tracker_tracks(window: Window, state: RecordingState,
-                   config: GroundingConfig | None = None) -> list[str]:
-    """State keys of the tracks that the stored trackers may assign in ``window``.
-
-    Once the trackers of :func:`touched_tracks` are read, these are the other
-    records to read: every live track of a label the window tracks.
-    """
-    cfg = config or GroundingConfig()
-    if cfg.tracking is None:
-        return []
-    names: list[str] = []
-    for label in untracked_labels(window):
-        tracker = state.trackers.get(label)
-        if tracker is not None and label in STATEFUL:
-            names.extend(f"{label}:{TRACK_PREFIX}{i}" for i in tracker.ids.tolist())
-    return sorted(names)
 
 
 def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
@@ -678,111 +429,23 @@ def _mean_points(labels: Sequence[str], tracks: Sequence[str],
     return {name: points[idx].mean(axis=0) for name, idx in rows.items()}
 
 
-def _relative(point: FloatArray, robot: FloatArray, yaw_rad: float) -> tuple[float, float]:
-    """Horizontal distance (m) and bearing from the heading (deg, CCW positive, (-180, 180])."""
-    d = point - robot
-    bearing = math.degrees(math.atan2(float(d[1]), float(d[0])) - yaw_rad)
-    bearing = (bearing + 180.0) % 360.0 - 180.0
-    return float(np.hypot(d[0], d[1])), 180.0 if bearing == -180.0 else bearing
-
-
-def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,
-                      belief: TrackBelief, where: tuple[float, float] | None) -> Fact:
-    result = summarize(belief)
-    feats = osm_map.features(kind)
-    index = feats.index_of_key
-
-    def label(key: int) -> str | None:
-        i = index.get(key)
-        return None if i is None else feats.names[i]
-
-    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p))
-                for k, p in result.evidence[:EVIDENCE_TOP]]
-    fields: dict[str, object] = {
-        "kind": kind, "track_id": name.split(":", 1)[1],
-        "probability": min(1.0, max(0.0, result.probability)),
-        "n_observations": result.n_updates, "evidence": evidence}
-    if result.best_key is not None:
-        i = index.get(result.best_key)
-        fields.update(osm_id=key_to_id(result.best_key), name=label(result.best_key),
-                      usage=None if i is None else feats.usage[i],
-                      surface=None if i is None else feats.surface[i])
-    return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]
-
-
-class _Where(TypedDict, total=False):
-    distance_m: float
-    bearing_deg: float
-
-
-def _where_fields(where: tuple[float, float] | None) -> _Where:
-    """A fact's distance (m) and bearing (deg) fields, rounded; none when unknown."""
-    if where is None:
-        return {}
-    return {"distance_m": round(where[0], 1), "bearing_deg": round(where[1], 1)}
-
-
-def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, TrackBelief],
-              persons: dict[str, PersonTrack],
-              relative: dict[str, tuple[float, float]] | None = None,
-              speeds: Mapping[str, tuple[float, float] | None] | None = None,
-              ) -> list[Fact]:
-    """Facts of the named tracks (``touched``: state key -> kind), sorted by key.
-
-    ``relative`` gives, per state key, the object's distance (m) and bearing (deg)
-    from the robot at the window's end; rounded into the facts where present.
-    ``speeds``: per person state key, the window's smoothed speed and its sigma
-    (km/h, ``GroundingConfig.person_window_speed``), or None: the track is no one
-    object's (:func:`pgg.grounding.robust.coherent`) and its fact has no speed; a
-    person not in ``speeds`` gets the online filter's.
-    """
-    facts: list[Fact] = []
-    where = relative or {}
-    given = speeds or {}
-    latest = latest_person_tracks(persons, [n for n, k in touched.items() if k == "person"])
-    for name, kind in sorted(touched.items()):
-        if kind == "person" and latest[persons[name].pseudonym] != name:
-            continue
-        if kind in ("building", "path"):
-            fact = _association_fact(osm_map, kind, name, beliefs[name],  # type: ignore[arg-type]
-                                     where.get(name))
-        else:
-            track = persons[name]
-            value: float | None
-            spread: float | None
-            if name in given:
-                value, spread = given[name] or (None, None)
-            else:
-                speed, sigma = speed_kmh(track.state.x[None], track.state.P[None])
-                value, spread = float(speed[0]), float(sigma[0])
-            fact = Fact(kind="person", track_id=track.pseudonym, speed_kmh=value,
-                        speed_sigma_kmh=spread, n_observations=track.state.n,
-                        **_where_fields(where.get(name)))
-        facts.append(fact)
-    return facts
-
-
-def finalize(state: RecordingState, config: GroundingConfig | None = None) -> list[Fact]:
-    """RTS-smoothed speeds of every person with at least two observations that are
-    one object's (:func:`pgg.grounding.robust.coherent`; a history that is not,
-    such as a false detection whose depth jumps along its ray, gives no speed).
-
-    The tracks of one re-identified person (one pseudonym) are smoothed as one
-    history, in time order, where they are physically consistent
-    (:func:`pgg.grounding.persons.person_segments`); inconsistent ones are
-    smoothed apart and the person's speed is the mean over all smoothed samples:
-    the folded sums of its
-    tracks (:mod:`pgg.grounding.fold`) plus the samples of the kept histories
-    after each track's ``counted_until_t_s``. ``n_observations`` counts every
-    observation, folded ones included.
-
-    A folded track was smoothed on its own while it was folded; only its kept
-    tail is smoothed together with the tracks that continue it. A segment's
-    smoothing starts from its first track's prior
-    (:attr:`pgg.grounding.fold.Folded.prior`: the filter state where its folds
-    stopped); a later track of the segment continues
-    the segment's history (its own prior, from before the segment's kept rows, is
-    not used).
-    """
-    cfg = config or GroundingConfig()
-    return person_speeds(state.persons.values(), cfg.kalman)
+__all__ = [
+    "EVIDENCE_TOP",
+    "GALLERY",
+    "ROBOT_PATH_TRACK",
+    "STATEFUL",
+    "TRACKER_PREFIX",
+    "TRACK_PREFIX",
+    "GroundingConfig",
+    "RecordingState",
+    "WindowResult",
+    "facts_for",
+    "finalize",
+    "foot_heights",
+    "ground_window",
+    "ground_windows",
+    "touched_tracks",
+    "track_window",
+    "tracker_tracks",
+    "untracked_labels",
+]

@@ -3,8 +3,8 @@
 A runner owns a loaded network and nothing else: it knows its input and output
 :class:`TensorSpec` s, checks every feed against them (name, dtype, rank, fixed
 dims) and returns the outputs by name as numpy arrays. Pre- and postprocessing
-live in :mod:`pgg.perception.models`, so they stay pure and testable without a
-network.
+live in the adapters (:mod:`pgg.perception.models` names them), so they stay
+pure and testable without a network.
 
 * :class:`OnnxRunner` - an ``onnxruntime.InferenceSession``; specs come from
   the ONNX graph. On a GPU provider it runs through IO binding (outputs are

@@ -109,7 +109,7 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
             written too (as new, version 0 expected).
         max_retries: re-reads after a version conflict before giving up.
         more: records to read as well, known only from the records read
-            (:func:`pgg.grounding.window.tracker_tracks`: the live tracks of the
+            (:func:`pgg.grounding.window_tracking.tracker_tracks`: the live tracks of the
             stored trackers); the read is repeated with them before computing.
 
     Returns:

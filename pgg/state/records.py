@@ -248,7 +248,7 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
 def decode_trackers(records: Mapping[str, bytes]) -> RecordingState:
     """The partial state of only the ``"_tracker:<label>"`` records in ``records``.
 
-    What :func:`pgg.grounding.window.tracker_tracks` reads, for a caller that keeps
+    What :func:`pgg.grounding.window_tracking.tracker_tracks` reads, for a caller that keeps
     the other records as bytes.
 
     Raises:

@@ -41,10 +41,10 @@ class PersonFields(BaseModel):
         person_history_max: most observations a person track keeps before it folds
             its settled history (``PGG_PERSON_HISTORY_MAX``; 0: never fold, every
             observation is kept, the record grows 48 B each);
-            :attr:`pgg.grounding.window.GroundingConfig.person_history_max`.
+            :attr:`pgg.grounding.recording.GroundingConfig.person_history_max`.
         person_window_speed: ``smoothed`` or ``filter``
             (``PGG_PERSON_WINDOW_SPEED``);
-            :attr:`pgg.grounding.window.GroundingConfig.person_window_speed`.
+            :attr:`pgg.grounding.recording.GroundingConfig.person_window_speed`.
             ``person_history_max=0`` with ``filter`` costs least CPU per window.
     """
 
