@@ -135,16 +135,32 @@ class CameraModel:
 
         Raises:
             InvalidInput: ``pixels`` NaN/inf, or a pixel outside the region where
-                the distortion model can be inverted.
+                the distortion model can be inverted (no root, or only a root where the
+                model folds back or through the centre: beyond the lens's field of view).
         """
-        uv = as_points(pixels, "pixels", 2)
+        xy, bad = self._undistort(as_points(pixels, "pixels", 2))
+        if np.any(bad):
+            raise InvalidInput("pixels", f"cannot undistort pixel at index {first_bad(bad)}: "
+                                         "outside the distortion model's invertible range")
+        return xy
+
+    def invertible(self, pixels: npt.ArrayLike) -> BoolArray:
+        """Which pixels (N, 2) :meth:`undistort` can invert (N,) (all, without distortion).
+
+        Raises:
+            InvalidInput: ``pixels`` NaN/inf.
+        """
+        return ~self._undistort(as_points(pixels, "pixels", 2))[1]
+
+    def _undistort(self, uv: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """:meth:`undistort`'s coordinates (N, 2) and which pixels failed to invert (N,)."""
         target = np.column_stack([(uv[:, 0] - self.cx_px) / self.fx_px,
                                   (uv[:, 1] - self.cy_px) / self.fy_px])
-        if not any(self.distortion):
-            return target
+        if not any(self.distortion) or not len(target):
+            return target, np.zeros(len(target), dtype=bool)
         xy = target.copy()
         # Far outside the lens's valid range Newton may diverge; such points end
-        # non-finite or with a large residual and are reported below.
+        # non-finite or with a large residual and are reported as failed.
         with np.errstate(all="ignore"):
             for _ in range(_UNDISTORT_MAX_ITER):
                 residual = self._distort(xy) - target
@@ -156,11 +172,14 @@ class CameraModel:
                 step_y = (jac[:, 0, 0] * residual[:, 1] - jac[:, 1, 0] * residual[:, 0]) / det
                 xy = xy - np.column_stack([step_x, step_y])
             err = np.abs(self._distort(xy) - target).max(axis=1)
-        bad = ~(err < 1.0e-9)
-        if np.any(bad):
-            raise InvalidInput("pixels", f"cannot undistort pixel at index {first_bad(bad)}: "
-                                         "outside the distortion model's invertible range")
-        return xy
+            # A root where the distortion map folds back (its Jacobian's determinant
+            # not positive) or through the centre (the ray on the pixel's far side)
+            # solves the polynomial but is not where the ray came from.
+            jac = self.distortion_jacobian(xy)
+            det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+            same_side = np.einsum("ij,ij->i", xy, target) >= 0.0
+        bad: BoolArray = ~((err < 1.0e-9) & (det > 0.0) & same_side)
+        return xy, bad
 
     def ray(self, pixels: npt.ArrayLike) -> FloatArray:
         """Pixels (N, 2) -> unit viewing rays (N, 3) in the optical frame (z > 0)."""

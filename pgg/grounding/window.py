@@ -225,24 +225,30 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     pixels = flat.point[keep]
     source: Literal["stereo", "given"] = (
         "stereo" if camera.stereo_baseline_m is not None else "given")
-    proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
-                          flat.depth[keep], depth_source=source,
-                          sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
-                          sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
-                          sigma_depth_m=(flat.depth_sigma[keep]
-                                         if np.isfinite(flat.depth_sigma).any() else None))
-    az = bearing_interval(camera, mount, rot_f[fi], bbox)
     labels = [flat.label[i] for i in keep]
-    # Heights above the robot's own ground level (ground_height): the pose's
-    # altitude minus the body height. A pose error moves point and ground together.
-    ground_up = pos_f[fi, 2] - cfg.body_height_m
-    cam_up = proj.camera_enu[:, 2] - ground_up
-    heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
-    is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
-    if cfg.association.facade_foot and is_bldg.any():
-        heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
-                                           bbox[is_bldg], flat.depth[keep][is_bldg],
-                                           cam_up[is_bldg])
+    try:
+        proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+                              flat.depth[keep], depth_source=source,
+                              sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
+                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
+                              sigma_depth_m=(flat.depth_sigma[keep]
+                                             if np.isfinite(flat.depth_sigma).any() else None))
+        az = bearing_interval(camera, mount, rot_f[fi], bbox)
+        # Heights above the robot's own ground level (ground_height): the pose's
+        # altitude minus the body height. A pose error moves point and ground together.
+        ground_up = pos_f[fi, 2] - cfg.body_height_m
+        cam_up = proj.camera_enu[:, 2] - ground_up
+        heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
+        is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
+        if cfg.association.facade_foot and is_bldg.any():
+            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
+                                               bbox[is_bldg], flat.depth[keep][is_bldg],
+                                               cam_up[is_bldg])
+    except InvalidInput as exc:
+        named = _distorted_pixel(window, flat, keep, camera) if exc.field == "pixels" else None
+        if named is None:
+            raise
+        raise named from exc
     work.keep, work.labels, work.tracks = keep, labels, [flat.track[i] for i in keep]
     work.t_obs, work.point, work.cov = t_f[fi], proj.point_enu, proj.cov_enu
     work.cam, work.az, work.heights = proj.camera_enu, az, heights
@@ -339,6 +345,12 @@ def foot_heights(camera: CameraModel, body_from_camera_rot: FloatArray,
     return out
 
 
+def _wire_index(flat: _Flat, row: int) -> tuple[int, int]:
+    """``(frame, detection)`` indices in the window of flattened detection ``row``."""
+    f = int(flat.frame[row])
+    return f, int(np.sum(flat.frame[:row] == f))
+
+
 def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
     try:
         check_bboxes(flat.bbox, camera)
@@ -346,10 +358,37 @@ def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
         # Name the wire field of the first box that lies outside the image.
         inside = ((flat.bbox[:, 2] > 0) & (flat.bbox[:, 0] < camera.width_px)
                   & (flat.bbox[:, 3] > 0) & (flat.bbox[:, 1] < camera.height_px))
-        bad = int(np.flatnonzero(~inside)[0]) if (~inside).any() else 0
-        f = int(flat.frame[bad])
-        j = int(np.sum(flat.frame[:bad] == f))
+        f, j = _wire_index(flat, int(np.flatnonzero(~inside)[0]) if (~inside).any() else 0)
         raise InvalidInput(f"frames[{f}].detections[{j}].bbox_xyxy_px", exc.reason) from exc
+
+
+def _distorted_pixel(window: Window, flat: _Flat, keep: npt.NDArray[np.int64],
+                     camera: CameraModel) -> InvalidInput | None:
+    """The first kept detection with a pixel that ``camera.distortion`` cannot invert,
+    named by its wire field; None when every pixel the projection reads inverts.
+
+    The pixels read are the detection's point (``point_px``, else its box centre),
+    its box's left and right edges at mid-height (bearing) and its bottom centre
+    (a facade's foot).
+    """
+    bbox = flat.bbox[keep]
+    mid_y = (bbox[:, 1] + bbox[:, 3]) / 2
+    read = np.stack([flat.point[keep], np.column_stack([bbox[:, 0], mid_y]),
+                     np.column_stack([bbox[:, 2], mid_y]),
+                     np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, bbox[:, 3]])])  # (4, N, 2)
+    bad = ~camera.invertible(read.reshape(-1, 2)).reshape(4, -1)
+    failing = np.flatnonzero(bad.any(axis=0))
+    if not len(failing):
+        return None
+    r = int(failing[0])
+    f, j = _wire_index(flat, int(keep[r]))
+    which = int(np.flatnonzero(bad[:, r])[0])
+    given = window.frames[f].detections[j].point_px is not None
+    field = "point_px" if which == 0 and given else "bbox_xyxy_px"
+    x, y = read[which, r]
+    return InvalidInput(f"frames[{f}].detections[{j}].{field}",
+                        f"pixel ({x:.1f}, {y:.1f}) lies outside the region where "
+                        "camera.distortion can be inverted (check the coefficients)")
 
 
 def _associate(osm_map: OsmMap, kind: Literal["building", "path"],

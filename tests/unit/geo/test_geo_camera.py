@@ -105,6 +105,29 @@ def test_undistort_rejects_nan_and_uninvertible_pixels() -> None:
     assert "index 1" in info.value.reason
 
 
+def test_invertible_says_which_pixels_undistort() -> None:
+    """Hand-worked: x_d = x (1 + k1 x^2) with k1 = -0.8 peaks at x = sqrt(1 / 2.4), where
+    x_d = 0.430; pixels farther than 0.430 * fx from the centre have no inverse."""
+    cam = CameraModel(**GOOD, distortion=(-0.8, 0.0, 0.0, 0.0, 0.0))
+    # 0.48 has no root before the fold; Newton finds x = -1.307 (-1.307 + 0.8 * 1.307^3
+    # = 0.48), through the centre and past the fold: not the pixel's ray
+    pixels = [[320.0 + 0.40 * 500.0, 240.0], [320.0 - 0.45 * 500.0, 240.0], [320.0, 240.0],
+              [320.0 + 0.48 * 500.0, 240.0]]
+    assert cam.invertible(pixels).tolist() == [True, False, True, False]
+    assert cam.invertible(np.zeros((0, 2))).shape == (0,)
+    with pytest.raises(InvalidInput, match="index 1"):
+        cam.undistort(pixels)
+    assert np.allclose(cam.undistort([pixels[0]]), _undistort_1d(0.40, -0.8), atol=1e-12)
+    assert CameraModel(**GOOD).invertible([[1e6, -1e6]]).tolist() == [True]
+
+
+def _undistort_1d(x_d: float, k1: float) -> list[list[float]]:
+    """The root of x (1 + k1 x^2) = x_d nearest 0, by numpy's polynomial roots."""
+    roots = np.roots([k1, 0.0, 1.0, -x_d])
+    real = roots[np.abs(roots.imag) < 1e-12].real
+    return [[float(real[np.argmin(np.abs(real))]), 0.0]]
+
+
 GOOD: dict[str, Any] = {"width_px": 640, "height_px": 480, "fx_px": 500.0, "fy_px": 500.0,
                         "cx_px": 320.0, "cy_px": 240.0}
 

@@ -105,6 +105,26 @@ def test_bbox_outside_image_names_the_field_and_keeps_state() -> None:
     assert state.beliefs["building:b1"].to_bytes() == before  # nothing half-applied
 
 
+@pytest.mark.parametrize(("bad", "field"), [
+    # k1 = -0.8 inverts only within 0.430 * FX = 430 px of the centre (u = 500)
+    ({"bbox_xyxy_px": [10.0, 380.0, 60.0, 420.0]}, "bbox_xyxy_px"),
+    ({"bbox_xyxy_px": [400.0, 380.0, 600.0, 420.0], "point_px": [20.0, 400.0]}, "point_px"),
+    ({"bbox_xyxy_px": [460.0, 300.0, 540.0, 790.0]}, None),  # the foot of a facade inverts
+])
+def test_uninvertible_pixel_names_the_detection(bad: dict[str, Any], field: str | None) -> None:
+    good = {"label": "building", "bbox_xyxy_px": _facade_box(20.0), "depth_m": 20.0,
+            "track_id": "b1"}
+    window = _window(0.0, [good, {"label": "car", "depth_m": 5.0, **bad}])
+    window["camera"]["distortion"] = [-0.8, 0.0, 0.0, 0.0, 0.0]
+    if field is None:
+        ground_window(_map(), parse_window(window), RecordingState())
+        return
+    with pytest.raises(InvalidInput) as info:
+        ground_window(_map(), parse_window(window), RecordingState())
+    assert info.value.field == f"frames[0].detections[1].{field}"
+    assert "camera.distortion can be inverted" in info.value.reason
+
+
 def test_counts_are_unique_tracks() -> None:
     cars = [{"label": "car", "bbox_xyxy_px": [100, 400, 200, 480], "depth_m": 10.0,
              "track_id": f"c{i}"} for i in range(4)]
