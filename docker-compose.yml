@@ -81,8 +81,13 @@ services:
       PGG_SERVICE: grounding
       PGG_PORT: "8081"
       PGG_MAP:
+      # the fleet's map registry: a map PUT through the gateway reaches every replica
+      PGG_REDIS_URL: ${PGG_REDIS_URL:-redis://redis:6379/0}
     expose:
       - "8081"
+    depends_on:
+      redis:
+        condition: service_healthy
     healthcheck:
       <<: *healthcheck
       test: ["CMD", "python", "-c",

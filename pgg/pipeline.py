@@ -16,6 +16,7 @@ re-exported here.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -67,6 +68,7 @@ from pgg.stages import (
 )
 from pgg.state import RecordingKey, StateStore, store_from_url
 from pgg.state.apply import apply_records
+from pgg.state.maps import MapRegistry, map_sha256, registry_from_url
 from pgg.state.records import decode_state, decode_trackers
 
 # --------------------------------------------------------------------------- pipeline
@@ -94,13 +96,22 @@ def recording_key(robot_id: str, recording_id: str) -> RecordingKey:
 
 
 class Pipeline:
-    """What every transport (REST, gRPC, CLI) calls; stages and store are injected."""
+    """What every transport (REST, gRPC, CLI) calls; stages and store are injected.
+
+    With a map registry (``maps``: the Redis deployments, where several gateways
+    and grounding replicas serve one fleet) a replaced map is published there,
+    and every grounding call names the fleet's current map, read from the
+    registry at most every ``map_check_s`` seconds, so that a stage holding
+    another one follows it (:meth:`pgg.stages.LocalGrounding.use_map`). A
+    replacement reaches every replica within about ``map_check_s``.
+    """
 
     def __init__(self, store: StateStore, grounding: GroundingStage, *,
                  perception: PerceptionStage | None = None,
                  augmentation: AugmentationStage | None = None,
                  config: GroundingConfig | None = None, limits: WindowLimits | None = None,
-                 finished_ttl_s: float = 86400.0) -> None:
+                 finished_ttl_s: float = 86400.0, maps: MapRegistry | None = None,
+                 map_check_s: float = 1.0) -> None:
         self.store = store
         self.grounding = grounding
         self.perception: PerceptionStage = perception or LocalPerception()
@@ -108,6 +119,24 @@ class Pipeline:
         self.config = config or GroundingConfig()
         self.limits = limits or WindowLimits()
         self.finished_ttl_s = finished_ttl_s
+        self.maps = maps
+        self.map_check_s = map_check_s
+        self._fleet_map: str | None = None
+        self._fleet_map_at = -math.inf
+
+    async def fleet_map(self) -> str | None:
+        """SHA-256 of the fleet's current map (None: no registry, or none published),
+        cached for ``map_check_s``.
+
+        Raises:
+            UpstreamUnavailable: the registry is down.
+        """
+        if self.maps is None:
+            return None
+        now = time.monotonic()
+        if now - self._fleet_map_at >= self.map_check_s:
+            self._fleet_map, self._fleet_map_at = await self.maps.current(), now
+        return self._fleet_map
 
     async def submit(self, window: Window) -> Submitted:
         """Ground one window exactly once; a duplicate ``window_id`` gets the stored result.
@@ -124,9 +153,12 @@ class Pipeline:
 
         # The records go to the grounding stage as read and come back as it encodes
         # them: the remote stage forwards them undecoded (the local one decodes).
+        fleet_map = await self.fleet_map()
+
         async def compute(records: Mapping[str, bytes]) -> tuple[bytes, dict[str, bytes]]:
             t2 = time.perf_counter()
-            result, new_records = await self.grounding.ground_records(seen, records)
+            result, new_records = await self.grounding.ground_records(seen, records,
+                                                                      map_sha256=fleet_map)
             t3 = time.perf_counter()
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
             t4 = time.perf_counter()
@@ -162,7 +194,8 @@ class Pipeline:
             NotFound: unknown (or erased / expired) recording.
         """
         state = await self._state(key)
-        facts = await self.grounding.facts(state, smoothed=True)
+        facts = await self.grounding.facts(state, smoothed=True,
+                                           map_sha256=await self.fleet_map())
         await self.store.finish(key, self.finished_ttl_s)
         return FinalizeResult(robot_id=key.robot_id, recording_id=key.recording_id,
                               windows_applied=state.windows_applied,
@@ -176,7 +209,8 @@ class Pipeline:
             NotFound: unknown recording.
         """
         state = await self._state(key)
-        facts = await self.grounding.facts(state, smoothed=False)
+        facts = await self.grounding.facts(state, smoothed=False,
+                                           map_sha256=await self.fleet_map())
         return TracksResult(robot_id=key.robot_id, recording_id=key.recording_id,
                             windows_applied=state.windows_applied, n_persons=state.n_persons,
                             tracks=facts)
@@ -196,7 +230,21 @@ class Pipeline:
         return await self.grounding.map_info()
 
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo:
-        return await self.grounding.replace_map(data, fmt)
+        """Swap the grounding stage's map; with a registry, publish it to the fleet.
+
+        The stage validates the file first (a bad one changes nothing anywhere).
+
+        Raises:
+            InvalidInput: unknown format or unreadable map.
+            UpstreamUnavailable: the stage or the registry is down. With the registry
+                down after the stage accepted the map, this stage holds the new map
+                and the others the old one until the upload is repeated.
+        """
+        info = await self.grounding.replace_map(data, fmt)
+        if self.maps is not None:
+            sha = await self.maps.publish(data, fmt)
+            self._fleet_map, self._fleet_map_at = sha, time.monotonic()
+        return info
 
     async def readiness(self) -> dict[str, str]:
         """Check the store and each stage; check name -> ``"ok"`` or the failure."""
@@ -220,6 +268,8 @@ class Pipeline:
         await self.grounding.close()
         await self.augmentation.close()
         await self.store.close()
+        if self.maps is not None:
+            await self.maps.close()
 
 
 @dataclass(frozen=True)
@@ -236,6 +286,7 @@ class PipelineConfig:
     result_ttl_s: float = 600.0
     recording_ttl_s: float = 7 * 86400.0
     finished_ttl_s: float = 86400.0
+    map_check_s: float = 1.0  # how often the fleet's map is read from the registry
     stage_timeout_s: float = 10.0
     max_batch: int = 32  # in-process grounding: most windows grounded together
     person_history_max: int | None = 64  # GroundingConfig.person_history_max
@@ -258,10 +309,13 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
                              person_window_speed=cfg.person_window_speed)
     store = store_from_url(cfg.redis_url, result_ttl_s=cfg.result_ttl_s,
                            recording_ttl_s=cfg.recording_ttl_s)
+    maps = registry_from_url(cfg.redis_url)
     t = cfg.stage_timeout_s
     grounding: GroundingStage = (
         RemoteGrounding(cfg.grounding_url, cfg.model, timeout_s=t) if cfg.grounding_url
-        else LocalGrounding(load_map(cfg.map_path), config, max_batch=cfg.max_batch))
+        else LocalGrounding(load_map(cfg.map_path), config, max_batch=cfg.max_batch,
+                            map_sha256=map_sha256(Path(cfg.map_path).read_bytes()),
+                            maps=maps))
     perception: PerceptionStage = (
         RemotePerception(cfg.perception_url, timeout_s=t) if cfg.perception_url
         else LocalPerception(cfg.perception,
@@ -271,7 +325,8 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
                                        if cfg.augmentation_url
                                        else LocalAugmentation(cfg.llm, vlm=cfg.vlm))
     return Pipeline(store, grounding, perception=perception, augmentation=augmentation,
-                    config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s)
+                    config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s,
+                    maps=maps, map_check_s=cfg.map_check_s)
 
 __all__ = [
     "MAP_FORMATS",

@@ -155,7 +155,8 @@ class RemoteGrounding(RemoteStage):
         result, records = await self.ground_records(window, encode_state(state))
         return result, decode_state(records)
 
-    async def ground_records(self, window: Window, records: Mapping[str, bytes],
+    async def ground_records(self, window: Window, records: Mapping[str, bytes], *,
+                             map_sha256: str | None = None,
                              ) -> tuple[WindowResult, dict[str, bytes]]:
         """The service's answer, its records passed through undecoded but checked.
 
@@ -164,7 +165,8 @@ class RemoteGrounding(RemoteStage):
                 not framed as state records (:func:`check_records`): a broken or
                 mismatched grounding service, reported naming it and its URL.
         """
-        req = GroundRequest(model=self.model, window=window, records=records_to_wire(records))
+        req = GroundRequest(model=self.model, window=window, records=records_to_wire(records),
+                            map_sha256=map_sha256)
         out = GroundResponse.model_validate_json(await self.call("POST", "/v1/ground", req))
         try:
             new = records_from_wire(out.records)
@@ -176,9 +178,10 @@ class RemoteGrounding(RemoteStage):
                            f"{exc}") from exc
         return WindowResult(out.window_id, out.facts, out.counts, out.skipped), new
 
-    async def facts(self, state: RecordingState, *, smoothed: bool) -> list[Fact]:
+    async def facts(self, state: RecordingState, *, smoothed: bool,
+                    map_sha256: str | None = None) -> list[Fact]:
         req = FactsRequest(model=self.model, records=records_to_wire(encode_state(state)),
-                           smoothed=smoothed)
+                           smoothed=smoothed, map_sha256=map_sha256)
         return FactsResponse.model_validate_json(await self.call("POST", "/v1/facts", req)).facts
 
     async def map_info(self) -> MapInfo:

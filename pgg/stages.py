@@ -22,7 +22,7 @@ from pgg.augment.llm import ChatClient, LlmSettings
 from pgg.augment.rewrite import AugmentSettings, augment
 from pgg.augment.template import template_description
 from pgg.augment.vlm import VlmClient, VlmSettings
-from pgg.errors import InvalidInput
+from pgg.errors import InvalidInput, PggError, UpstreamUnavailable
 from pgg.grounding.window import (
     GroundingConfig,
     RecordingState,
@@ -35,6 +35,7 @@ from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
 from pgg.perception.stage import ImagePerception
 from pgg.schemas import AugmentationReport, Fact, Window
+from pgg.state.maps import MapRegistry, map_sha256
 from pgg.state.records import decode_state, encode_state
 
 MAP_FORMATS: dict[str, str] = {
@@ -123,6 +124,8 @@ class MapInfo(_Wire):
     named_buildings: int
     paths: int
     loaded_at_unix_s: float
+    sha256: str | None = None
+    """SHA-256 of the map's file (hex): the map's identity across replicas."""
 
 
 class GroundRequest(_Wire):
@@ -131,6 +134,8 @@ class GroundRequest(_Wire):
     model: str
     window: Window
     records: dict[str, str]
+    map_sha256: str | None = None
+    """The fleet's map (:mod:`pgg.state.maps`); None: the stage's own."""
 
 
 class GroundResponse(_Wire):
@@ -149,6 +154,7 @@ class FactsRequest(_Wire):
     model: str
     records: dict[str, str]
     smoothed: bool
+    map_sha256: str | None = None
 
 
 class FactsResponse(_Wire):
@@ -225,14 +231,17 @@ class GroundingStage(Protocol):
     :meth:`ground_records` is :meth:`ground` on the state's records
     (:mod:`pgg.state.records`): ``encode_state`` of the new state for
     ``decode_state(records)``, so a stage that only forwards records (the remote
-    one) need not decode them.
+    one) need not decode them. ``map_sha256`` names the fleet's map
+    (:mod:`pgg.state.maps`); a stage that holds another follows the registry first.
     """
 
     async def ground(self, window: Window, state: RecordingState,
                      ) -> tuple[WindowResult, RecordingState]: ...
-    async def ground_records(self, window: Window, records: Mapping[str, bytes],
+    async def ground_records(self, window: Window, records: Mapping[str, bytes], *,
+                             map_sha256: str | None = None,
                              ) -> tuple[WindowResult, dict[str, bytes]]: ...
-    async def facts(self, state: RecordingState, *, smoothed: bool) -> list[Fact]: ...
+    async def facts(self, state: RecordingState, *, smoothed: bool,
+                    map_sha256: str | None = None) -> list[Fact]: ...
     async def map_info(self) -> MapInfo: ...
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo: ...
     async def health(self) -> None: ...
@@ -332,18 +341,27 @@ class LocalGrounding:
     computed form the next one. Results and errors are each window's own, the
     same as :func:`~pgg.grounding.window.ground_window` alone.
 
+    A call that names a map (``map_sha256``) other than the one held makes the
+    stage follow the registry's current map first (:meth:`use_map`).
+
     Args:
         osm_map: the map.
         config: the stage's grounding config (a call may override it).
         max_batch: most windows per batch (1: no batching).
         on_batch: called with each batch's size (metrics); an attribute, settable.
+        map_sha256: SHA-256 of ``osm_map``'s file (:func:`pgg.state.maps.map_sha256`);
+            None: unknown.
+        maps: the fleet's map registry; None: this stage holds its own map only.
     """
 
     def __init__(self, osm_map: OsmMap, config: GroundingConfig | None = None, *,
-                 max_batch: int = 32, on_batch: Callable[[int], None] | None = None) -> None:
+                 max_batch: int = 32, on_batch: Callable[[int], None] | None = None,
+                 map_sha256: str | None = None, maps: MapRegistry | None = None) -> None:
         if not (isinstance(max_batch, int) and max_batch >= 1):
             raise InvalidInput("max_batch", f"must be an int >= 1, got {max_batch!r}")
         self._map = osm_map
+        self._sha = map_sha256
+        self._maps = maps
         self._config = config or GroundingConfig()
         self._loaded_at = time.time()
         self._swap = asyncio.Lock()
@@ -404,18 +422,61 @@ class LocalGrounding:
 
     async def ground_records(self, window: Window, records: Mapping[str, bytes], *,
                              config: GroundingConfig | None = None,
+                             map_sha256: str | None = None,
                              ) -> tuple[WindowResult, dict[str, bytes]]:
         """:meth:`ground` on the partial state's records; the new state's records out.
 
         Raises:
             PggError: a record that does not decode.
+            UpstreamUnavailable: the fleet's map cannot be fetched (:meth:`use_map`).
         """
+        await self.use_map(map_sha256)
         result, new_state = await self.ground(window, decode_state(records), config=config)
         return result, encode_state(new_state)
 
     async def facts(self, state: RecordingState, *, smoothed: bool,
-                    config: GroundingConfig | None = None) -> list[Fact]:
+                    config: GroundingConfig | None = None,
+                    map_sha256: str | None = None) -> list[Fact]:
+        await self.use_map(map_sha256)
         return state_facts(self._map, state, config or self._config, smoothed=smoothed)
+
+    async def use_map(self, sha256: str | None) -> None:
+        """Follow the fleet's map when a caller names one other than the one held.
+
+        The caller's name may be a little stale (a gateway caches it for a second),
+        so the registry decides: the stage swaps in the registry's *current* map,
+        or keeps its own if that is current. Maps only move forward: callers
+        naming an old and a new map cannot make the stage swap back and forth.
+        Queued windows are grounded on the map held when their batch runs.
+
+        Raises:
+            UpstreamUnavailable: no registry to fetch from, the registry is down, or
+                it no longer holds the file.
+            PggError: the registry's file does not load (a bug or a corrupted file).
+        """
+        if sha256 is None or sha256 == self._sha:
+            return
+        async with self._swap:
+            if sha256 == self._sha:  # another call swapped it in meanwhile
+                return
+            if self._maps is None:
+                raise UpstreamUnavailable(
+                    f"the fleet's map is {sha256[:12]}, this grounding stage holds "
+                    f"{(self._sha or 'an unnamed map')[:12]} and has no map registry to fetch "
+                    "it from (set PGG_REDIS_URL on every grounding replica)")
+            current = await self._maps.current()
+            if current is None or current == self._sha:
+                return  # the caller's name is stale (or nothing was ever published)
+            file = await self._maps.fetch(current)
+            if file is None or file.format not in MAP_FORMATS:
+                raise UpstreamUnavailable(f"the fleet's map {current[:12]} is not in the map "
+                                          "registry (expired or never stored)")
+            try:
+                new_map = await asyncio.to_thread(_load_bytes, file.data,
+                                                  MAP_FORMATS[file.format])
+            except InvalidInput as exc:
+                raise PggError(f"the fleet's map {current[:12]} does not load: {exc}") from exc
+            self._map, self._loaded_at, self._sha = new_map, time.time(), current
 
     async def map_info(self) -> MapInfo:
         s = self._map.summary()
@@ -423,10 +484,13 @@ class LocalGrounding:
         return MapInfo(source=s["source"], origin_lat_deg=origin["lat_deg"],  # type: ignore[arg-type]
                        origin_lon_deg=origin["lon_deg"], buildings=s["buildings"],  # type: ignore[arg-type]
                        named_buildings=s["named_buildings"], paths=s["paths"],  # type: ignore[arg-type]
-                       loaded_at_unix_s=self._loaded_at)
+                       loaded_at_unix_s=self._loaded_at, sha256=self._sha)
 
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo:
         """Load ``data`` as a ``fmt`` file; swap only if it loads (else the old map stays).
+
+        This stage alone: :meth:`pgg.pipeline.Pipeline.replace_map` publishes the map
+        to the fleet once a stage has accepted it.
 
         Raises:
             InvalidInput: ``format`` unknown, or ``map`` unreadable / empty.
@@ -437,7 +501,7 @@ class LocalGrounding:
                                          f"{', '.join(MAP_FORMATS)}")
         async with self._swap:
             new_map = await asyncio.to_thread(_load_bytes, data, suffix)
-            self._map, self._loaded_at = new_map, time.time()
+            self._map, self._loaded_at, self._sha = new_map, time.time(), map_sha256(data)
         return await self.map_info()
 
     async def health(self) -> None:

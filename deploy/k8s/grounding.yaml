@@ -59,6 +59,13 @@ spec:
                   name: pgg-config
                   key: PGG_MAP
                   optional: true
+            # The fleet's map registry: a map PUT through a gateway reaches every
+            # replica, the ones the HPA starts later included.
+            - name: PGG_REDIS_URL
+              valueFrom:
+                configMapKeyRef:
+                  name: pgg-config
+                  key: PGG_REDIS_URL
           startupProbe:
             httpGet:
               path: /healthz

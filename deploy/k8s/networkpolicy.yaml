@@ -1,5 +1,6 @@
 # Only the gateway is reachable from outside the namespace's pgg pods: Redis
-# (no password in-cluster) and the stage services accept the gateway alone.
+# (no password in-cluster) accepts the gateway and the grounding replicas (which
+# read the fleet's map from it), the stage services the gateway alone.
 # Kubelet probes are not subject to these policies.
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -20,6 +21,10 @@ spec:
             matchLabels:
               app.kubernetes.io/name: pgg
               app.kubernetes.io/component: gateway
+        - podSelector:
+            matchLabels:
+              app.kubernetes.io/name: pgg
+              app.kubernetes.io/component: grounding
       ports:
         - protocol: TCP
           port: 6379

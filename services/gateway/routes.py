@@ -122,7 +122,9 @@ async def put_map(request: Request, pipeline: PipelineDep,
 
     It is validated with :func:`pgg.osm.load_map` and swapped in only if it loads;
     body size is bounded by ``PGG_MAX_MAP_BYTES``. With a remote grounding stage
-    the upload is forwarded to it (one replica; set ``PGG_MAP`` for a fleet).
+    the upload is forwarded to it; with Redis the map is then published as the
+    fleet's, and every grounding replica follows it within ``PGG_MAP_CHECK_S``
+    (:mod:`pgg.state.maps`).
     """
     return await pipeline.replace_map(await request.body(), format)
 

@@ -39,6 +39,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         result_ttl_s: how long a window's result answers duplicates (s).
         recording_ttl_s: an idle recording expires after this (s).
         finished_ttl_s: a finalized recording expires after this (s).
+        map_check_s: with Redis, how often the fleet's current map is read from the
+            map registry (s; ``PGG_MAP_CHECK_S``): a map replaced at another gateway
+            reaches this one's windows within about this long.
         stage_timeout_s: timeout of each call to a remote stage (s).
         max_batch: most windows the in-process grounding grounds together
             (``PGG_MAX_BATCH``; 1: one at a time; see
@@ -72,6 +75,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     result_ttl_s: float = Field(default=600.0, gt=0)
     recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
     finished_ttl_s: float = Field(default=86400.0, gt=0)
+    map_check_s: float = Field(default=1.0, ge=0)
     stage_timeout_s: float = Field(default=10.0, gt=0)
     max_batch: int = Field(default=32, ge=1, le=1024)
 
@@ -96,6 +100,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
             perception=self.perception_config(),
             result_ttl_s=self.result_ttl_s, recording_ttl_s=self.recording_ttl_s,
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
+            map_check_s=self.map_check_s,
             max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
             person_history_max=self.history_limit,
             person_window_speed=self.person_window_speed)

@@ -2,13 +2,17 @@
 
 Stateless: each request carries the window and the recording's partial state
 (base64 records, :mod:`pgg.state.records`) and gets the facts and the new
-records back. It holds only the map (replaceable with ``PUT /v1/maps``).
+records back. It holds only the map: loaded from ``PGG_MAP`` at start-up, then
+the fleet's map from the registry (``PGG_REDIS_URL``) whenever a request names
+another one (``map_sha256``, sent by the gateway). ``PUT /v1/maps`` here swaps
+this replica's map alone; the gateway's publishes it to every replica.
 """
 
 from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
@@ -27,6 +31,7 @@ from pgg.pipeline import (
     records_from_wire,
     records_to_wire,
 )
+from pgg.state.maps import map_sha256, registry_from_url
 from pgg.state.records import decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
@@ -61,33 +66,42 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        maps = registry_from_url(cfg.redis_url)
         app.state.stage = LocalGrounding(load_map(cfg.map), max_batch=cfg.max_batch,
-                                         on_batch=batch_windows.observe)
-        yield
+                                         on_batch=batch_windows.observe,
+                                         map_sha256=map_sha256(Path(cfg.map).read_bytes()),
+                                         maps=maps)
+        try:
+            yield
+        finally:
+            if maps is not None:
+                await maps.close()
 
     app = base_app("grounding", "pgg grounding stage", cfg, lifespan=lifespan, metrics=metrics,
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
 
     @app.post("/v1/ground", response_model=GroundResponse, tags=["grounding"],
-              responses=problem_responses(413, 422),
+              responses=problem_responses(413, 422, 503),
               openapi_extra=json_body_openapi(GroundRequest))
     async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
                      stage: StageDep) -> Response:
         result, records = await stage.ground_records(req.window, records_from_wire(req.records),
-                                                     config=_config(req.model))
+                                                     config=_config(req.model),
+                                                     map_sha256=req.map_sha256)
         out = GroundResponse(window_id=result.window_id, facts=result.facts,
                              counts=result.counts, skipped=result.skipped,
                              records=records_to_wire(records))
         return json_response(out)
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
-              responses=problem_responses(413, 422),
+              responses=problem_responses(413, 422, 503),
               openapi_extra=json_body_openapi(FactsRequest))
     async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
                     stage: StageDep) -> Response:
         state = decode_state(records_from_wire(req.records))
-        return json_response(FactsResponse(facts=await stage.facts(state, smoothed=req.smoothed,
-                                                           config=_config(req.model))))
+        return json_response(FactsResponse(facts=await stage.facts(
+            state, smoothed=req.smoothed, config=_config(req.model),
+            map_sha256=req.map_sha256)))
 
     @app.get("/v1/maps", response_model=MapInfo, tags=["maps"])
     async def get_map(stage: StageDep) -> MapInfo:

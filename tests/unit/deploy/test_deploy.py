@@ -588,6 +588,24 @@ def test_config_urls_point_at_services_and_agree_with_compose() -> None:
     assert data["PGG_GRPC_PORT"] == str(GRPC_PORT)
 
 
+def test_grounding_replicas_reach_the_map_registry() -> None:
+    """Every grounding replica reads the fleet's map from Redis (:mod:`pgg.state.maps`):
+    compose and k8s give it the gateway's PGG_REDIS_URL, and the network lets it in."""
+    compose = _services()
+    assert _env(compose["grounding"])["PGG_REDIS_URL"] == _env(compose["gateway"])["PGG_REDIS_URL"]
+    assert compose["grounding"]["depends_on"]["redis"]["condition"] == "service_healthy"
+    (container,) = _containers(_workloads()["Deployment/grounding"])
+    (ref,) = [e["valueFrom"]["configMapKeyRef"] for e in container["env"]
+              if e["name"] == "PGG_REDIS_URL"]
+    assert (ref["name"], ref["key"]) == ("pgg-config", "PGG_REDIS_URL")
+    (policy,) = [p for p in _kind("NetworkPolicy").values()
+                 if p["spec"]["podSelector"]["matchLabels"]["app.kubernetes.io/component"]
+                 == "redis"]
+    allowed = {peer["podSelector"]["matchLabels"]["app.kubernetes.io/component"]
+               for rule in policy["spec"]["ingress"] for peer in rule["from"]}
+    assert allowed == {"gateway", "grounding"}
+
+
 def _config_map_refs(node: Any) -> Iterator[tuple[str, bool]]:
     """(name, optional) of every ConfigMap a pod spec refers to."""
     if isinstance(node, dict):
