@@ -11,6 +11,7 @@ from pgg.grounding.association import (
     update_beliefs,
 )
 from pgg.grounding.belief import LOG_MIN, BeliefBatch, TrackBelief
+from pgg.grounding.candidates import candidate_rows
 from pgg.grounding.config import (
     CONFIGS,
     IMPROVEMENTS,
@@ -18,6 +19,12 @@ from pgg.grounding.config import (
     config_by_name,
 )
 from pgg.grounding.counts import DEFAULT_LABELS, TrackCounts, count_tracks
+from pgg.grounding.feature_geometry import (
+    bearing_overlap,
+    half_widths_m,
+    occluded,
+    path_half_widths_m,
+)
 from pgg.grounding.kalman import (
     KalmanConfig,
     KalmanState,
@@ -28,16 +35,7 @@ from pgg.grounding.kalman import (
 )
 from pgg.grounding.likelihood import log_kernel, log_likelihoods
 from pgg.grounding.observations import CandidateRows, Observations
-from pgg.grounding.osm_link import (
-    associate,
-    bearing_overlap,
-    candidate_rows,
-    half_widths_m,
-    occluded,
-    own_path_update,
-    own_path_updates,
-    path_half_widths_m,
-)
+from pgg.grounding.osm_link import associate, own_path_update, own_path_updates
 from pgg.grounding.robust import SpeedTrack, smooth_track
 
 __all__ = [

@@ -84,7 +84,7 @@ def update_batch(batch: BeliefBatch, obs: Observations, rows: CandidateRows,
             fine: every tracked candidate then gets the out-of-range likelihood.
         config: association parameters (must match how ``batch`` was created).
         weight: (N,) how many observations each one stands for (>= 1; the
-            subsample of :func:`pgg.grounding.osm_link.stride_sample`): its
+            subsample of :func:`pgg.grounding.strides.stride_sample`): its
             log-likelihoods count that many times and a track's count for
             ``window_tempering`` and ``n_updates`` is the sum of its weights.
             None: 1 each.

@@ -80,7 +80,7 @@ class AssociationConfig:
             fraction ``c`` of that interval (shrunk by the way's half width at the
             observed range and by the heading margin) gets the likelihood factor
             ``wedge_penalty ** (1 - c)``
-            (:func:`pgg.grounding.osm_link.wedge_coverage`).
+            (:func:`pgg.grounding.feature_geometry.wedge_coverage`).
         mask_leak: a segmenter sees paved ground, not OSM ways: the mask of a way
             leaks over a kerb onto the road beside it, or past a junction onto the
             next way of the street, and then its box and depth are the other
@@ -88,7 +88,7 @@ class AssociationConfig:
             each way i whose surface touches j's (within ``mask_leak_gap_m``), with
             the likelihood ``mask_leak_prob * L_j``: within one frame the two cannot
             be told apart, and the windows without a leak decide
-            (:func:`pgg.grounding.osm_link.touching_paths`).
+            (:func:`pgg.grounding.feature_geometry.touching_paths`).
         ground_height: a path detection's mask is ground, so its box-centre pixel
             projected at its depth lies on the ground near the robot's own ground
             level (the pose's altitude minus the body height): a height residual
@@ -123,14 +123,14 @@ class AssociationConfig:
             stands behind cannot hide what it films, so under ``visibility`` that
             footprint's walls do not stop its rays: they are cast on past them and
             the buildings beyond are not penalised as occluded
-            (:func:`pgg.grounding.osm_link.skip_home_walls`).
+            (:func:`pgg.grounding.feature_geometry.skip_home_walls`).
         bearing_margin: under ``visibility`` a building's angular extent is seen from
             the estimated camera, which is off by the pose error: the detection's
             bearing interval is widened on each side by ``WEDGE_SIGMAS`` (2) sigma
             of the observation's cross-ray position spread at the observed range
             (at least the heading margin) before the overlap test, so a near facade
             seen from a camera 2 m off is not called a bearing miss
-            (:func:`pgg.grounding.osm_link.pose_margin_rad`).
+            (:func:`pgg.grounding.feature_geometry.pose_margin_rad`).
         surface_extent: a path detection of surface S is a point on S's visible
             ground, so given S its density is about one over that ground's area, and
             the distance kernel alone (0 anywhere inside a polygon) misses the
@@ -143,7 +143,7 @@ class AssociationConfig:
             over that of a reference way ``extent_ref_width_m`` wide crossing the
             disc. Ordinary ways are not touched; a large area way costs up to ``pi
             R / (2 w_ref)``: nothing for a point 5 m away, x1/4.7 at 24 m
-            (:func:`pgg.grounding.osm_link.extent_ratios`).
+            (:func:`pgg.grounding.feature_geometry.extent_ratios`).
         sigma_m: fixed position sigma (m); the paper's 10 m. Also the fallback when an
             observation has no covariance.
         sigma_map_m: OSM geometry sigma (m), added to the observation covariance
@@ -214,7 +214,7 @@ class AssociationConfig:
             other observations in that interval; each observation still tests its
             own bearing interval against the shared extents. At 20 Hz and 0.25 s
             five frames share one view from cameras about 0.3 m apart, which the
-            bearing margins dwarf (:func:`pgg.grounding.osm_link.view_rows`).
+            bearing margins dwarf (:func:`pgg.grounding.strides.view_rows`).
             0: every observation its own view, as before the setting (on the
             bundled sample 19.6 instead of 17.6 ms of CPU a window; the accuracy
             benchmark's F1s are the same to 3 decimals at 0, 0.25, 0.5 and 1 s).
@@ -224,7 +224,7 @@ class AssociationConfig:
             candidate queries; the kept one stands for the cell's others (its
             log-likelihood counts that many times, so ``window_tempering`` and
             ``n_updates`` see the full count;
-            :func:`pgg.grounding.osm_link.stride_sample`). At 20 Hz and 0.1 s two
+            :func:`pgg.grounding.strides.stride_sample`). At 20 Hz and 0.1 s two
             frames from cameras ~0.13 m apart share one cell: their points differ
             by stereo noise the heavy tail and tempering already discount. 0:
             every observation (the paper model's value: its product of Gaussians

@@ -158,7 +158,7 @@ class CandidateRows:
         log_extent: float64 (M,) >= 0: log of the ratio of the visible ground of the
             candidate's surface within the detection's reach to that of a reference
             way crossing it (``surface_extent``,
-            :func:`pgg.grounding.osm_link.extent_ratios`), or None.
+            :func:`pgg.grounding.feature_geometry.extent_ratios`), or None.
     """
 
     obs_index: IntArray

@@ -10,6 +10,9 @@ Why edges rather than ``shapely.distance`` on (point, polygon) pairs: the
 nearest point on a polygon is the nearest point on one of its edges, and the
 numpy kernel over edge pairs is several times faster than one GEOS distance
 plus one GEOS shortest-line call per pair.
+
+The array primitives the queries use (ray fans, angle wrapping, orientation
+signs, a geometry's chains) are in :mod:`pgg.osm.edge_ops`.
 """
 
 from __future__ import annotations
@@ -19,6 +22,16 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 import shapely
+
+from pgg.osm.edge_ops import (
+    FAN_MAX,
+    FAN_STEP_RAD,
+    coordinate_chains,
+    fan_starts,
+    first_min_per_run,
+    side,
+    wrap,
+)
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
@@ -30,107 +43,11 @@ CHUNK = 16384
 #: Largest rounding drift (rad) of angular_extent's running sum; beyond it a chain
 #: passes through the origin.
 _UNWRAP_TOL_RAD = 1e-6
-#: Rays in one fan (one tree query); larger fans have larger envelopes.
-FAN_MAX = 8
-#: Largest azimuth step (rad) between consecutive rays of one fan: FAN_MAX steps
-#: stay below pi, as :meth:`EdgeIndex._crossing`'s wedge test needs.
-FAN_STEP_RAD = 0.2
-
-
-def _fan_starts(origins: FloatArray, azimuth: FloatArray) -> IntArray:
-    """First ray of each fan: runs of up to FAN_MAX consecutive rays from one origin
-    whose azimuth increases by 1e-9 to FAN_STEP_RAD rad from ray to ray."""
-    n = len(azimuth)
-    brk = np.ones(n, dtype=bool)
-    if n > 1:
-        step = azimuth[1:] - azimuth[:-1]
-        brk[1:] = ((origins[1:, 0] != origins[:-1, 0]) | (origins[1:, 1] != origins[:-1, 1])
-                   | ~((step >= 1e-9) & (step <= FAN_STEP_RAD)))
-    run = np.flatnonzero(brk)
-    pos = np.arange(n) - run[np.cumsum(brk) - 1]
-    starts: IntArray = np.flatnonzero(pos % FAN_MAX == 0).astype(np.int64)
-    return starts
-
-
-def _wrap(angle: FloatArray) -> FloatArray:
-    """Wrap radians into [-pi, pi): ``(angle + pi) % (2 pi) - pi``, bit for bit."""
-    shifted = angle + np.pi
-    # the remainder is the identity on [0, 2 pi); compute it only elsewhere
-    out = np.flatnonzero(~((shifted >= 0.0) & (shifted < 2.0 * np.pi)))
-    if len(out):
-        shifted[out] %= 2.0 * np.pi
-    wrapped: FloatArray = shifted - np.pi
-    return wrapped
-
-
-def _first_min_per_run(group: IntArray, value: FloatArray) -> IntArray:
-    """Index of the first smallest ``value`` in each run of equal ``group`` values.
-
-    The same rows as ``order = np.lexsort((value, group))`` followed by the first
-    row of each group, for ``group`` sorted ascending (a stable lexsort keeps the
-    first of tied values); an unsorted ``group`` takes that lexsort. ``value``
-    must not hold NaN.
-    """
-    if len(group) == 0:
-        return np.zeros(0, dtype=np.int64)
-    if np.any(group[1:] < group[:-1]):
-        order = np.lexsort((value, group))
-        first = np.ones(len(order), dtype=bool)
-        first[1:] = group[order][1:] != group[order][:-1]
-        out: IntArray = order[first]
-        return out
-    head = np.ones(len(group), dtype=bool)
-    head[1:] = group[1:] != group[:-1]
-    starts = np.flatnonzero(head)
-    run = np.cumsum(head) - 1
-    at_min = np.flatnonzero(value == np.minimum.reduceat(value, starts)[run])
-    # the first row at the minimum of each run
-    keep = np.ones(len(at_min), dtype=bool)
-    keep[1:] = run[at_min[1:]] != run[at_min[:-1]]
-    return at_min[keep].astype(np.int64, copy=False)
-
 
 #: Widening (rad) of an edge's angular span in :meth:`EdgeIndex._fan_rays`.
 _FAN_SPAN_MARGIN_RAD = 1e-6
 #: An edge end closer than this (m) to a fan's origin keeps all of its rays.
 _FAN_NEAR_M = 1e-2
-
-#: Relative rounding bound of :func:`_side`'s determinant (the exact bound is
-#: ~3.3e-16 of ``|left| + |right|``; this leaves a wide margin).
-_ORIENT_REL_ERR = 1e-12
-
-
-def _side(dx: FloatArray, dy: FloatArray, rx: FloatArray, ry: FloatArray) -> IntArray:
-    """Sign of the cross product ``d x r`` per element: +1 (r left of d), -1, or 0 when unsure.
-
-    ``d = q - p`` and ``r = t - p`` give the turn p -> q -> t. 0 covers collinear points
-    and any determinant within the float64 rounding bound, so a non-zero sign is exact.
-    """
-    left = dx * ry
-    right = dy * rx
-    det = left - right
-    bound = _ORIENT_REL_ERR * (np.abs(left) + np.abs(right))
-    out: IntArray = (det > bound).astype(np.int64) - (det < -bound)
-    return out
-
-
-def _rings(geom: object) -> list[tuple[FloatArray, bool]]:
-    """Coordinate chains of a geometry: (coords (K, 2), is_exterior_or_line)."""
-    kind = shapely.get_type_id(geom)
-    if kind in (1, 2):  # LineString, LinearRing
-        return [(shapely.get_coordinates(geom), True)]
-    if kind == 3:  # Polygon
-        chains = [(shapely.get_coordinates(shapely.get_exterior_ring(geom)), True)]
-        n_int = int(shapely.get_num_interior_rings(geom))
-        chains += [(shapely.get_coordinates(shapely.get_interior_ring(geom, i)), False)
-                   for i in range(n_int)]
-        return chains
-    if kind in (4, 5, 6, 7):  # Multi* and collections
-        out: list[tuple[FloatArray, bool]] = []
-        for part in shapely.get_parts(geom):
-            out.extend(_rings(part))
-        return out
-    return []
 
 
 @dataclass(frozen=True)
@@ -191,7 +108,7 @@ class EdgeIndex:
         counts = np.zeros(len(geoms), dtype=np.int64)
         n_chain = 0
         for f, geom in enumerate(geoms):
-            rings = sorted(_rings(geom), key=lambda r: not r[1])
+            rings = sorted(coordinate_chains(geom), key=lambda r: not r[1])
             for coords, is_outer in rings:
                 if len(coords) < 2:
                     continue
@@ -333,7 +250,7 @@ class EdgeIndex:
         for lo in range(0, n, CHUNK):
             hi = min(lo + CHUNK, n)
             qi, ei = self._crossing(origins[lo:hi], ends[lo:hi],
-                                    _fan_starts(origins[lo:hi], azimuth[lo:hi]))
+                                    fan_starts(origins[lo:hi], azimuth[lo:hi]))
             if not len(qi):
                 continue
             rows = lo + qi
@@ -351,7 +268,7 @@ class EdgeIndex:
             s = np.where(parallel, np.maximum(np.minimum(p_a, p_b), 0.0), s)
             s = np.maximum(s, 0.0)
             # pairs come in (ray, tree traversal) order: ties in s go to the tree's first
-            sel = _first_min_per_run(qi, s)
+            sel = first_min_per_run(qi, s)
             hit[lo + qi[sel]] = self.feature[ei[sel]]
             rng[lo + qi[sel]] = s[sel]
         return hit, rng
@@ -427,14 +344,14 @@ class EdgeIndex:
         px, py = ox[qi], oy[qi]
         rxq, ryq = rx[qi], ry[qi]
         # sides of the edge's end points relative to the ray's line
-        s_ab = _side(rxq, ryq, ax - px, ay - py) * _side(rxq, ryq, bx - px, by - py)
+        s_ab = side(rxq, ryq, ax - px, ay - py) * side(rxq, ryq, bx - px, by - py)
         open_ = np.flatnonzero(s_ab != 1)  # 1: both strictly on one side, certainly apart
         qi, ei, s_ab = qi[open_], ei[open_], s_ab[open_]
         px, py, ax, ay = px[open_], py[open_], ax[open_], ay[open_]
         qx, qy = ex[qi], ey[qi]  # not px + rx: that is rounded
         # sides of the ray's end points relative to the edge's line
         dx, dy = bx[open_] - ax, by[open_] - ay
-        s_pe = _side(dx, dy, px - ax, py - ay) * _side(dx, dy, qx - ax, qy - ay)
+        s_pe = side(dx, dy, px - ax, py - ay) * side(dx, dy, qx - ax, qy - ay)
         keep = (s_ab == -1) & (s_pe == -1)  # proper crossing, certainly intersects
         unsure = np.flatnonzero((s_pe != 1) & ~keep)
         if len(unsure):
@@ -464,9 +381,9 @@ class EdgeIndex:
         ex_a, ey_a = self.ax[ei] - ox[f], self.ay[ei] - oy[f]
         ex_b, ey_b = self.bx[ei] - ox[f], self.by[ei] - oy[f]
         th_a = np.arctan2(ey_a, ex_a)
-        width = _wrap(np.arctan2(ey_b, ex_b) - th_a)
+        width = wrap(np.arctan2(ey_b, ex_b) - th_a)
         ray_th = np.arctan2(ry, rx)
-        start = _wrap(th_a - ray_th[f])  # the span relative to the fan's first ray
+        start = wrap(th_a - ray_th[f])  # the span relative to the fan's first ray
         lo = start + np.minimum(width, 0.0) - _FAN_SPAN_MARGIN_RAD
         hi = start + np.maximum(width, 0.0) + _FAN_SPAN_MARGIN_RAD
         every = ((np.abs(width) > np.pi - 0.05)
@@ -476,7 +393,7 @@ class EdgeIndex:
         rays, pairs = [], []
         for j in range(int(fan_n.max())):
             ray = np.minimum(f + j, last)
-            rho = _wrap(ray_th[ray] - ray_th[f])
+            rho = wrap(ray_th[ray] - ray_th[f])
             meets = every | (((rho >= lo) & (rho <= hi))
                              | ((rho + 2.0 * np.pi >= lo) & (rho + 2.0 * np.pi <= hi))
                              | ((rho - 2.0 * np.pi >= lo) & (rho - 2.0 * np.pi <= hi)))
@@ -515,7 +432,7 @@ class EdgeIndex:
         ox, oy = np.repeat(origins[pairs, 0], counts), np.repeat(origins[pairs, 1], counts)
         th_a = np.arctan2(self.ay[edge] - oy, self.ax[edge] - ox)
         th_b = np.arctan2(self.aby[edge] - oy, self.abx[edge] - ox)
-        delta = _wrap(th_b - th_a)
+        delta = wrap(th_b - th_a)
         chain = self.chain[edge]
         block = np.ones(n_rows, dtype=bool)
         block[1:] = (chain[1:] != chain[:-1]) | (pair_of[1:] != pair_of[:-1])
@@ -524,7 +441,7 @@ class EdgeIndex:
         # per chain (block): its first bearing unwrapped next to the feature's first
         # vertex's, and the running sum of delta before it
         ref = th_a[starts][pair_of[block_start]]  # bearing of the feature's first vertex
-        th0 = (ref + _wrap(th_a[block_start] - ref))[block_id]
+        th0 = (ref + wrap(th_a[block_start] - ref))[block_id]
         csum = np.cumsum(delta)
         before = (csum[block_start] - delta[block_start])[block_id]
         # The running sum locates each edge end to within rounding, a drift that
@@ -547,3 +464,6 @@ class EdgeIndex:
         hi = np.minimum(hi, lo + 2.0 * np.pi)
         az_min[pairs], az_max[pairs] = lo, hi
         return az_min, az_max
+
+
+__all__ = ["CHUNK", "FAN_MAX", "FAN_STEP_RAD", "EdgeIndex"]

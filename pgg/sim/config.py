@@ -82,7 +82,7 @@ class ScenarioConfig:
     """Same for the way under the robot, metres."""
     default_path_width_m: float = 3.0
     """Width of a way whose width is not tagged and whose highway type has no typical
-    width in :data:`pgg.sim.render.TYPICAL_WIDTH_M`, metres."""
+    width in :data:`pgg.sim.path_render.TYPICAL_WIDTH_M`, metres."""
     min_path_visible_m: float = 8.0
     """Length of a way that must be in view for it to count as a visible path (a
     segmentation of a few metres of side street at a junction is not a path), m."""
@@ -93,14 +93,14 @@ class ScenarioConfig:
     segmenter plus stereo reports): the box of the way's whole visible ground and
     the median depth under the mask, so pgg grounds the box centre, which for an
     oblique, curved or image-edge-cut way lies off the way, towards the image
-    centre (see :meth:`pgg.sim.render.Renderer._mask_boxes`). ``"centroid"``: a
+    centre (see :meth:`pgg.sim.path_render.PathRendering._mask_boxes`). ``"centroid"``: a
     small box centred on a point of the way's surface (``path_lateral_frac``,
     ``path_ahead_m``, ``area_inset_m``): exact geometry for tests."""
     path_spill_prob: float = 0.2
     """``path_box="mask"`` only: probability that the masks of two ways in view whose
     surfaces touch (within ``path_spill_gap_m``) leak into each other for a window, so
     each way's detection covers both (0-1); see
-    :meth:`pgg.sim.render.Renderer._spill_masks`."""
+    :meth:`pgg.sim.path_render.PathRendering._spill_masks`."""
     path_spill_gap_m: float = 1.5
     """Largest gap between two ways' surfaces (kerb, verge) that a mask spans, metres."""
     path_lateral_frac: float = 0.9

@@ -16,7 +16,7 @@ import numpy.typing as npt
 from scipy.special import ndtr
 
 from pgg.sim.config import ScenarioConfig
-from pgg.sim.render import BUILDING, CAR, PATH, PERSON, Sightings
+from pgg.sim.sightings import BUILDING, CAR, PATH, PERSON, Sightings
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

@@ -27,20 +27,13 @@ from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import Detection, Frame, Pose, Window
 from pgg.sim.actors import car_corners, park_cars, spawn_pedestrians
+from pgg.sim.camera import CameraTrack
 from pgg.sim.config import ScenarioConfig
 from pgg.sim.describe import describe
 from pgg.sim.detector import TrackState, detect
-from pgg.sim.render import (
-    BUILDING,
-    CAR,
-    KIND_LABELS,
-    PATH,
-    PERSON,
-    CameraTrack,
-    Renderer,
-    Sightings,
-)
+from pgg.sim.render import Renderer
 from pgg.sim.route import build_graph, random_route, smooth_heading
+from pgg.sim.sightings import BUILDING, CAR, KIND_LABELS, PATH, PERSON, Sightings
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -21,14 +21,11 @@ import pytest
 import shapely
 
 from pgg.osm import OsmMap, load_map
-from pgg.osm.index import (
-    CHUNK,
-    EdgeIndex,
-    _fan_starts,
-    _first_min_per_run,
-    _side,
-    _wrap,
-)
+from pgg.osm.edge_ops import fan_starts as _fan_starts
+from pgg.osm.edge_ops import first_min_per_run as _first_min_per_run
+from pgg.osm.edge_ops import side as _side
+from pgg.osm.edge_ops import wrap as _wrap
+from pgg.osm.index import CHUNK, EdgeIndex
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "osm"
 
