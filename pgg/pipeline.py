@@ -227,7 +227,8 @@ class Pipeline:
         return n
 
     async def map_info(self) -> MapInfo:
-        return await self.grounding.map_info()
+        """The grounding stage's map, once it holds the fleet's."""
+        return await self.grounding.map_info(map_sha256=await self.fleet_map())
 
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo:
         """Swap the grounding stage's map; with a registry, publish it to the fleet.

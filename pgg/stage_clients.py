@@ -184,8 +184,9 @@ class RemoteGrounding(RemoteStage):
                            smoothed=smoothed, map_sha256=map_sha256)
         return FactsResponse.model_validate_json(await self.call("POST", "/v1/facts", req)).facts
 
-    async def map_info(self) -> MapInfo:
-        return MapInfo.model_validate_json(await self.call("GET", "/v1/maps"))
+    async def map_info(self, *, map_sha256: str | None = None) -> MapInfo:
+        params = None if map_sha256 is None else {"map_sha256": map_sha256}
+        return MapInfo.model_validate_json(await self.call("GET", "/v1/maps", params=params))
 
     async def replace_map(self, data: bytes, fmt: str) -> MapInfo:
         out = await self.call("PUT", "/v1/maps", data, params={"format": fmt})

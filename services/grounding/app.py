@@ -103,9 +103,12 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
             state, smoothed=req.smoothed, config=_config(req.model),
             map_sha256=req.map_sha256)))
 
-    @app.get("/v1/maps", response_model=MapInfo, tags=["maps"])
-    async def get_map(stage: StageDep) -> MapInfo:
-        return await stage.map_info()
+    @app.get("/v1/maps", response_model=MapInfo, tags=["maps"],
+             responses=problem_responses(503))
+    async def get_map(stage: StageDep, map_sha256: Annotated[str | None, Query(
+            description="the fleet's map (sent by the gateway): follow it first")] = None,
+                      ) -> MapInfo:
+        return await stage.map_info(map_sha256=map_sha256)
 
     @app.put("/v1/maps", response_model=MapInfo, tags=["maps"],
              responses=problem_responses(413, 422))

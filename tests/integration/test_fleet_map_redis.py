@@ -67,6 +67,8 @@ def test_a_map_put_at_one_gateway_is_grounded_on_at_the_other(
     # gw2's replica g2 never saw the upload: it fetches the fleet's map from Redis
     assert httpx.get(f"{fleet['g2'].url}/v1/maps").json()["sha256"] == map_sha256(
         maps["a"].read_bytes())
+    # the gateway's GET /v1/maps reports the fleet's map (its replica follows first)
+    assert httpx.get(f"{fleet['gw2'].url}/v1/maps").json()["sha256"] == map_sha256(b)
     assert _building(fleet["gw2"].url, 1) == "Beta"
     assert httpx.get(f"{fleet['g2'].url}/v1/maps").json()["sha256"] == map_sha256(b)
     tracks = httpx.get(f"{fleet['gw2'].url}/v1/recordings/r/rec/tracks").json()["tracks"]
