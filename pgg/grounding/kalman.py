@@ -73,12 +73,14 @@ class KalmanConfig:
             and the detection's point may fall anywhere on the body, so nearer
             points are never outliers; a bled depth moves a point by at least
             20 % of its range (1 m at 5 m).
-        outlier_window_s: half-width (s) of the running median that is the first
-            robust reference. 0.5: a walker (<= 2 m/s) moves about a body width
-            either side, and a 20 Hz track has ~20 samples in it, so a median
-            stays on the person while fewer than half of them are outliers.
+        outlier_window_s: half-width (s) of the window whose densest quarter
+            (:func:`pgg.grounding.robust.running_modes`) is the first robust
+            reference. 0.5: a walker (<= 2 m/s) moves about a body width either
+            side, and a 20 Hz track has ~20 samples in it, so the densest quarter
+            stays on the person while bled depths, scattered along the ray, are
+            under ~3/4 of them (a median: under half).
         outlier_passes: smoothing passes that re-decide the outliers against the
-            smoothed trajectory after the running-median pass.
+            smoothed trajectory after the first pass.
     """
 
     sigma_pos_m: float = 10.0

@@ -10,8 +10,9 @@ Smoothing is robust (:func:`robust_inliers`): stereo depth now and then bleeds
 onto a nearer occluder and moves a point metres along its ray, often for a
 third of the samples and sometimes for the first ones of a track, where an
 online gate has no reference yet. The smoother therefore re-decides, from the
-whole track, which observations belong to the person: those near a running
-median of the positions, then near the smoothed trajectory itself.
+whole track, which observations belong to the person: those near the densest
+quarter of the positions around each time (:func:`running_modes`; a running
+median where a track is sparse), then near the smoothed trajectory itself.
 """
 
 from __future__ import annotations
@@ -190,6 +191,89 @@ def running_medians(t_s: FloatArray, z: FloatArray, half_s: float,
     return out, left_out
 
 
+def running_modes(t_s: FloatArray, z: FloatArray, half_s: float, R: FloatArray | None = None,
+                  median: FloatArray | None = None) -> FloatArray:
+    """The densest part of the positions within ``+-half_s`` of each time (T, 2),
+    where that window holds more than 5 samples; elsewhere the running median.
+
+    Each sample's density is its distance to the k-th nearest sample (itself
+    included) within its own ``+-half_s``: a quarter of the ``n`` there, but at
+    least 5 (``k = max(ceil(n / 4), 5)``), and its cluster the component-wise
+    median of those k; a time's reference is the cluster of
+    the densest sample in its window (ties: the earlier). With ``R``, distances
+    are Mahalanobis under the pair's summed covariance: a bled depth puts its
+    point nearer the camera, where stereo is more precise, and a few bled points
+    can lie closer together in metres than the person's own, noisier samples; in
+    units of their noise they do not.
+
+    A median breaks down once half a window are outliers, and with a third of a
+    track's depths bled on average some windows have most of them bled (39 of a
+    simulated person's 60 in one): the median then lies among the bled points,
+    and the smoothing passes fit them as a sprint. Bled depths scatter metres
+    along the ray (20-70 % of the range, drawn anew each frame) while the
+    person's samples stay within their noise and a second's walk, so the person
+    is a full (20 Hz) window's tightest quarter while bled points are under ~3/4
+    of it: the breakdown of the residual scale (the lower quartile,
+    :func:`_inside`). A cluster is a median of at least 5, as a running median's
+    window is: of fewer, bled depths whose factors happen to agree make one
+    (three within 6 cm in the one-sided last half second of a simulated walk). A
+    window of 5 is its own cluster, and a sparse track's (widened to 5 samples
+    by index) can span seconds in which the person walks metres: there the
+    running median stays.
+
+    Args:
+        t_s: (T,) strictly increasing times (s).
+        z: (T, 2) positions (m).
+        half_s: the window's half-width (s).
+        R: (T, 2, 2) the positions' covariances (m^2), positive definite; None:
+            Euclidean distances.
+        median: :func:`running_median` of the same track, where already computed.
+    """
+    n = len(t_s)
+    out = (running_median(t_s, z, half_s) if median is None else median).copy()
+    lo = np.searchsorted(t_s, t_s - half_s, "left")
+    count = np.searchsorted(t_s, t_s + half_s, "right") - lo
+    dense = count > _MIN_WINDOW
+    # a quarter, at least 5 (capped at n only for the rows left to the median)
+    k = np.minimum(np.maximum(-(-count // 4), _MIN_WINDOW), count)
+    if not dense.any():
+        return out
+    rows = np.arange(n)
+    slot = np.arange(int(count.max()))
+    inside = slot[None, :] < count[:, None]  # (T, W)
+    at = np.minimum(lo[:, None] + slot[None, :], n - 1)  # each sample's window
+    e, o = z[:, 0][at], z[:, 1][at]  # (T, W) east and north
+    de, do = e - z[:, :1], o - z[:, 1:]
+    if R is None:
+        d2 = de ** 2 + do ** 2  # squared: only their order counts
+    else:
+        # squared Mahalanobis under the pair's summed covariance S = R_i + R_j
+        r00, r11 = R[:, 0, 0], R[:, 1, 1]
+        r01 = 0.5 * (R[:, 0, 1] + R[:, 1, 0])
+        s00, s01, s11 = (r00[at] + r00[:, None], r01[at] + r01[:, None],
+                         r11[at] + r11[:, None])
+        d2 = (s11 * de ** 2 - 2.0 * s01 * de * do + s00 * do ** 2) / (s00 * s11 - s01 ** 2)
+    d2[~inside] = np.inf
+    nearest = np.argsort(d2, axis=1, kind="stable")[:, :int(k.max())]  # (T, K)
+    radius = d2[rows, nearest[rows, k - 1]]
+    radius[~dense] = np.inf
+    densest = at[rows, np.argmin(np.where(inside, radius[at], np.inf), axis=1)][dense]
+    # the clusters of the samples that are some window's densest: per axis, the
+    # middle one (or two) of their k nearest
+    used, which = np.unique(densest, return_inverse=True)
+    ku = k[used]
+    beyond = np.arange(nearest.shape[1])[None, :] >= ku[:, None]
+    centre = np.empty((len(used), 2))
+    for axis, values in enumerate((e, o)):
+        members = np.sort(np.where(beyond, np.inf,
+                                   np.take_along_axis(values[used], nearest[used], axis=1)),
+                          axis=1)
+        centre[:, axis] = (members[np.arange(len(used)), (ku - 1) // 2]
+                           + members[np.arange(len(used)), ku // 2]) / 2.0
+    out[dense] = centre[which]
+    return out
+
+
 @dataclass(frozen=True)
 class RobustScale:
     """The robust residual scale of a track's earlier, folded part.
@@ -242,14 +326,15 @@ def robust_inliers(t_s: npt.ArrayLike, z: npt.ArrayLike, R: npt.ArrayLike | None
                    config: KalmanConfig | None = None) -> npt.NDArray[np.bool_]:
     """Which observations of a track are the person's (bool (T,)), for smoothing.
 
-    First pass: distance of each position from the running median
-    (``outlier_window_s``); then ``outlier_passes`` times: smooth the current
-    inliers and take each position's distance from the smoothed trajectory
-    (interpolated in time at the others). An observation is an inlier within
-    ``max(outlier_k sigma, outlier_floor_m)``, sigma being the track's robust
-    residual scale (:func:`_inside`): it is learned from the track, since the
-    positions' covariances ``R`` also hold the pose error, which is common to
-    the track's points and does not separate them. A smoothing pass may narrow
+    First pass: distance of each position from the densest quarter of the
+    positions within ``outlier_window_s`` (:func:`running_modes`; the running
+    median where a window holds 5 samples or fewer); then ``outlier_passes``
+    times: smooth the current inliers and take each position's distance from the
+    smoothed trajectory (interpolated in time at the others). An observation is
+    an inlier within ``max(outlier_k sigma, outlier_floor_m)``, sigma being the
+    track's robust residual scale (:func:`_inside`): it is learned from the
+    track, since the positions' covariances ``R`` also hold the pose error, which
+    is common to the track's points and does not separate them. A smoothing pass may narrow
     the threshold, never widen it past the pass before's nor past the one of the
     distances from the running median without each point (which no threshold
     decided): residuals that grow from pass to pass grow because the smoothing
@@ -292,7 +377,8 @@ def _inliers(t: FloatArray, zz: FloatArray, rr: FloatArray, cfg: KalmanConfig,
     if cfg.outlier_k is None or len(t) < _MIN_WINDOW:
         return every, None, math.nan
     median, left_out = running_medians(t, zz, cfg.outlier_window_s)
-    use = _inside(np.hypot(*(zz - median).T), cfg, scale)[0]
+    reference = running_modes(t, zz, cfg.outlier_window_s, rr, median)
+    use = _inside(np.hypot(*(zz - reference).T), cfg, scale)[0]
     # the smoothing passes' bound: the quartile of the distances from the running
     # median without each point, which no threshold (nor any outlier one accepted)
     # moved; on outlier-free walkers at 1-20 Hz it changed at most 3 decisions in

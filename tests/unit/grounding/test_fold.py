@@ -28,10 +28,11 @@ import pytest
 
 from pgg.errors import InvalidInput
 from pgg.grounding import persons as person_module
+from pgg.grounding import robust as robust_module
 from pgg.grounding.fold import Folded, fold
 from pgg.grounding.kalman import KalmanConfig
 from pgg.grounding.persons import PersonTrack, update_persons
-from pgg.grounding.robust import SpeedTrack, smooth_track
+from pgg.grounding.robust import SpeedTrack, running_median, smooth_track
 from pgg.grounding.window import GroundingConfig, RecordingState, facts_for, finalize
 from pgg.state.records import decode_person, encode_person
 
@@ -186,16 +187,16 @@ def results() -> list[tuple[float, float, float, int]]:
 def test_folded_speed_meets_the_true_speed_as_whole_track_smoothing_does(
         results: list[tuple[float, float, float, int]]) -> None:
     folded, whole, truth, _ = (np.array(c) for c in zip(*results, strict=True))
-    # the oracle: the known true mean speed (measured, 24 walks: whole-track max 0.22,
-    # RMS 0.061 km/h; folded max 0.33, RMS 0.079; folded - whole max 0.11, RMS 0.029).
-    # The folded max is seed 16, whose last 0.5 s has 6 of 10 depths bled: the end
-    # re-decides its outliers from the last lag (1.5 s) alone, where whole-track
-    # smoothing is off by 0.22 there too.
-    assert np.abs(whole - truth).max() < 0.25 and rms(whole - truth) < 0.08
-    assert np.abs(folded - truth).max() < 0.35 and rms(folded - truth) < 0.08
+    # the oracle: the known true mean speed (measured, 24 walks: whole-track max 0.12,
+    # RMS 0.037 km/h; folded max 0.11, RMS 0.035; folded - whole max 0.025, RMS 0.009).
+    # With a running median as the first reference (whole-track max 0.22, RMS 0.061;
+    # folded max 0.33, RMS 0.079; folded - whole 0.11, 0.029) the max was seed 16,
+    # whose last 0.5 s has 6 of 10 depths bled, which moved the median onto them.
+    assert np.abs(whole - truth).max() < 0.15 and rms(whole - truth) < 0.05
+    assert np.abs(folded - truth).max() < 0.15 and rms(folded - truth) < 0.05
     # and folding moves the speed by less than its error
-    assert np.abs(folded - whole).max() < 0.12
-    assert rms(folded - whole) < 0.035
+    assert np.abs(folded - whole).max() < 0.05
+    assert rms(folded - whole) < 0.02
 
 
 def _accepted(w: Walk, cfg: GroundingConfig, monkeypatch: pytest.MonkeyPatch,
@@ -239,14 +240,18 @@ def test_folds_do_not_learn_their_scale_from_the_bled_depths_they_accepted(
     smoothing 2) and the speed was 0.40 km/h off the whole track's. A smoothing pass
     can no longer widen the threshold past the quartile of the distances from the
     running median without each point, and a fold pools its smallest quartile
-    (measured: 40 accepted, 0.067 km/h off)."""
+    (measured: 15 accepted, 0.10 km/h off; 19 and 0.02 with a running median as the
+    first reference, whose first fold, its first 4.5 s with 46 of 108 depths bled,
+    was no one object's and counted nothing: here five bled points within 0.3 m are
+    tighter there, in their noise, than the person's, and the fold counts 45 samples
+    3.6 km/h fast)."""
     w = walk(55, 120.0, stops=True)
     cfg = GroundingConfig()
     accepted, folded = _accepted(w, cfg, monkeypatch)
     whole = smooth_track(w.t_s, w.z, w.R, cfg.kalman)
     assert int((whole.inliers & w.bled).sum()) <= 5
     assert int((accepted & w.bled).sum()) < 0.1 * int(w.bled.sum())
-    assert abs(folded - whole.mean_speed_kmh) < 0.1
+    assert abs(folded - whole.mean_speed_kmh) < 0.15
 
 
 #: Without robust inliers, every observation is smoothed: a linear-Gaussian model.
@@ -430,6 +435,69 @@ def test_a_window_speed_is_the_mean_smoothed_speed_of_its_observations() -> None
     smooth = smooth_track(w.t_s, w.z, w.R, KalmanConfig())
     last = smooth.t_s >= w.t_s[w.t_s >= WINDOW_S][0]
     assert said[-1][0] == pytest.approx(float(smooth.speed_kmh[last].mean()), abs=1e-9)
+
+
+def bled_last_window(seed: int) -> Walk:
+    """A 5 km/h walker 25 m from a camera at the origin, crossing its view for three
+    windows at 20 Hz: depth noise 0.5 m along the ray, each point's covariance the
+    pose's 1.5 m (what the grounding gives a person there). Every third depth bled in
+    the first two windows, two of every three in the last (40 of 60), by U(0.3, 0.8)
+    along the ray."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 3 * WINDOW_S, 1.0 / RATE_HZ)
+    person = np.column_stack([-5.0 + 5.0 / 3.6 * t, np.full(len(t), 25.0)])
+    ray = person / np.hypot(person[:, 0], person[:, 1])[:, None]
+    z = person + rng.normal(scale=0.5, size=(len(t), 1)) * ray
+    k = np.arange(len(t))
+    bled = np.where(t >= 2 * WINDOW_S, k % 3 != 0, k % 3 == 1)
+    z[bled] *= rng.uniform(0.3, 0.8, (int(bled.sum()), 1))
+    R = np.tile(np.eye(2) * 1.5**2, (len(t), 1, 1))
+    return Walk(t, z, R, np.full(len(t), 5.0), bled)
+
+
+def _median_first(t_s: np.ndarray, z: np.ndarray, half_s: float, R: np.ndarray | None = None,
+                  median: np.ndarray | None = None) -> np.ndarray:
+    """The first robust reference before :func:`pgg.grounding.robust.running_modes`:
+    the running median."""
+    return running_median(t_s, z, half_s) if median is None else median
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_window_with_most_depths_bled_reports_the_walkers_speed(
+        seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The last window of :func:`bled_last_window`: its fact says the walker's true
+    5 km/h (measured 4.92-5.09 over 10 seeds). With the running median as the first
+    reference, which 40 bled depths of 60 move onto the bled points, the smoother
+    drew a sprint from the walker to them (8.6-17.6 km/h; the bench's worst online
+    error, 19.1 km/h for a 5.5 km/h walker, was such a window)."""
+    w = bled_last_window(seed)
+    said: list[tuple[float | None, float]] = []
+    feed(w, GroundingConfig(), window_speeds=said)
+    assert len(said) == 3
+    speed, truth = said[-1]
+    assert truth == 5.0
+    assert speed is not None and abs(speed - truth) < 0.3
+    monkeypatch.setattr(robust_module, "running_modes", _median_first)
+    before: list[tuple[float | None, float]] = []
+    feed(w, GroundingConfig(), window_speeds=before)
+    assert before[-1][0] is not None and before[-1][0] > 8.0
+
+
+def test_a_consistent_walkers_window_speeds_stay_on_its_speed() -> None:
+    """24 walkers without bled depths, 9 windows each after the first: each window's
+    speed against the true mean speed of its observations (measured: RMS 0.22 km/h,
+    max 0.79; 0.22 and 0.83 with the running median as the first reference, which
+    no bled depth moves here)."""
+    errors = []
+    for seed in range(24):
+        w = walk(100 + seed, 30.0, stops=seed % 2 == 1, bled_frac=(0.0, 0.0))
+        said: list[tuple[float | None, float]] = []
+        feed(w, GroundingConfig(), window_speeds=said)
+        assert all(a is not None for a, _ in said)
+        errors += [a - b for a, b in said[1:] if a is not None]
+    assert len(errors) == 24 * 9
+    assert rms(np.array(errors)) < 0.25
+    assert np.abs(errors).max() < 1.0
 
 
 def test_a_window_of_outliers_reports_the_latest_inliers_speed() -> None:

@@ -17,6 +17,7 @@ from pgg.grounding.robust import (
     robust_inliers,
     running_median,
     running_medians,
+    running_modes,
 )
 from pgg.grounding.smoother import Prior
 
@@ -55,14 +56,15 @@ def test_running_median_by_hand() -> None:
 
 
 def test_rejection_radius_by_hand() -> None:
-    """Distances 1, 1, 1, 1, 3.9, 4.0: lower quartile 1 -> sigma = 1 / sqrt(-2 ln 0.75)
-    = 1.3182 m -> radius 3 sigma = 3.9547 m: 3.9 stays, 4.0 goes."""
-    t = np.arange(6) * 0.05
-    z = np.zeros((6, 2))
-    z[:, 1] = [1.0, -1.0, 1.0, -1.0, 3.9, -4.0]
+    """Distances 1, 1, 0, 3.9, 4.0: lower quartile 1 (the 2nd of 5) -> sigma =
+    1 / sqrt(-2 ln 0.75) = 1.3182 m -> radius 3 sigma = 3.9547 m: 3.9 stays, 4.0 goes."""
+    t = np.arange(5) * 0.05
+    z = np.zeros((5, 2))
+    z[:, 1] = [1.0, -1.0, 0.0, 3.9, -4.0]
     cfg = KalmanConfig(outlier_passes=0, outlier_window_s=1.0)
-    # the median of the six (1, -1, 1, -1, 3.9, -4) is 0: distances are |z|
-    assert robust_inliers(t, z, config=cfg).tolist() == [True] * 5 + [False]
+    # a window of five is its own cluster (running_modes: the running median); the
+    # median of the five (1, -1, 0, 3.9, -4) is 0: distances are |z|
+    assert robust_inliers(t, z, config=cfg).tolist() == [True] * 4 + [False]
     floor = KalmanConfig(outlier_passes=0, outlier_window_s=1.0, outlier_floor_m=4.5)
     assert robust_inliers(t, z, config=floor).all()
 
@@ -87,6 +89,104 @@ def test_bled_depths_are_found_and_the_speed_recovered(seed: int, bled_first: in
     plain = smooth_track(t, z, R, PLAIN)
     assert abs(plain.mean_speed_kmh - 5.0) > 0.9  # what the bled depths did before
     assert plain.inliers.all() and len(plain.t_s) == len(t)
+
+
+def test_running_modes_by_hand() -> None:
+    """Twelve samples 0.04 s apart: every +-0.5 s window holds all twelve, so the
+    cluster is k = max(ceil(12 / 4), 5) = 5 samples."""
+    t = np.arange(12) * 0.04
+    # seven of twelve scattered along x (bled), five within 0.2 m of 0: the running
+    # median is (5 + 8) / 2 = 6.5 m, among the bled points. The 5th-nearest
+    # distances (self included) are 0.2 at x = 0, 0.3 at +-0.1 and >= 0.4 at +-0.2,
+    # >= 5 elsewhere: x = 0 is the densest, its cluster {-0.2 .. 0.2} has median 0
+    x = [0.0, 5.0, 0.1, 8.0, 11.0, -0.1, 14.0, 17.0, 0.2, 20.0, 23.0, -0.2]
+    z = np.column_stack([x, np.zeros(12)])
+    assert running_median(t, z, 0.5)[:, 0].tolist() == [6.5] * 12
+    assert running_modes(t, z, 0.5).tolist() == [[0.0, 0.0]] * 12
+    # five samples (0, 5, 0.1, 8, 11): a window of 5 is its own cluster, the
+    # running median's 5
+    assert running_modes(t[:5], z[:5], 0.5)[:, 0].tolist() == [5.0] * 5
+    # in metres the five bled points at 8-9 m (sigma 0.1 m: nearer, sharper stereo)
+    # are tighter (5th nearest 0.5 m from 8.5) than the person's at -1 .. 1 (1 m
+    # from 0); in their noise (sigma 1 m) the person's are: squared Mahalanobis
+    # 1^2 / (1 + 1) = 0.5 from 0 against 0.5^2 / 0.02 = 12.5 from 8.5
+    x = [0.0, 8.0, 0.5, 8.25, 12.0, -0.5, 8.5, 16.0, 1.0, 8.75, 9.0, -1.0]
+    z = np.column_stack([x, np.zeros(12)])
+    var = np.where(np.isin(x, [8.0, 8.25, 8.5, 8.75, 9.0]), 0.01, 1.0)
+    R = var[:, None, None] * np.eye(2)
+    assert running_median(t, z, 0.5)[:, 0].tolist() == [8.125] * 12
+    assert running_modes(t, z, 0.5)[:, 0].tolist() == [8.5] * 12
+    assert running_modes(t, z, 0.5, R)[:, 0].tolist() == [0.0] * 12
+
+
+def _modes_by_loop(t: np.ndarray, z: np.ndarray, half: float,
+                   R: np.ndarray | None) -> np.ndarray:
+    """:func:`running_modes` by its definition, one window at a time (np.median,
+    np.linalg.inv)."""
+    n = len(t)
+    out = running_median(t, z, half).copy()
+    radius, centre = np.full(n, np.inf), np.zeros((n, 2))
+    windows = [np.flatnonzero((t >= t[i] - half) & (t <= t[i] + half)) for i in range(n)]
+    for j, w in enumerate(windows):
+        if len(w) <= 5:
+            continue
+        k = max(math.ceil(len(w) / 4), 5)
+        d = z[w] - z[j]
+        if R is None:
+            dist = np.linalg.norm(d, axis=1)
+        else:
+            dist = np.sqrt(np.einsum("wi,wij,wj->w", d, np.linalg.inv(R[w] + R[j]), d))
+        near = np.argsort(dist, kind="stable")[:k]
+        radius[j], centre[j] = dist[near[-1]], np.median(z[w][near], axis=0)
+    for i, w in enumerate(windows):
+        if len(w) > 5:
+            out[i] = centre[w[np.argmin(radius[w])]]
+    return out
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_running_modes_equal_a_loop_over_the_windows(seed: int) -> None:
+    """Sparse and dense tracks (1-60 Hz), Euclidean (every third rounded to whole
+    metres: ties) and under random correlated covariances."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 150))
+    t = np.cumsum(rng.uniform(0.015, 0.05 if seed % 2 else 0.4, n))
+    z = rng.normal(scale=rng.uniform(0.3, 10.0), size=(n, 2))
+    if seed % 3 == 0:
+        z = np.round(z)
+    np.testing.assert_array_equal(running_modes(t, z, 0.5), _modes_by_loop(t, z, 0.5, None))
+    a = rng.normal(size=(n, 2, 2)) * rng.uniform(0.05, 2.0)
+    R = a @ a.transpose(0, 2, 1) + 0.01 * np.eye(2)
+    np.testing.assert_allclose(running_modes(t, z, 0.5, R), _modes_by_loop(t, z, 0.5, R),
+                               rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_with_most_depths_bled_the_walker_is_still_found(seed: int) -> None:
+    """60 % of the depths bled (the simulator's bench held a window with 39 of a
+    person's 60): the running median lies among the bled points in most windows
+    (measured 61-100 %), the densest quarter on the walker (within 1.4 m, a second's
+    walk, in 88-100 %), and the smoother finds the walker's 5 km/h (measured: no bled
+    point kept, at most 4 of the person's left out, 0.08 km/h off; the median as the
+    first reference kept 22-78 bled points and gave 6.5-20 km/h)."""
+    t, z, R, bled = bled_walker(seed, frac=0.6)
+    truth = np.column_stack([-7.0 + 5.0 / 3.6 * t, np.full(len(t), 20.0)])
+    assert (np.hypot(*(running_median(t, z, 0.5) - truth).T) > 1.0).mean() > 0.5
+    assert (np.hypot(*(running_modes(t, z, 0.5, R) - truth).T) <= 1.4).mean() > 0.85
+    use = robust_inliers(t, z, R)
+    assert (use & bled).sum() <= 1
+    assert (~use & ~bled).sum() <= 6
+    assert abs(smooth_track(t, z, R).mean_speed_kmh - 5.0) < 0.2
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_a_consistent_walker_is_smoothed_whole(seed: int) -> None:
+    """Without bled depths the densest quarter leaves every observation in: the
+    robust smoothing is the plain smoother's, to the bit."""
+    t, z, R, _ = bled_walker(seed, frac=0.0)
+    sm, plain = smooth_track(t, z, R), smooth_track(t, z, R, PLAIN)
+    assert sm.inliers.all()
+    np.testing.assert_array_equal(sm.speed_kmh, plain.speed_kmh)
 
 
 def test_clean_or_short_tracks_lose_nothing() -> None:
