@@ -33,7 +33,7 @@ from pgg.grounding.window import (
     touched_tracks,
     tracker_tracks,
 )
-from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.models import MODEL_NAMES, ModelSet
 from pgg.perception.stage import PerceptionConfig
 from pgg.schemas import GroundedResult, Window
@@ -68,7 +68,7 @@ from pgg.stages import (
 )
 from pgg.state import RecordingKey, StateStore, store_from_url
 from pgg.state.apply import apply_records
-from pgg.state.maps import MapRegistry, map_sha256, registry_from_url
+from pgg.state.maps import MapRegistry, registry_from_url
 from pgg.state.records import decode_state, decode_trackers
 
 # --------------------------------------------------------------------------- pipeline
@@ -314,9 +314,7 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     t = cfg.stage_timeout_s
     grounding: GroundingStage = (
         RemoteGrounding(cfg.grounding_url, cfg.model, timeout_s=t) if cfg.grounding_url
-        else LocalGrounding(load_map(cfg.map_path), config, max_batch=cfg.max_batch,
-                            map_sha256=map_sha256(Path(cfg.map_path).read_bytes()),
-                            maps=maps))
+        else LocalGrounding.from_path(cfg.map_path, config, max_batch=cfg.max_batch, maps=maps))
     perception: PerceptionStage = (
         RemotePerception(cfg.perception_url, timeout_s=t) if cfg.perception_url
         else LocalPerception(cfg.perception,

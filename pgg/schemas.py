@@ -326,10 +326,10 @@ def error_loc(error: Mapping[str, Any]) -> tuple[int | str, ...]:
     return loc + cause.loc if isinstance(cause, FieldError) else loc
 
 
-def field_path(loc: tuple[int | str, ...]) -> str:
-    """pydantic ``loc`` -> dotted field path: ``("frames", 2, "t_s")`` -> ``"frames[2].t_s"``
-    (``"body"`` for the empty location)."""
-    path = ""
+def field_path(loc: tuple[int | str, ...], prefix: str = "") -> str:
+    """pydantic ``loc`` -> dotted field path: ``("frames", 2, "t_s")`` -> ``"frames[2].t_s"``,
+    below ``prefix`` when given (``"body"`` for the empty location without one)."""
+    path = prefix
     for part in loc:
         if isinstance(part, int):
             path += f"[{part}]"

@@ -370,6 +370,18 @@ class LocalGrounding:
         self._queue: list[_Queued] = []
         self._flushing = False
 
+    @classmethod
+    def from_path(cls, path: str | Path, config: GroundingConfig | None = None, *,
+                  max_batch: int = 32, on_batch: Callable[[int], None] | None = None,
+                  maps: MapRegistry | None = None) -> LocalGrounding:
+        """The stage on the map file at ``path``, named by its SHA-256.
+
+        Raises:
+            InvalidInput: an unreadable map.
+        """
+        return cls(load_map(path), config, max_batch=max_batch, on_batch=on_batch,
+                   map_sha256=map_sha256(Path(path).read_bytes()), maps=maps)
+
     @property
     def osm_map(self) -> OsmMap:
         return self._map

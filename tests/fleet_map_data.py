@@ -6,6 +6,7 @@ Shared by the unit and integration tests of :mod:`pgg.state.maps`.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 from pgg.schemas import Window, parse_window
 
@@ -47,3 +48,12 @@ def building_window(seq: int) -> Window:
                    "cx_px": 500.0, "cy_px": 400.0, "stereo_baseline_m": 0.5,
                    "body_from_camera": {"translation_m": [0.0, 0.0, 1.2]}},
         "frames": frames})
+
+
+def write_maps(directory: Path) -> dict[str, Path]:
+    """``a.osm`` (building "Alpha", way 1) and ``b.osm`` ("Beta", way 2) in ``directory``."""
+    out = {}
+    for key, name, way in (("a", "Alpha", 1), ("b", "Beta", 2)):
+        out[key] = directory / f"{key}.osm"
+        out[key].write_bytes(osm_file(name, way))
+    return out

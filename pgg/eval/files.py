@@ -164,8 +164,7 @@ def _fact(where: str, value: Any) -> Fact:
         return Fact.model_validate(value)
     except ValidationError as exc:
         first = exc.errors()[0]
-        loc = error_loc(first)
-        raise InvalidInput(f"{where}.{field_path(loc)}" if loc else where, first["msg"]) from exc
+        raise InvalidInput(field_path(error_loc(first), where), first["msg"]) from exc
 
 
 def read_descriptions(path: str | Path) -> list[DescriptionRecord]:

@@ -17,17 +17,14 @@ finishes.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import redis.asyncio as aioredis
-from redis import exceptions as rexc
 from redis.asyncio.retry import Retry
 from redis.backoff import NoBackoff
 
-from pgg.errors import PggError, UpstreamUnavailable
+from pgg.state.redis_store import translate_errors
 
 CURRENT_KEY = "pgg:maps:current"
 FILE_KEY = "pgg:maps:file:{sha256}"
@@ -88,17 +85,6 @@ class MemoryMapRegistry:
         return None
 
 
-@contextmanager
-def _translate(what: str) -> Iterator[None]:
-    try:
-        yield
-    except (rexc.ConnectionError, rexc.TimeoutError, rexc.OutOfMemoryError,
-            rexc.ReadOnlyError, OSError, TimeoutError) as exc:
-        raise UpstreamUnavailable(f"map registry: {what} failed: {exc}") from exc
-    except rexc.RedisError as exc:
-        raise PggError(f"map registry: {what} failed: {exc}") from exc
-
-
 class RedisMapRegistry:
     """A :class:`MapRegistry` on Redis (the state store's server, its own keys).
 
@@ -116,7 +102,7 @@ class RedisMapRegistry:
     async def publish(self, data: bytes, fmt: str) -> str:
         """HSET the file, then SET current (GET the old one and let it expire)."""
         sha = map_sha256(data)
-        with _translate("publish"):
+        with translate_errors("publish", "map registry"):
             await self._redis.hset(FILE_KEY.format(sha256=sha),
                                    mapping={"format": fmt.encode(), "data": data})
             await self._redis.persist(FILE_KEY.format(sha256=sha))
@@ -127,12 +113,12 @@ class RedisMapRegistry:
         return sha
 
     async def current(self) -> str | None:
-        with _translate("read current"):
+        with translate_errors("read current", "map registry"):
             value: Any = await self._redis.get(CURRENT_KEY)
         return None if value is None else bytes(value).decode()
 
     async def fetch(self, sha256: str) -> MapFile | None:
-        with _translate("fetch"):
+        with translate_errors("fetch", "map registry"):
             fields: dict[Any, Any] = await self._redis.hgetall(  # type: ignore[misc]
                 FILE_KEY.format(sha256=sha256))
         if not fields or b"data" not in fields or b"format" not in fields:

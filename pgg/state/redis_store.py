@@ -83,14 +83,15 @@ _SCAN_COUNT = 1000
 
 
 @contextlib.contextmanager
-def _translate(what: str) -> Iterator[None]:
-    """Redis errors -> pgg errors at the boundary."""
+def translate_errors(what: str, store: str = "state store") -> Iterator[None]:
+    """Redis errors -> pgg errors at the boundary, as ``"<store>: <what> failed: ..."``."""
     try:
         yield
     except _UNAVAILABLE as exc:
-        raise UpstreamUnavailable(f"state store: {what} failed: {exc}") from exc
+        raise UpstreamUnavailable(f"{store}: {what} failed: {exc}") from exc
     except rexc.RedisError as exc:
-        raise PggError(f"state store: {what} failed: {exc}") from exc
+        raise PggError(f"{store}: {what} failed: {exc}") from exc
+
 
 
 def _keys(key: RecordingKey) -> tuple[str, str, str]:
@@ -126,7 +127,7 @@ class RedisStore:
         """One MULTI/EXEC pipeline: result, hwm, records and versions of ``names``."""
         rec, ver, meta = _keys(key)
         names = list(names)
-        with _translate("read"):
+        with translate_errors("read"):
             async with self._redis.pipeline(transaction=True) as pipe:
                 pipe.get(_result_key(key, window_id))
                 pipe.hget(meta, "hwm")
@@ -155,7 +156,7 @@ class RedisStore:
             args += [name, version]
         for name, data in records.items():
             args += [name, data]
-        with _translate("commit"):
+        with translate_errors("commit"):
             try:
                 reply = await self._redis.evalsha(COMMIT_SHA, len(keys), *keys, *args)
             except rexc.NoScriptError:
@@ -171,7 +172,7 @@ class RedisStore:
 
     async def tracks(self, key: RecordingKey) -> dict[str, bytes]:
         """HGETALL of the records hash."""
-        with _translate("tracks"):
+        with translate_errors("tracks"):
             raw: dict[Any, Any] = await self._redis.hgetall(_keys(key)[0])
         return {k.decode(): v for k, v in raw.items()}
 
@@ -185,7 +186,7 @@ class RedisStore:
         SCAN walks the whole keyspace (in steps), so this costs O(keys in the database):
         fine for an operator action, not for a hot path.
         """
-        with _translate("erase"):
+        with translate_errors("erase"):
             found = await self._scan(key)
             deleted = 0
             for i in range(0, len(found), _SCAN_COUNT):
@@ -195,7 +196,7 @@ class RedisStore:
     async def finish(self, key: RecordingKey, ttl_s: float) -> None:
         """PEXPIRE ... LT on every key of the recording (never extends a shorter TTL)."""
         ttl_ms = max(1, round(ttl_s * 1000))
-        with _translate("finish"):
+        with translate_errors("finish"):
             found = await self._scan(key)
             async with self._redis.pipeline(transaction=False) as pipe:
                 for k in found:
@@ -205,7 +206,7 @@ class RedisStore:
     async def ping(self) -> float:
         """PING round trip (s)."""
         t0 = time.perf_counter()
-        with _translate("ping"):
+        with translate_errors("ping"):
             await self._redis.ping()
         return time.perf_counter() - t0
 

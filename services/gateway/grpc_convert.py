@@ -22,7 +22,7 @@ from pydantic import BaseModel, ValidationError
 
 from pgg.errors import InvalidInput, PggError, mapping_for
 from pgg.pipeline import FinalizeResult
-from pgg.schemas import Fact, GroundedResult, Window, error_loc, parse_window
+from pgg.schemas import Fact, GroundedResult, Window, error_loc, field_path, parse_window
 from services.gateway.pb import grounding_pb2, result_pb2, window_pb2
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -43,10 +43,7 @@ def _validate(model: type[_M], data: dict[str, Any], prefix: str) -> _M:
         return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        path = prefix
-        for part in error_loc(first):
-            path += f"[{part}]" if isinstance(part, int) else f".{part}"
-        raise InvalidInput(path, first["msg"]) from exc
+        raise InvalidInput(field_path(error_loc(first), prefix), first["msg"]) from exc
 
 
 def message_data(message: Message, *, unset: Any = _OMIT) -> dict[str, Any]:

@@ -12,14 +12,12 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from pathlib import Path
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
 
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import GroundingConfig
-from pgg.osm.load import load_map
 from pgg.pipeline import (
     MAP_FORMATS,
     FactsRequest,
@@ -31,7 +29,7 @@ from pgg.pipeline import (
     records_from_wire,
     records_to_wire,
 )
-from pgg.state.maps import map_sha256, registry_from_url
+from pgg.state.maps import registry_from_url
 from pgg.state.records import decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
@@ -67,10 +65,8 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         maps = registry_from_url(cfg.redis_url)
-        app.state.stage = LocalGrounding(load_map(cfg.map), max_batch=cfg.max_batch,
-                                         on_batch=batch_windows.observe,
-                                         map_sha256=map_sha256(Path(cfg.map).read_bytes()),
-                                         maps=maps)
+        app.state.stage = LocalGrounding.from_path(cfg.map, max_batch=cfg.max_batch,
+                                                   on_batch=batch_windows.observe, maps=maps)
         try:
             yield
         finally:

@@ -11,7 +11,7 @@ from typing import Any
 
 import httpx
 import pytest
-from fleet_map_data import building_window, osm_file
+from fleet_map_data import building_window, write_maps
 
 from pgg.state.maps import CURRENT_KEY, FILE_KEY, RedisMapRegistry, map_sha256
 from services.common.procs import Child, start_services
@@ -19,11 +19,7 @@ from services.common.procs import Child, start_services
 
 @pytest.fixture
 def maps(tmp_path: Path) -> dict[str, Path]:
-    out = {}
-    for key, name, way in (("a", "Alpha", 1), ("b", "Beta", 2)):
-        out[key] = tmp_path / f"{key}.osm"
-        out[key].write_bytes(osm_file(name, way))
-    return out
+    return write_maps(tmp_path)
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from fleet_map_data import building_window, osm_file
+from fleet_map_data import building_window, write_maps
 
 from pgg.errors import PggError, UpstreamUnavailable
 from pgg.osm.load import load_map
@@ -24,11 +24,7 @@ from pgg.state.maps import MemoryMapRegistry, map_sha256
 
 @pytest.fixture
 def files(tmp_path: Path) -> dict[str, Path]:
-    out = {}
-    for key, name, way in (("a", "Alpha", 1), ("b", "Beta", 2)):
-        out[key] = tmp_path / f"{key}.osm"
-        out[key].write_bytes(osm_file(name, way))
-    return out
+    return write_maps(tmp_path)
 
 
 def _stage(path: Path, maps: MemoryMapRegistry | None) -> LocalGrounding:
