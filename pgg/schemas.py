@@ -259,6 +259,7 @@ class Fact(_Model):
     track_id: str
     osm_id: str | None = None
     name: str | None = None
+    """The element's OSM ``name`` (else its ``ref``)."""
     probability: Probability | None = None
     usage: str | None = None
     surface: str | None = None
@@ -271,6 +272,10 @@ class Fact(_Model):
     bearing_deg: float | None = None
     """Direction of the object from the robot's heading, counter-clockwise (left)
     positive, in (-180, 180]."""
+    address: str | None = None
+    """A building's postal address from its OSM ``addr:*`` tags (e.g. "Städtle 32";
+    :func:`pgg.osm.features.address`), what a description calls a building that has
+    no name."""
 
 
 class AugmentationReport(_Model):

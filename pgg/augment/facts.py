@@ -19,7 +19,13 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from pgg.augment.template import MAX_SPEED_SIGMA_KMH, MIN_PROBABILITY, usage_words
+from pgg.augment.template import (
+    MAX_SPEED_SIGMA_KMH,
+    MIN_PROBABILITY,
+    building_label,
+    building_mentions,
+    usage_words,
+)
 from pgg.schemas import Fact
 
 DIRECTIONS = ("ahead", "ahead-left", "left", "behind-left", "behind", "behind-right", "right",
@@ -116,12 +122,16 @@ class FactSheet:
     """What a correct description of one window states.
 
     Attributes:
-        buildings: names of matched, named buildings, sorted.
+        buildings: what matched buildings are called: names, then addresses
+            (:func:`pgg.augment.template.building_mentions`).
         paths: matched paths, the robot's own first.
         persons: tracked persons in fact order.
         counts: unique tracks per counted class (persons and zeros left out).
         building_places: where each building of ``buildings`` is, by name
             (absent when unknown).
+        unnamed_buildings: the other matched buildings (distinct OSM ids: with
+            neither a name nor an address, or farther addressed ones), stated as a
+            number of buildings.
     """
 
     buildings: tuple[str, ...] = ()
@@ -129,6 +139,7 @@ class FactSheet:
     persons: tuple[PersonFact, ...] = ()
     counts: Mapping[str, int] = field(default_factory=dict)
     building_places: Mapping[str, Place] = field(default_factory=dict)
+    unnamed_buildings: int = 0
 
     def distances_m(self) -> set[int]:
         """Every stated distance (whole metres): numbers a description may use."""
@@ -136,19 +147,21 @@ class FactSheet:
                   *(p.place for p in self.persons)]
         return {p.distance_m for p in places if p.distance_m is not None}
 
-    def to_json(self, *, places: bool = False) -> str:
+    def to_json(self, *, places: bool = False, unnamed: bool = False) -> str:
         """The sheet as the JSON the prompt carries (speeds rounded to whole km/h).
 
         Args:
             places: add ``distance_m`` and ``direction`` to each building, path
                 and person whose place is known (prompt versions that explain
                 them ask for it; older ones get the JSON they were written for).
+            unnamed: add ``unnamed_buildings`` (where not 0), for prompt versions
+                that explain it.
         """
 
         def where(place: Place) -> dict[str, Any]:
             return place.to_json() if places else {}
 
-        data = {
+        data: dict[str, Any] = {
             "buildings": [{"name": b} | where(self.building_places.get(b, NOWHERE))
                           for b in self.buildings],
             "paths": [{"usage": p.usage, "surface": p.surface, "name": p.name,
@@ -158,6 +171,8 @@ class FactSheet:
                         | where(p.place) for p in self.persons],
             "counts": dict(sorted(self.counts.items())),
         }
+        if unnamed and self.unnamed_buildings:
+            data["unnamed_buildings"] = self.unnamed_buildings
         return json.dumps(data, ensure_ascii=False, indent=1)
 
 
@@ -183,10 +198,12 @@ def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None) -
             p.speed_sigma_kmh is not None and p.speed_sigma_kmh > MAX_SPEED_SIGMA_KMH)
             else p.speed_kmh, place=place_of([p]))
         for p in sure if p.kind == "person")
-    named = [f for f in sure if f.kind == "building" and f.osm_id and f.name]
-    buildings = tuple(sorted({f.name for f in named if f.name}))
-    places = {b: place_of(f for f in named if f.name == b) for b in buildings}
+    labels, unnamed = building_mentions(sure)
+    labelled = [f for f in sure if f.kind == "building" and f.osm_id
+                and building_label(f) in labels]
+    places = {b: place_of(f for f in labelled if building_label(f) == b) for b in labels}
     return FactSheet(
-        buildings=buildings, paths=tuple(paths), persons=persons,
+        buildings=tuple(labels), paths=tuple(paths), persons=persons,
         counts={k: v for k, v in (counts or {}).items() if k != "person" and v > 0},
-        building_places={b: p for b, p in places.items() if p != NOWHERE})
+        building_places={b: p for b, p in places.items() if p != NOWHERE},
+        unnamed_buildings=unnamed)

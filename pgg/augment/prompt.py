@@ -5,8 +5,9 @@ A rewrite prompt file has three sections, ``### system``, ``### user`` and
 are replaced literally (no ``str.format``, so JSON braces in the text need no
 escaping). An optional ``### options`` section holds ``key: value`` lines; the
 one key so far is ``places: yes`` (the facts JSON then carries each object's
-``distance_m`` and ``direction``, see :meth:`FactSheet.to_json`), so an older
-version keeps receiving exactly the JSON it was written for.
+``distance_m`` and ``direction``, see :meth:`FactSheet.to_json`) and ``unnamed:
+yes`` (it carries ``unnamed_buildings``), so an older version keeps receiving
+exactly the JSON it was written for.
 
 A new wording is a new file (``augment_v2.txt``); a version once shipped is not
 edited, so a description can always be traced to the prompt that produced it.
@@ -17,9 +18,11 @@ read by :func:`read_sections`.
 version         what changed
 ==============  ==========================================================
 ``augment_v1``  the paper's rules: keep the baseline, state every fact
-``augment_v2``  (default) adds ``distance_m`` / ``direction`` per object and
+``augment_v2``  adds ``distance_m`` / ``direction`` per object and
                 how to use them to attach facts; a stated distance must be
                 the given number
+``augment_v3``  (default) v2 plus buildings without a name: by address, and
+                ``unnamed_buildings`` stated as a number of buildings
 ==============  ==========================================================
 """
 
@@ -35,7 +38,7 @@ from pgg.augment.facts import FactSheet
 from pgg.augment.validate import Verdict
 from pgg.errors import NotFound
 
-DEFAULT_PROMPT = "augment_v2"
+DEFAULT_PROMPT = "augment_v3"
 ANSWER_SCHEMA: dict[str, Any] = {
     "type": "object",
     "properties": {"description": {"type": "string"}},
@@ -44,7 +47,7 @@ ANSWER_SCHEMA: dict[str, Any] = {
 }
 """The JSON schema of the structured answer (sent as ``response_format``)."""
 _SECTIONS = ("system", "user", "repair")
-_OPTIONS = {"places": ("yes", "no")}
+_OPTIONS = {"places": ("yes", "no"), "unnamed": ("yes", "no")}
 
 
 @dataclass(frozen=True)
@@ -53,6 +56,7 @@ class Prompt:
 
     Attributes:
         places: send each object's distance and direction in the facts JSON.
+        unnamed: send the number of buildings with neither name nor address.
     """
 
     version: str
@@ -60,11 +64,12 @@ class Prompt:
     user: str
     repair: str
     places: bool = False
+    unnamed: bool = False
 
     def messages(self, baseline: str | None, sheet: FactSheet) -> list[dict[str, str]]:
         """The first request: system rules, then the baseline and the facts as JSON."""
         user = (self.user.replace("{baseline}", (baseline or "").strip() or "(none)")
-                .replace("{facts_json}", sheet.to_json(places=self.places)))
+                .replace("{facts_json}", sheet.to_json(places=self.places, unnamed=self.unnamed)))
         return [{"role": "system", "content": self.system}, {"role": "user", "content": user}]
 
     def repair_message(self, verdict: Verdict, baseline: str | None) -> dict[str, str]:
@@ -135,7 +140,8 @@ def load_prompt(version: str = DEFAULT_PROMPT) -> Prompt:
     sections = read_sections(version, _SECTIONS)
     options = _options(version, sections.get("options", ""))
     return Prompt(version=version, **{s: sections[s] for s in _SECTIONS},
-                  places=options.get("places") == "yes")
+                  places=options.get("places") == "yes",
+                  unnamed=options.get("unnamed") == "yes")
 
 
 def parse_answer(content: str) -> str | None:

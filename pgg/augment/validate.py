@@ -2,10 +2,11 @@
 
 Three rules, each a cheap lexical test (no model):
 
-* **missing** -- every confident fact is stated: building names, path usage
-  and surface words, person pseudonyms, person speeds (a number followed by
-  km/h within :data:`SPEED_TOLERANCE_KMH`), counts (digits or number words
-  followed, within two words, by the class noun).
+* **missing** -- every confident fact is stated: building names (or
+  addresses), the number of buildings with neither, path usage and surface
+  words, person pseudonyms, person speeds (a number followed by km/h within
+  :data:`SPEED_TOLERANCE_KMH`), counts (digits or number words followed, within
+  two words, by the class noun).
 * **foreign** -- no name or number appears that is neither in the facts nor in
   the baseline: ``Person_NN`` pseudonyms, numbers (plain, with km/h, and with a
   length unit: ``40 m``, ``40m``, ``40 metres``; a distance is backed only by a
@@ -155,6 +156,8 @@ def _missing(text: str, sheet: FactSheet) -> list[str]:
             out.append(f"speed: {person.pseudonym} {round(person.speed_kmh)} km/h")
     out += [f"count: {v} {k}" for k, v in sorted(sheet.counts.items())
             if not _has_count(text, k.replace("_", " "), v)]
+    if sheet.unnamed_buildings and not _has_count(text, "building", sheet.unnamed_buildings):
+        out.append(f"unnamed buildings: {sheet.unnamed_buildings}")
     return out
 
 
@@ -180,6 +183,7 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
     speeds = [p.speed_kmh for p in sheet.persons if p.speed_kmh is not None]
     distances = {float(d) for d in sheet.distances_m()}
     allowed = base_numbers | {float(v) for v in sheet.counts.values()} | {
+        float(sheet.unnamed_buildings)} | {
         float(len(sheet.persons))} | {float(round(s)) for s in speeds} | distances
     speed_spans: set[int] = set()  # numbers read with a unit, not again as plain numbers
     number = rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})"

@@ -56,6 +56,7 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
     if result.best_key is not None:
         i = index.get(result.best_key)
         fields.update(osm_id=key_to_id(result.best_key), name=label(result.best_key),
+                      address=None if i is None else feats.addresses[i],
                       usage=None if i is None else feats.usage[i],
                       surface=None if i is None else feats.surface[i])
     return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]

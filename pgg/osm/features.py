@@ -124,6 +124,39 @@ def display_name(tags: Mapping[str, str]) -> str | None:
     return tags.get("name") or tags.get("ref") or None
 
 
+#: ``addr:country`` codes (ISO 3166-1 alpha-2) whose postal convention writes the
+#: house number before the street ("12 Main Street"); elsewhere, and where no
+#: country is tagged, the street comes first ("Städtle 32"), as in most of Europe.
+NUMBER_FIRST_COUNTRIES = frozenset(
+    ("AU", "CA", "FR", "GB", "IE", "IL", "IN", "LU", "MC", "MY", "NZ", "PH", "SG", "US", "ZA"))
+
+
+def address(tags: Mapping[str, str]) -> str | None:
+    """A building's postal address from its ``addr:*`` tags, for buildings with no name.
+
+    ``addr:housename`` where tagged; else ``addr:street`` (or ``addr:place``, a
+    hamlet or square without streets) with ``addr:housenumber``, in the order of
+    ``addr:country`` (:data:`NUMBER_FIRST_COUNTRIES`). None without a house name or
+    a number and its street: a street alone does not say which building.
+
+    Examples: ``{"addr:street": "Städtle", "addr:housenumber": "32"}`` ->
+    ``"Städtle 32"``; with ``"addr:country": "US"`` and ``"Main Street"``, ``"12"``
+    -> ``"12 Main Street"``.
+    """
+    def tag(key: str) -> str:
+        return " ".join(tags.get(key, "").split())
+
+    if tag("addr:housename"):
+        return tag("addr:housename")
+    street = tag("addr:street") or tag("addr:place")
+    number = tag("addr:housenumber")
+    if not (street and number):
+        return None
+    if tag("addr:country").upper() in NUMBER_FIRST_COUNTRIES:
+        return f"{number} {street}"
+    return f"{street} {number}"
+
+
 @dataclass(frozen=True)
 class FeatureSet:
     """F features of one kind as parallel arrays.
@@ -177,6 +210,13 @@ class FeatureSet:
         return len(self.keys)
 
     @cached_property
+    def addresses(self) -> list[str | None]:
+        """F postal addresses (:func:`address`; None for paths and unaddressed buildings)."""
+        if self.kind != "building":
+            return [None] * len(self)
+        return [address(t) for t in self.tags]
+
+    @cached_property
     def index_of_key(self) -> dict[int, int]:
         """OSM key -> index into this set (the last one for a repeated key); built once."""
         return {k: i for i, k in enumerate(self.keys.tolist())}
@@ -226,7 +266,9 @@ class FeatureSet:
 
     def subset(self, index: IntArray | BoolArray) -> FeatureSet:
         """The features at ``index`` (int indices or a bool mask of shape (F,))."""
-        idx = np.flatnonzero(index) if np.asarray(index).dtype == np.bool_ else np.asarray(index)
+        given = np.asarray(index)
+        idx: IntArray = (np.flatnonzero(given) if given.dtype == np.bool_
+                         else given.astype(np.int64, copy=False))
         pick = [int(i) for i in idx]
         return FeatureSet(
             kind=self.kind, keys=self.keys[idx], geoms=self.geoms[idx],

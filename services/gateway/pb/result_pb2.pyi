@@ -35,7 +35,7 @@ class CandidateEvidence(_message.Message):
     def __init__(self, osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ...) -> None: ...
 
 class Fact(_message.Message):
-    __slots__ = ("kind", "track_id", "osm_id", "name", "probability", "usage", "surface", "speed_kmh", "speed_sigma_kmh", "n_observations", "evidence", "distance_m", "bearing_deg")
+    __slots__ = ("kind", "track_id", "osm_id", "name", "probability", "usage", "surface", "speed_kmh", "speed_sigma_kmh", "n_observations", "evidence", "distance_m", "bearing_deg", "address")
     KIND_FIELD_NUMBER: _ClassVar[int]
     TRACK_ID_FIELD_NUMBER: _ClassVar[int]
     OSM_ID_FIELD_NUMBER: _ClassVar[int]
@@ -49,6 +49,7 @@ class Fact(_message.Message):
     EVIDENCE_FIELD_NUMBER: _ClassVar[int]
     DISTANCE_M_FIELD_NUMBER: _ClassVar[int]
     BEARING_DEG_FIELD_NUMBER: _ClassVar[int]
+    ADDRESS_FIELD_NUMBER: _ClassVar[int]
     kind: FactKind
     track_id: str
     osm_id: str
@@ -62,7 +63,8 @@ class Fact(_message.Message):
     evidence: _containers.RepeatedCompositeFieldContainer[CandidateEvidence]
     distance_m: float
     bearing_deg: float
-    def __init__(self, kind: _Optional[_Union[FactKind, str]] = ..., track_id: _Optional[str] = ..., osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., usage: _Optional[str] = ..., surface: _Optional[str] = ..., speed_kmh: _Optional[float] = ..., speed_sigma_kmh: _Optional[float] = ..., n_observations: _Optional[int] = ..., evidence: _Optional[_Iterable[_Union[CandidateEvidence, _Mapping]]] = ..., distance_m: _Optional[float] = ..., bearing_deg: _Optional[float] = ...) -> None: ...
+    address: str
+    def __init__(self, kind: _Optional[_Union[FactKind, str]] = ..., track_id: _Optional[str] = ..., osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., usage: _Optional[str] = ..., surface: _Optional[str] = ..., speed_kmh: _Optional[float] = ..., speed_sigma_kmh: _Optional[float] = ..., n_observations: _Optional[int] = ..., evidence: _Optional[_Iterable[_Union[CandidateEvidence, _Mapping]]] = ..., distance_m: _Optional[float] = ..., bearing_deg: _Optional[float] = ..., address: _Optional[str] = ...) -> None: ...
 
 class AugmentationReport(_message.Message):
     __slots__ = ("path", "repairs", "repaired", "reason", "baseline")

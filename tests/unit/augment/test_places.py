@@ -12,7 +12,7 @@ from llm_server import ScriptedLlm
 
 from pgg.augment.facts import Place, direction_word, fact_sheet
 from pgg.augment.llm import ChatClient, LlmSettings
-from pgg.augment.prompt import DEFAULT_PROMPT, load_prompt
+from pgg.augment.prompt import load_prompt
 from pgg.augment.rewrite import Augmented, augment
 from pgg.augment.validate import check
 from pgg.schemas import Fact
@@ -58,7 +58,6 @@ def _prompt_facts(version: str, facts: list[Fact]) -> dict[str, object]:
 
 
 def test_prompt_v2_carries_distance_and_direction() -> None:
-    assert DEFAULT_PROMPT == "augment_v2"
     assert "distance_m" in load_prompt("augment_v2").system
     assert _prompt_facts("augment_v2", PLACED) == {
         "buildings": [{"name": "Rathaus Vaduz", "distance_m": 42, "direction": "ahead-left"}],
