@@ -23,6 +23,8 @@ from pydantic_core import core_schema
 
 M = TypeVar("M", bound=BaseModel)
 
+UTF8_BOM = b"\xef\xbb\xbf"
+"""A byte order mark some clients (.NET, Windows tools) put before their JSON."""
 #: Body models by schema name, for :func:`add_body_schemas`.
 _BODY_MODELS: dict[str, type[BaseModel]] = {}
 _REF = "#/components/schemas/{model}"
@@ -58,7 +60,8 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
     """A dependency that reads the request body and validates it as ``model`` (JSON mode).
 
     A missing body or a non-JSON ``content-type`` is a validation error at ``body``,
-    as with FastAPI's own body parameters. Use with :func:`json_body_openapi`.
+    as with FastAPI's own body parameters; a leading UTF-8 byte order mark is
+    skipped. Use with :func:`json_body_openapi`.
     """
     async def parse(request: Request) -> M:
         data = await request.body()
@@ -70,6 +73,8 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
                 "type": "content_type", "loc": ("body",),
                 "msg": "content-type must be application/json, got "
                        f"{request.headers.get('content-type') or 'none'!r}"}])
+        if data.startswith(UTF8_BOM):  # RFC 8259 8.1: a parser MAY ignore one
+            data = data[len(UTF8_BOM):]
         try:
             return model.model_validate_json(data)
         except ValidationError as exc:

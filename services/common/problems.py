@@ -47,10 +47,21 @@ class BodyTooLarge(HTTPException):
     turning it into a 400.
     """
 
-    def __init__(self, limit_name: str, limit_bytes: int) -> None:
-        super().__init__(413, f"request body exceeds {limit_name}={limit_bytes} bytes")
+    def __init__(self, limit_name: str, limit_bytes: int, *, decoded: bool = False) -> None:
+        what = "decoded request body" if decoded else "request body"
+        super().__init__(413, f"{what} exceeds {limit_name}={limit_bytes} bytes")
         self.limit_name = limit_name
         self.limit_bytes = limit_bytes
+
+
+class UnsupportedEncoding(HTTPException):
+    """The body's ``Content-Encoding`` is not one pgg decodes (415, RFC 9110 15.5.16:
+    ``Accept-Encoding`` names those it does)."""
+
+    def __init__(self, coding: str, accepted: str) -> None:
+        super().__init__(415, f"content-encoding {coding!r} is not supported; send the body "
+                              f"uncoded or as one of: {accepted}",
+                         headers={"Accept-Encoding": accepted})
 
 
 def slug(title: str) -> str:
@@ -119,8 +130,11 @@ async def _too_large(request: Request, exc: Exception) -> JSONResponse:
 
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
-    title = {404: "not found", 405: "method not allowed"}.get(exc.status_code, "http error")
+    title = {404: "not found", 405: "method not allowed",
+             415: "unsupported media type"}.get(exc.status_code, "http error")
     return problem_response(request, exc.status_code, title, str(exc.detail),
+                            field="content-encoding" if isinstance(exc, UnsupportedEncoding)
+                            else None,
                             headers=dict(exc.headers) if exc.headers else None)
 
 
@@ -144,7 +158,9 @@ def install_problem_handlers(app: FastAPI, on_problem: Callable[[str], None] | N
 def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses=`` entries documenting problem+json for ``statuses``."""
     words = {400: "bad request", 404: "unknown resource", 409: "conflict",
-             413: "body over PGG_MAX_BODY_BYTES", 422: "invalid input (field names the path)",
+             413: "body over PGG_MAX_BODY_BYTES (as sent, and decoded)",
+             415: "a Content-Encoding other than gzip or deflate",
+             422: "invalid input (field names the path)",
              503: "a dependency (state store, stage service) is unavailable"}
     ref = {"$ref": "#/components/schemas/Problem"}
     return {s: {"description": words.get(s, "error"),

@@ -54,7 +54,7 @@ WindowBody = Annotated[Window, Depends(json_body(Window))]
 
 @router.post("/windows", response_model=GroundedResult, tags=["windows"],
              summary="Ground one window (exactly once by window_id)",
-             responses=problem_responses(409, 413, 422, 503),
+             responses=problem_responses(409, 413, 415, 422, 503),
              openapi_extra=json_body_openapi(Window))
 async def post_window(window: WindowBody, pipeline: PipelineDep, metrics: MetricsDep,
                       ) -> Response:
@@ -114,7 +114,7 @@ _MAP_BODY = {"requestBody": {"required": True, "description": "the OSM extract f
 
 @router.put("/maps", response_model=MapInfo, tags=["maps"],
             summary="Replace the OSM extract (atomically; a bad file keeps the old map)",
-            responses=problem_responses(413, 422, 503), openapi_extra=_MAP_BODY)
+            responses=problem_responses(413, 415, 422, 503), openapi_extra=_MAP_BODY)
 async def put_map(request: Request, pipeline: PipelineDep,
                   format: Annotated[str, Query(description="file format: " + ", ".join(
                       MAP_FORMATS), examples=["osm.gz"])]) -> MapInfo:

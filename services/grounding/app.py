@@ -77,7 +77,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
 
     @app.post("/v1/ground", response_model=GroundResponse, tags=["grounding"],
-              responses=problem_responses(413, 422, 503),
+              responses=problem_responses(413, 415, 422, 503),
               openapi_extra=json_body_openapi(GroundRequest))
     async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
                      stage: StageDep) -> Response:
@@ -90,7 +90,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
         return json_response(out)
 
     @app.post("/v1/facts", response_model=FactsResponse, tags=["grounding"],
-              responses=problem_responses(413, 422, 503),
+              responses=problem_responses(413, 415, 422, 503),
               openapi_extra=json_body_openapi(FactsRequest))
     async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
                     stage: StageDep) -> Response:

@@ -106,6 +106,26 @@ def test_unary_returns_the_pipeline_result() -> None:
     assert _run(test).seen == ["w0"]
 
 
+def test_gzip_compressed_calls_and_streams() -> None:
+    """A robot on a thin link compresses its messages (grpc's per-call gzip); the server
+    reads them as the plain ones."""
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        gz = grpc.Compression.Gzip
+        reply = await stub.GroundWindow(
+            grounding_pb2.GroundWindowRequest(window=_window("z0")), compression=gz)
+        assert grpc_convert.result_from_proto(reply).description == "1 frames"
+
+        async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
+            for seq in (1, 2):
+                yield grounding_pb2.GroundWindowRequest(window=_window(f"z{seq}", seq))
+
+        replies = [r async for r in stub.StreamWindows(requests(), compression=gz)]
+        assert [(r.window_id, r.WhichOneof("payload")) for r in replies] == [
+            ("z1", "result"), ("z2", "result")]
+
+    assert _run(test).seen == ["z0", "z1", "z2"]
+
+
 UNARY_ERRORS = [
     ("late", grpc.StatusCode.ABORTED, "conflict", None, "late windows are rejected"),
     ("down", grpc.StatusCode.UNAVAILABLE, "upstream unavailable", None, "state store"),
