@@ -23,6 +23,7 @@ from pgg.augment.rewrite import AugmentSettings, augment
 from pgg.augment.template import template_description
 from pgg.augment.vlm import VlmClient, VlmSettings
 from pgg.errors import InvalidInput, PggError, UpstreamUnavailable
+from pgg.grounding.feature_geometry import prepare_map
 from pgg.grounding.window import (
     GroundingConfig,
     RecordingState,
@@ -118,6 +119,8 @@ class MapInfo(_Wire):
     """The map a grounding stage holds."""
 
     source: str | None
+    """The file the stage loaded (start-up), or how the map came: ``"PUT /v1/maps
+    (pbf)"``, ``"map registry"``."""
     origin_lat_deg: float
     origin_lon_deg: float
     buildings: int
@@ -363,7 +366,9 @@ class LocalGrounding:
         self._sha = map_sha256
         self._maps = maps
         self._config = config or GroundingConfig()
+        prepare_map(osm_map, self._config.association)
         self._loaded_at = time.time()
+        self._source: str | None = None  # None: the map's own file
         self._swap = asyncio.Lock()
         self._max_batch = max_batch
         self.on_batch = on_batch
@@ -485,17 +490,18 @@ class LocalGrounding:
                                           "registry (expired or never stored)")
             try:
                 new_map = await asyncio.to_thread(_load_bytes, file.data,
-                                                  MAP_FORMATS[file.format])
+                                                  MAP_FORMATS[file.format], self._config)
             except InvalidInput as exc:
                 raise PggError(f"the fleet's map {current[:12]} does not load: {exc}") from exc
             self._map, self._loaded_at, self._sha = new_map, time.time(), current
+            self._source = "map registry"
 
     async def map_info(self, *, map_sha256: str | None = None) -> MapInfo:
         """The map held (after following the fleet's ``map_sha256``, see :meth:`use_map`)."""
         await self.use_map(map_sha256)
         s = self._map.summary()
         origin: dict[str, float] = s["origin"]  # type: ignore[assignment]
-        return MapInfo(source=s["source"], origin_lat_deg=origin["lat_deg"],  # type: ignore[arg-type]
+        return MapInfo(source=self._source or s["source"], origin_lat_deg=origin["lat_deg"],  # type: ignore[arg-type]
                        origin_lon_deg=origin["lon_deg"], buildings=s["buildings"],  # type: ignore[arg-type]
                        named_buildings=s["named_buildings"], paths=s["paths"],  # type: ignore[arg-type]
                        loaded_at_unix_s=self._loaded_at, sha256=self._sha)
@@ -514,8 +520,9 @@ class LocalGrounding:
             raise InvalidInput("format", f"unknown map format {fmt!r}; valid: "
                                          f"{', '.join(MAP_FORMATS)}")
         async with self._swap:
-            new_map = await asyncio.to_thread(_load_bytes, data, suffix)
+            new_map = await asyncio.to_thread(_load_bytes, data, suffix, self._config)
             self._map, self._loaded_at, self._sha = new_map, time.time(), map_sha256(data)
+            self._source = f"PUT /v1/maps ({fmt})"  # not the temporary file it was read from
         return await self.map_info()
 
     async def health(self) -> None:
@@ -535,7 +542,15 @@ class _Queued:
     future: asyncio.Future[tuple[WindowResult, RecordingState]]
 
 
-def _load_bytes(data: bytes, suffix: str) -> OsmMap:
+def _load_bytes(data: bytes, suffix: str, config: GroundingConfig) -> OsmMap:
+    """The map in ``data`` (a ``suffix`` file), prepared for ``config`` (in a thread: the
+    event loop serves the windows meanwhile, on the old map)."""
+    osm_map = _read_bytes(data, suffix)
+    prepare_map(osm_map, config.association)
+    return osm_map
+
+
+def _read_bytes(data: bytes, suffix: str) -> OsmMap:
     with tempfile.TemporaryDirectory(prefix="pgg-map-") as tmp:
         path = Path(tmp) / f"upload{suffix}"
         path.write_bytes(data)

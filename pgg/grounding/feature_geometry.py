@@ -23,6 +23,7 @@ from pgg.grounding.config import (
     DEFAULT_PATH_WIDTH_M,
     FALLBACK_PATH_WIDTH_M,
     LANE_WIDTH_M,
+    AssociationConfig,
 )
 from pgg.osm import FeatureSet, OsmMap
 
@@ -287,3 +288,21 @@ def skip_home_walls(osm_map: OsmMap, origins: FloatArray, azimuth: FloatArray,
         hit[go], rng[go] = osm_map.first_hit("building", origins[go] + start[go, None] * unit,
                                              azimuth[go], far[go] - start[go])
     return hit
+
+
+def prepare_map(osm_map: OsmMap, config: AssociationConfig) -> None:
+    """Compute now what grounding on ``osm_map`` computes once, on first use: the
+    ways' half widths, sizes and touching pairs (``config.mask_leak_gap_m``), the
+    buildings' addresses and both sets' key lookups.
+
+    On a country's map (Liechtenstein: 17,638 buildings, 7,506 ways) that first
+    use costs ~0.5 s, which a stage would otherwise spend inside the first window
+    after a start or a map swap.
+    """
+    paths = osm_map.paths
+    path_half_widths_m(paths)
+    path_sizes(paths)
+    touching_paths(paths, config.mask_leak_gap_m)
+    for feats in (osm_map.buildings, paths):
+        feats.index_of_key  # noqa: B018  (a cached property: computed here, once)
+        feats.addresses  # noqa: B018

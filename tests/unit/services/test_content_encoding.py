@@ -161,3 +161,5 @@ def test_a_map_can_be_uploaded_gzipped(api: AppClient) -> None:
                        headers={"content-encoding": "gzip"})
     assert resp.status_code == 200, resp.text
     assert resp.json()["buildings"] == before["buildings"]
+    assert resp.json()["source"] == "PUT /v1/maps (osm)"  # not the temporary file
+    assert before["source"].endswith("vaduz_centre.osm.gz")
