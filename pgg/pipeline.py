@@ -80,6 +80,8 @@ class Submitted:
 
     body: bytes
     duplicate: bool
+    skipped: Mapping[str, int] = field(default_factory=dict)
+    """Detections skipped, per reason, by this call's grounding (empty for a duplicate)."""
 
     @property
     def result(self) -> GroundedResult:
@@ -154,12 +156,14 @@ class Pipeline:
         # The records go to the grounding stage as read and come back as it encodes
         # them: the remote stage forwards them undecoded (the local one decodes).
         fleet_map = await self.fleet_map()
+        skipped: dict[str, int] = {}
 
         async def compute(records: Mapping[str, bytes]) -> tuple[bytes, dict[str, bytes]]:
             t2 = time.perf_counter()
             result, new_records = await self.grounding.ground_records(seen, records,
                                                                       map_sha256=fleet_map)
             t3 = time.perf_counter()
+            skipped.update(result.skipped)
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
             t4 = time.perf_counter()
             timings = {"perception": (t1 - t0) * 1e3, "grounding": (t3 - t2) * 1e3,
@@ -174,7 +178,7 @@ class Pipeline:
         body, duplicate = await apply_records(
             self.store, key, seen, compute, touched_tracks(seen, self.config),
             more=lambda records: tracker_tracks(seen, decode_trackers(records), self.config))
-        return Submitted(body, duplicate)
+        return Submitted(body, duplicate, {} if duplicate else skipped)
 
     async def process(self, window: Window) -> GroundedResult:
         """:meth:`submit` returning the parsed :class:`GroundedResult`."""

@@ -2,8 +2,7 @@
 
 ``pgg serve`` runs the REST gateway with every stage in-process, the in-memory
 store (``PGG_REDIS_URL`` switches to Redis) and the bundled map, by default on
-127.0.0.1:8080; when ``services.gateway.grpc_server`` is installed it also
-serves gRPC on the same pipeline (:50051). ``pgg replay`` posts a recording's
+127.0.0.1:8080, and gRPC on the same pipeline (:50051). ``pgg replay`` posts a recording's
 ``windows.jsonl`` to a running gateway and prints the grounded descriptions.
 
 This is the one place in ``pgg`` that reaches into ``services`` (lazily).
@@ -14,17 +13,18 @@ from __future__ import annotations
 import argparse
 import asyncio
 import gzip
-import importlib
-import inspect
 import json
 import sys
-from collections.abc import Awaitable, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pgg.errors import InvalidInput, UpstreamUnavailable
 
-GRPC_MODULE = "services.gateway.grpc_server"
+if TYPE_CHECKING:
+    from fastapi import FastAPI
+
+    from services.gateway.settings import GatewaySettings
 
 
 def add_serve_commands(subparsers: Any) -> None:
@@ -52,51 +52,31 @@ def add_serve_commands(subparsers: Any) -> None:
 # --------------------------------------------------------------------------- serve
 
 
-async def _start_grpc(pipeline: Any, port: int, host: str,
-                      ) -> Callable[[], Awaitable[None]] | None:
-    try:
-        module = importlib.import_module(GRPC_MODULE)
-    except ModuleNotFoundError as exc:
-        if exc.name != GRPC_MODULE:
-            raise
-        print("pgg serve: gRPC not available (no services.gateway.grpc_server)",
-              file=sys.stderr)
-        return None
-    start = module.start_grpc_server
-    extra = {"host": host} if "host" in inspect.signature(start).parameters else {}
-    server = start(pipeline, port, **extra)
-    if inspect.isawaitable(server):
-        server = await server
-    print(f"pgg serve: gRPC on {host}:{port}", file=sys.stderr)
+def serve_app(settings: GatewaySettings) -> FastAPI:
+    """The gateway app of ``pgg serve``: gRPC on ``settings.grpc_port`` (0: none) from the
+    app's own lifespan, as the uvicorn factory serves it, its windows counted in the
+    same ``/metrics``."""
+    from services.gateway.app import create_app
 
-    async def stop() -> None:
-        done = server.stop(1.0)
-        if inspect.isawaitable(done):
-            await done
-
-    return stop
+    return create_app(settings, grpc=settings.grpc_port > 0)
 
 
 def run_serve(args: argparse.Namespace) -> int:
     """Run until interrupted; returns the exit code."""
     import uvicorn
 
-    from services.gateway.app import create_app
     from services.gateway.settings import GatewaySettings
 
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
                                    ("grpc_port", args.grpc_port), ("map", args.map))
                  if v is not None}
     settings = GatewaySettings(**overrides)
-    grpc_port = settings.grpc_port
-
-    async def on_start(pipeline: Any) -> Callable[[], Awaitable[None]] | None:
-        return await _start_grpc(pipeline, grpc_port, settings.host) if grpc_port else None
-
-    app = create_app(settings, on_start=on_start)
+    app = serve_app(settings)
     store = "redis" if settings.redis_url else "in-memory"
     print(f"pgg serve: REST on http://{settings.host}:{settings.port} ({store} store, "
           f"map {settings.map})", file=sys.stderr)
+    if settings.grpc_port:
+        print(f"pgg serve: gRPC on {settings.host}:{settings.grpc_port}", file=sys.stderr)
     server = uvicorn.Server(uvicorn.Config(app, host=settings.host, port=settings.port,
                                            log_level=settings.log_level))
     asyncio.run(server.serve())

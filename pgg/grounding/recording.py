@@ -90,6 +90,13 @@ class GroundingConfig:
             most ``person_history_max`` observations). ``"filter"``: the online
             filter's latest speed. A track with fewer than
             ``MIN_SMOOTHED_OBSERVATIONS`` kept observations reports the filter's.
+        off_map_margin_m: a frame whose robot position lies farther than this
+            (m) outside the map's bounds (:meth:`pgg.osm.map.OsmMap.outside`)
+            sees nothing the map holds (buildings are detected to ~200 m): its
+            building and path detections are not associated and are counted in
+            ``skipped['off_map']``, so a robot beyond the map's edge, or a
+            service holding another city's map, shows in every result instead of
+            as silent unmatched facts. Persons are tracked as anywhere.
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -104,6 +111,7 @@ class GroundingConfig:
     person_history_max: int | None = 64
     person_fold_lag_s: float = 1.5
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
+    off_map_margin_m: float = 500.0
 
     def __post_init__(self) -> None:
         if self.person_window_speed not in ("smoothed", "filter"):
@@ -118,6 +126,9 @@ class GroundingConfig:
         if not (isinstance(lag, int | float) and math.isfinite(lag) and lag >= 0.0):
             raise InvalidInput("person_fold_lag_s", f"must be a finite number >= 0, "
                                                     f"got {lag!r}")
+        margin = self.off_map_margin_m
+        if not (isinstance(margin, int | float) and margin >= 0.0):  # inf: never off the map
+            raise InvalidInput("off_map_margin_m", f"must be a number >= 0, got {margin!r}")
 
 
 @dataclass

@@ -101,7 +101,9 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
                   config: GroundingConfig | None = None) -> tuple[WindowResult, RecordingState]:
     """Fold one window into the recording's state and return its facts.
 
-    Detections without depth are skipped and counted (``skipped['no_depth']``);
+    Detections without depth are skipped and counted (``skipped['no_depth']``), and so
+    are building and path detections of frames off the map (``skipped['off_map']``,
+    ``config.off_map_margin_m``);
     detections without ``track_id`` are tracked first (:func:`track_window`;
     with ``config.tracking`` None each is its own one-frame track).
 
@@ -219,7 +221,12 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     if not len(flat.label):
         return work
     _check_boxes(flat, camera)
-    keep = np.flatnonzero(~np.isnan(flat.depth))
+    mapped = np.array([lab in ("building", "path") for lab in flat.label], dtype=bool)
+    off_map = mapped & osm_map.outside(pos_f, cfg.off_map_margin_m)[flat.frame]
+    off_map &= ~np.isnan(flat.depth)
+    if off_map.any():
+        skipped["off_map"] = int(off_map.sum())
+    keep = np.flatnonzero(~np.isnan(flat.depth) & ~off_map)
     fi = flat.frame[keep]
     bbox = flat.bbox[keep]
     pixels = flat.point[keep]
@@ -266,18 +273,20 @@ def _associate_all(osm_map: OsmMap, works: Sequence[_Work], cfg: GroundingConfig
         if parts:
             _associate(osm_map, kind, parts, cfg,
                        kind == "path" or cfg.association.facade_foot)
-    if cfg.association.own_path and works:
+    on_map = [(w, ~osm_map.outside(w.pos_f, cfg.off_map_margin_m)) for w in works]
+    on_map = [(w, m) for w, m in on_map if m.any()]  # poses off the map have nothing to match
+    if cfg.association.own_path and on_map:
         # The robot changes ways as it moves: each window grounds the way under it
         # from that window's poses alone (60 poses at 20 Hz are plenty).
         robot_key = f"path:{ROBOT_PATH_TRACK}"
         prior = TrackBelief.new(cfg.association)
         # Pose covariance; the floor keeps it positive definite for a perfect fix.
-        covs = [(np.maximum(w.sig_pos_f, 0.05) ** 2)[:, None, None] * np.eye(2)[None]
-                for w in works]
-        beliefs = own_path_updates(osm_map, [prior] * len(works),
-                                  [w.t_f for w in works], [w.pos_f[:, :2] for w in works],
-                                  cfg.association, covs)
-        for work, belief in zip(works, beliefs, strict=True):
+        covs = [(np.maximum(w.sig_pos_f[m], 0.05) ** 2)[:, None, None] * np.eye(2)[None]
+                for w, m in on_map]
+        beliefs = own_path_updates(osm_map, [prior] * len(on_map),
+                                  [w.t_f[m] for w, m in on_map],
+                                  [w.pos_f[m, :2] for w, m in on_map], cfg.association, covs)
+        for (work, _), belief in zip(on_map, beliefs, strict=True):
             work.beliefs[robot_key] = belief
             work.touched[robot_key] = "path"
 

@@ -19,6 +19,7 @@ from pgg.osm.index import EdgeIndex
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: every counter :attr:`OsmMap.stats` carries (0 when nothing happened).
 STAT_KEYS = ("repaired_self_intersection", "skipped_missing_nodes", "skipped_unclosed",
@@ -104,6 +105,7 @@ class OsmMap:
     stats: dict[str, int] = field(default_factory=dict)
     source: Path | None = None
     _index: dict[str, EdgeIndex] = field(init=False, repr=False, compare=False)
+    _bounds: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.buildings.kind != "building" or self.paths.kind != "path":
@@ -115,6 +117,29 @@ class OsmMap:
             "building": EdgeIndex.build(self.buildings.geoms),
             "path": EdgeIndex.build(self.paths.geoms),
         })
+        geoms = np.concatenate([self.buildings.geoms, self.paths.geoms])
+        box = shapely.bounds(geoms[~shapely.is_missing(geoms)]) if len(geoms) else np.zeros((0, 4))
+        box = box[np.isfinite(box).all(axis=1)]
+        object.__setattr__(self, "_bounds", np.array(
+            [*box[:, :2].min(axis=0), *box[:, 2:].max(axis=0)] if len(box)
+            else [np.inf, np.inf, -np.inf, -np.inf], dtype=np.float64))
+
+    @property
+    def bounds_enu(self) -> tuple[float, float, float, float]:
+        """``(min_e, min_n, max_e, max_n)`` of every building and way (m); an empty map's
+        are ``(inf, inf, -inf, -inf)``."""
+        e0, n0, e1, n1 = self._bounds.tolist()
+        return e0, n0, e1, n1
+
+    def outside(self, points_enu: npt.ArrayLike, margin_m: float) -> BoolArray:
+        """Whether each ENU point (..., >= 2: east, north first) lies farther than
+        ``margin_m`` outside :attr:`bounds_enu` (per axis), where nothing on the map
+        can be near it; every point of an empty map is outside."""
+        pts = np.asarray(points_enu, dtype=np.float64)
+        e0, n0, e1, n1 = self._bounds
+        out: BoolArray = ((pts[..., 0] < e0 - margin_m) | (pts[..., 0] > e1 + margin_m)
+                          | (pts[..., 1] < n0 - margin_m) | (pts[..., 1] > n1 + margin_m))
+        return out
 
     @classmethod
     def from_features(cls, frame: EnuFrame, buildings: FeatureSet, paths: FeatureSet,

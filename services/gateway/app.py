@@ -76,7 +76,8 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         try:
             if serve_grpc:
                 grpc_server = await start_grpc_server(pipe, cfg.grpc_port, cfg.host,
-                                                      max_message_bytes=cfg.max_body_bytes)
+                                                      max_message_bytes=cfg.max_body_bytes,
+                                                      metrics=metrics)
                 logger.info("gateway: gRPC on %s:%d", cfg.host, cfg.grpc_port)
             yield
         finally:

@@ -28,10 +28,11 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from pgg.errors import InvalidInput, PggError
-from pgg.pipeline import FinalizeResult
-from pgg.schemas import GroundedResult, Window
+from pgg.pipeline import FinalizeResult, Submitted
+from pgg.schemas import Window
 from pgg.state import RecordingKey
 from services.gateway import grpc_convert
+from services.gateway.metrics import GatewayMetrics
 from services.gateway.pb import grounding_pb2, grounding_pb2_grpc, result_pb2
 
 logger = logging.getLogger(__name__)
@@ -48,7 +49,7 @@ _INTERNAL_DETAILS = "internal error while grounding; the gateway log has the tra
 class GroundingPipeline(Protocol):
     """What the gRPC service needs from :class:`pgg.pipeline.Pipeline`."""
 
-    async def process(self, window: Window) -> GroundedResult:
+    async def submit(self, window: Window) -> Submitted:
         """Ground one window, exactly once per ``window_id``."""
         ...
 
@@ -80,10 +81,13 @@ class GroundingService:
 
     Args:
         pipeline: the gateway's pipeline (local or remote stages, any state store).
+        metrics: where windows are counted, as the REST route counts them; None: not.
     """
 
-    def __init__(self, pipeline: GroundingPipeline) -> None:
+    def __init__(self, pipeline: GroundingPipeline,
+                 metrics: GatewayMetrics | None = None) -> None:
         self._pipeline = pipeline
+        self._metrics = metrics
 
     async def _ground(self, request: grounding_pb2.GroundWindowRequest) -> (
             result_pb2.GroundedResult | PggError):
@@ -91,7 +95,15 @@ class GroundingService:
             if not request.HasField("window"):
                 raise InvalidInput("window", "the request carries no window")
             window = grpc_convert.window_from_proto(request.window)
-            return grpc_convert.result_to_proto(await self._pipeline.process(window))
+            try:
+                done = await self._pipeline.submit(window)
+            except PggError as exc:
+                if self._metrics is not None:
+                    self._metrics.count_rejected(exc)
+                raise
+            if self._metrics is not None:
+                self._metrics.count_window(done)
+            return grpc_convert.result_to_proto(done.result)
         except PggError as exc:
             return exc
         except Exception as exc:
@@ -143,7 +155,7 @@ def _address(host: str, port: int) -> str:
 
 async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = "127.0.0.1", *,
                             max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
-                            ) -> grpc.aio.Server:
+                            metrics: GatewayMetrics | None = None) -> grpc.aio.Server:
     """Start the gRPC server (Grounding, health, reflection) on ``host:port``.
 
     Must be awaited inside the event loop that will serve it. Stop it with
@@ -156,6 +168,7 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
         host: interface to listen on; ``"127.0.0.1"`` keeps it to this machine,
             ``"0.0.0.0"`` opens it to the LAN (no TLS: keep it behind the LAN).
         max_message_bytes: largest request and response, bytes.
+        metrics: the gateway's metrics, counting gRPC windows with the REST ones.
 
     Raises:
         OSError: the address cannot be bound.
@@ -167,7 +180,7 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
     ]
     server = grpc.aio.server(options=options)
     grounding_pb2_grpc.add_GroundingServicer_to_server(  # type: ignore[no-untyped-call]
-        GroundingService(pipeline), server)
+        GroundingService(pipeline, metrics), server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     reflection.enable_server_reflection(

@@ -1,4 +1,5 @@
-"""Gateway-only metrics: windows by outcome, state-store latency (a timing store wrapper)."""
+"""Gateway-only metrics: windows by outcome, skipped detections, state-store latency (a
+timing store wrapper)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from collections.abc import Mapping, Sequence
 
 from prometheus_client import Counter, Histogram
 
+from pgg.errors import PggError
+from pgg.pipeline import Submitted
 from pgg.state import RecordingKey, Snapshot, StateStore
 from pgg.state.store import CommitOutcome
 from services.common.metrics import ServiceMetrics, batch_histogram
@@ -15,17 +18,32 @@ STORE_BUCKETS_S = (0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0
 
 
 class GatewayMetrics(ServiceMetrics):
-    """:class:`ServiceMetrics` plus ``pgg_windows_total``, ``pgg_state_store_seconds`` and
-    (in-process grounding) ``pgg_grounding_batch_windows``."""
+    """:class:`ServiceMetrics` plus ``pgg_windows_total``, ``pgg_detections_skipped_total``,
+    ``pgg_state_store_seconds`` and (in-process grounding) ``pgg_grounding_batch_windows``.
+    REST and gRPC windows count alike (:meth:`count_window`, :meth:`count_rejected`)."""
 
     def __init__(self) -> None:
         super().__init__("gateway")
         self.windows = Counter("pgg_windows_total", "Windows processed by outcome",
                                ["outcome"], registry=self.registry)
+        self.skipped = Counter("pgg_detections_skipped_total",
+                               "Detections not grounded, by reason (no_depth, off_map, ...)",
+                               ["reason"], registry=self.registry)
         self.store_seconds = Histogram("pgg_state_store_seconds",
                                        "State store call latency by operation (s)",
                                        ["op"], buckets=STORE_BUCKETS_S, registry=self.registry)
         self.batch_windows = batch_histogram(self.registry)
+
+    def count_window(self, done: Submitted) -> None:
+        """A window answered: applied or a duplicate, and what its grounding skipped."""
+        self.windows.labels("duplicate" if done.duplicate else "applied").inc()
+        for reason, n in done.skipped.items():
+            if n:
+                self.skipped.labels(reason).inc(n)
+
+    def count_rejected(self, exc: PggError) -> None:
+        """A window refused (``rejected_<error class>``)."""
+        self.windows.labels(f"rejected_{type(exc).__name__}").inc()
 
 
 class TimedStore:

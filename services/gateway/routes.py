@@ -67,9 +67,9 @@ async def post_window(window: WindowBody, pipeline: PipelineDep, metrics: Metric
     try:
         done = await pipeline.submit(window)
     except PggError as exc:
-        metrics.windows.labels(f"rejected_{type(exc).__name__}").inc()
+        metrics.count_rejected(exc)
         raise
-    metrics.windows.labels("duplicate" if done.duplicate else "applied").inc()
+    metrics.count_window(done)
     return Response(done.body, media_type="application/json",
                     headers={"X-PGG-Duplicate": "true" if done.duplicate else "false"})
 

@@ -1,6 +1,6 @@
 """The gateway app's lifespan runs gRPC: the uvicorn factory (``create_app()``, what
 Docker, compose and Kubernetes run) serves it on ``PGG_GRPC_PORT`` from start-up to
-shutdown; ``pgg serve`` (an ``on_start`` hook) starts it exactly once."""
+shutdown; ``pgg serve`` serves it the same way, its windows counted in ``/metrics``."""
 
 from __future__ import annotations
 
@@ -14,9 +14,13 @@ import pytest
 from fastapi import FastAPI
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from pgg.serve import _start_grpc
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.serve import serve_app
+from pgg.sim.walk import WalkConfig, walk_windows
+from services.gateway import grpc_convert
 from services.gateway.app import create_app
 from services.gateway.grpc_server import SERVICE_NAME
+from services.gateway.pb import grounding_pb2, grounding_pb2_grpc
 from services.gateway.settings import GatewaySettings
 
 
@@ -109,21 +113,36 @@ def test_explicit_settings_serve_grpc_when_the_port_is_given() -> None:
     _during_lifespan(create_app(GatewaySettings(grpc_port=port), grpc=False), absent)
 
 
-def test_pgg_serve_hook_starts_grpc_once(monkeypatch: pytest.MonkeyPatch) -> None:
-    # pgg serve passes its own on_start hook (which starts gRPC); the app must not
-    # start a second server on the port, even with the port given explicitly.
-    app_starts = _no_grpc(monkeypatch)
+def test_pgg_serve_serves_grpc_and_counts_its_windows() -> None:
     port = _free_port()
-    settings = GatewaySettings(grpc_port=port, host="127.0.0.1")
-    started: list[int] = []
-
-    async def on_start(pipeline: Any) -> Callable[[], Awaitable[None]] | None:
-        started.append(port)
-        return await _start_grpc(pipeline, port, settings.host)
+    app = serve_app(GatewaySettings(grpc_port=port, host="127.0.0.1"))
+    windows, _ = walk_windows(load_map(BUNDLED_MAP), WalkConfig(n_windows=2))
+    far = windows[1].model_copy(update={"frames": [
+        f.model_copy(update={"pose": f.pose.model_copy(update={"lat_deg": f.pose.lat_deg + 0.3})})
+        for f in windows[1].frames]})  # 33 km north: off the bundled map
 
     async def check() -> None:
         assert await _serving(port)
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+            stub: Any = grounding_pb2_grpc.GroundingStub(channel)
+            for window in (windows[0], windows[0], far):  # applied, duplicate, applied
+                await stub.GroundWindow(grounding_pb2.GroundWindowRequest(
+                    window=grpc_convert.window_to_proto(window)), timeout=30)
+            late = grpc_convert.window_to_proto(windows[0].model_copy(
+                update={"window_id": "another", "seq": 0}))
+            with pytest.raises(grpc.aio.AioRpcError):
+                await stub.GroundWindow(grounding_pb2.GroundWindowRequest(window=late))
+        registry = app.state.metrics.registry
 
-    _during_lifespan(create_app(settings, on_start=on_start), check)
-    assert started == [port] and app_starts == []
+        def count(name: str, **labels: str) -> float:
+            return registry.get_sample_value(name, labels) or 0.0
+
+        assert count("pgg_windows_total", outcome="applied") == 2
+        assert count("pgg_windows_total", outcome="duplicate") == 1
+        assert count("pgg_windows_total", outcome="rejected_Conflict") == 1
+        mapped = sum(d.label in ("building", "path") for f in far.frames for d in f.detections)
+        assert mapped > 0
+        assert count("pgg_detections_skipped_total", reason="off_map") == mapped
+
+    _during_lifespan(app, check)
     assert not _listening(port)

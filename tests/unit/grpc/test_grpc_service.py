@@ -13,7 +13,7 @@ import grpc
 import pytest
 
 from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
-from pgg.pipeline import FinalizeResult
+from pgg.pipeline import FinalizeResult, Submitted
 from pgg.schemas import Fact, GroundedResult, Window
 from pgg.state import RecordingKey
 from services.gateway import grpc_convert
@@ -35,14 +35,15 @@ class FakePipeline:
     def __init__(self) -> None:
         self.seen: list[str] = []
 
-    async def process(self, window: Window) -> GroundedResult:
+    async def submit(self, window: Window) -> Submitted:
         self.seen.append(window.window_id)
         if window.window_id in FAILURES:
             raise FAILURES[window.window_id]
-        return GroundedResult(
+        result = GroundedResult(
             window_id=window.window_id, description=f"{len(window.frames)} frames",
             facts=[Fact(kind="count", track_id="frames", n_observations=len(window.frames))],
             counts={"frames": len(window.frames)}, timings_ms={"total": 0.5})
+        return Submitted(result.model_dump_json().encode(), duplicate=False)
 
     async def finalize(self, key: RecordingKey) -> FinalizeResult:
         if key.recording_id == "unknown":
