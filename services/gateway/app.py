@@ -19,6 +19,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 
 from pgg.pipeline import Pipeline, build_pipeline
 from pgg.stages import LocalGrounding
@@ -93,6 +94,12 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
     app.include_router(router)
     app.include_router(ops)
+    origins = cfg.cors_origin_list()
+    if origins:  # outermost: problem responses (413, 422, ...) carry the headers too
+        app.add_middleware(CORSMiddleware, allow_origins=origins,
+                           allow_methods=["GET", "POST", "PUT", "DELETE"],
+                           allow_headers=["content-type", "content-encoding", "authorization"],
+                           expose_headers=["X-PGG-Duplicate"], max_age=600)
     return app
 
 

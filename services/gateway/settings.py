@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from pydantic import Field
+import re
+
+from pydantic import Field, field_validator
 
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.hog import HogConfig
@@ -10,6 +12,13 @@ from pgg.perception.stage import PerceptionConfig
 from pgg.pipeline import PipelineConfig, WindowLimits
 from services.common.llm_settings import LlmFields
 from services.common.settings import PersonFields, ServiceSettings
+
+_ORIGIN = re.compile(r"https?://(\[[0-9A-Fa-f:.]+\]|[^\s/:?#\[\]]+)(:\d{1,5})?")
+"""A browser's ``Origin``: scheme, host (an IPv6 one bracketed) and an optional port."""
+
+
+def _split(origins: str) -> list[str]:
+    return [o.strip() for o in origins.split(",") if o.strip()]
 
 
 class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
@@ -36,6 +45,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         body_height_m: height of the robot's body origin above the ground, for
             the ground-plane depth of boxes without any depth.
         max_map_bytes: largest ``PUT /v1/maps`` upload (413 over it).
+        cors_origins: browser origins allowed to call the API (``PGG_CORS_ORIGINS``,
+            comma-separated, e.g. ``http://ops.lan:3000``; ``*``: any; empty: none,
+            no CORS headers). See :func:`cors_origin_list`.
         result_ttl_s: how long a window's result answers duplicates (s).
         recording_ttl_s: an idle recording expires after this (s).
         finished_ttl_s: a finalized recording expires after this (s).
@@ -72,6 +84,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     hog_upscale: float = Field(default=1.0, ge=1.0, le=4.0)
     body_height_m: float = Field(default=0.0, ge=-10.0, le=100.0)
     max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
+    cors_origins: str = ""
     result_ttl_s: float = Field(default=600.0, gt=0)
     recording_ttl_s: float = Field(default=7 * 86400.0, gt=0)
     finished_ttl_s: float = Field(default=86400.0, gt=0)
@@ -84,6 +97,21 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         return PerceptionConfig(hog=HogConfig(max_width_px=self.hog_max_width_px,
                                               upscale=self.hog_upscale),
                                 body_height_m=self.body_height_m)
+
+    @field_validator("cors_origins")
+    @classmethod
+    def _origins(cls, value: str) -> str:
+        for origin in _split(value):
+            if origin != "*" and not _ORIGIN.fullmatch(origin):
+                raise ValueError(
+                    f"{origin!r} is not a browser origin: scheme://host[:port], no path or "
+                    "trailing slash (e.g. http://ops.lan:3000), or * for any")
+        return value
+
+    def cors_origin_list(self) -> list[str]:
+        """The allowed origins (``["*"]`` for any; empty: CORS off)."""
+        origins = _split(self.cors_origins)
+        return ["*"] if "*" in origins else origins
 
     def pipeline_config(self) -> PipelineConfig:
         """The plain arguments :func:`pgg.pipeline.build_pipeline` takes."""
