@@ -35,6 +35,21 @@ LABELS: tuple[str, ...] = (
 every class except buildings and paths is counted."""
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _integral(value: Any) -> Any:
+    """An integral JSON number written with a fraction (``2448.0``) as the int it is."""
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+WireInt = Annotated[int, BeforeValidator(_integral)]
+"""An int that also reads ``2448.0``: JSON numbers have no int/float kind, and the
+REST bodies are validated strictly (:func:`services.common.body.json_body`), which
+refuses ``true`` or ``"2448"`` for a number."""
+ImageSide = Annotated[int, Field(gt=0, le=20000), BeforeValidator(_integral)]
+"""An image's width or height in pixels (a :data:`WireInt`)."""
 #: Slack (s) of a frame's time against its window's ``[t_start_s, t_end_s]``: clocks
 #: written with a few decimals round the bounds and the frame times differently.
 FRAME_TIME_SLACK_S = 1.0e-3
@@ -87,8 +102,8 @@ class RigidTransform(_Model):
 class CameraInfo(_Model):
     """Pinhole intrinsics with Brown-Conrady distortion (k1, k2, p1, p2, k3)."""
 
-    width_px: int = Field(gt=0, le=20000)
-    height_px: int = Field(gt=0, le=20000)
+    width_px: ImageSide
+    height_px: ImageSide
     fx_px: float = Field(gt=0.0, allow_inf_nan=False)
     fy_px: float = Field(gt=0.0, allow_inf_nan=False)
     cx_px: FiniteFloat
@@ -161,8 +176,8 @@ class DepthImage(_Model):
 
     encoding: Literal["png_uint16_mm", "float32_m"]
     data: WireBytes = Field(min_length=1)
-    width_px: int | None = Field(default=None, gt=0, le=20000)
-    height_px: int | None = Field(default=None, gt=0, le=20000)
+    width_px: ImageSide | None = None
+    height_px: ImageSide | None = None
 
     @model_validator(mode="after")
     def _raw_shape(self) -> DepthImage:
@@ -218,7 +233,7 @@ class Window(_Model):
     robot_id: str = Field(min_length=1, max_length=128)
     recording_id: str = Field(min_length=1, max_length=128)
     window_id: str = Field(min_length=1, max_length=256)
-    seq: int = Field(ge=0)
+    seq: WireInt = Field(ge=0)
     t_start_s: FiniteFloat
     t_end_s: FiniteFloat
     camera: CameraInfo

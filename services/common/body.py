@@ -61,7 +61,10 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
 
     A missing body or a non-JSON ``content-type`` is a validation error at ``body``,
     as with FastAPI's own body parameters; a leading UTF-8 byte order mark is
-    skipped. Use with :func:`json_body_openapi`.
+    skipped. Validation is strict, as the OpenAPI document says: ``true`` or
+    ``"1.5"`` is no number (pydantic's lax mode took them as 1.0 and 1.5); an
+    integral number may still be written ``2448.0`` (:data:`pgg.schemas.WireInt`).
+    Use with :func:`json_body_openapi`.
     """
     async def parse(request: Request) -> M:
         data = await request.body()
@@ -76,7 +79,7 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
         if data.startswith(UTF8_BOM):  # RFC 8259 8.1: a parser MAY ignore one
             data = data[len(UTF8_BOM):]
         try:
-            return model.model_validate_json(data)
+            return model.model_validate_json(data, strict=True)
         except ValidationError as exc:
             raise RequestValidationError(body_errors(exc)) from exc
 
@@ -105,6 +108,9 @@ class _BodySchema(GenerateJsonSchema):
         out = super().bytes_schema(schema)
         out.pop("format", None)
         out["contentEncoding"] = "base64"
+        for key in ("minLength", "maxLength"):  # bytes -> the base64 text that holds them
+            if key in out:
+                out[key] = 4 * -(-int(out[key]) // 3)
         return out
 
 

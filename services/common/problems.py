@@ -17,6 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from pgg.errors import PggError, mapping_for
 from pgg.schemas import error_loc
@@ -128,14 +129,28 @@ async def _too_large(request: Request, exc: Exception) -> JSONResponse:
                             limit=exc.limit_name)
 
 
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
+
+
+def _allowed_methods(request: Request) -> str | None:
+    """Every method some route serves at the request's path (``Allow`` of a 405: the
+    router names only the first route's, and ``GET`` and ``PUT /v1/maps`` are two)."""
+    routes = request.app.router.routes
+    allowed = [m for m in _METHODS if any(
+        route.matches(dict(request.scope, method=m))[0] == Match.FULL for route in routes)]
+    return ", ".join(allowed) or None
+
+
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
     title = {404: "not found", 405: "method not allowed",
              415: "unsupported media type"}.get(exc.status_code, "http error")
+    headers = dict(exc.headers) if exc.headers else {}
+    if exc.status_code == 405 and (allow := _allowed_methods(request)):
+        headers["Allow"] = allow
     return problem_response(request, exc.status_code, title, str(exc.detail),
                             field="content-encoding" if isinstance(exc, UnsupportedEncoding)
-                            else None,
-                            headers=dict(exc.headers) if exc.headers else None)
+                            else None, headers=headers or None)
 
 
 async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
