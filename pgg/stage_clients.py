@@ -32,7 +32,7 @@ from pgg.stages import (
     records_from_wire,
     records_to_wire,
 )
-from pgg.state.records import META, check_records, decode_state, encode_state
+from pgg.state.records import META, CorruptRecord, check_records, decode_state, encode_state
 
 
 class RemoteStage:
@@ -110,7 +110,10 @@ def _upstream_error(stage: str, status: int, reason: str, content: bytes) -> Pgg
     cls = by_status.get(status)
     if cls is InvalidInput:
         fld = str(problem.get("field") or "body")
-        return InvalidInput(fld, detail.removeprefix(f"{fld}: "))
+        reason = detail.removeprefix(f"{fld}: ")
+        if fld.startswith("records."):  # the state records this side read from its store
+            return CorruptRecord(fld.removeprefix("records."), reason)
+        return InvalidInput(fld, reason)
     if cls is not None:
         return cls(detail)
     return PggError(f"{stage} stage answered {status}: {detail}")

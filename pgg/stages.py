@@ -14,9 +14,9 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Annotated, Literal, Protocol
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 from pgg.augment.llm import ChatClient, LlmSettings
 from pgg.augment.rewrite import AugmentSettings, augment
@@ -131,13 +131,17 @@ class MapInfo(_Wire):
     """SHA-256 of the map's file (hex): the map's identity across replicas."""
 
 
+Sha256Hex = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+"""A map file's SHA-256, 64 lowercase hex digits (:func:`pgg.state.maps.map_sha256`)."""
+
+
 class GroundRequest(_Wire):
     """Remote grounding input: the window and the partial state as base64 records."""
 
     model: str
     window: Window
     records: dict[str, str]
-    map_sha256: str | None = None
+    map_sha256: Sha256Hex | None = None
     """The fleet's map (:mod:`pgg.state.maps`); None: the stage's own."""
 
 
@@ -157,7 +161,7 @@ class FactsRequest(_Wire):
     model: str
     records: dict[str, str]
     smoothed: bool
-    map_sha256: str | None = None
+    map_sha256: Sha256Hex | None = None
 
 
 class FactsResponse(_Wire):

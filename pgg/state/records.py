@@ -52,6 +52,22 @@ from pgg.tracking import TrackerState
 META = "_meta"
 """Record name of the recording's counters (no track name starts with ``_``)."""
 PERSON_PREFIX = "person:"
+class CorruptRecord(PggError):
+    """A state record that does not decode (or is not framed as :func:`encode_state`
+    frames it): corrupt store data in a gateway, a caller's bad input in a grounding
+    service (which reports it as :class:`~pgg.errors.InvalidInput` at
+    ``records.<name>``).
+
+    Attributes:
+        name: the record's name; reason: what is wrong with it.
+    """
+
+    def __init__(self, name: str, reason: str) -> None:
+        super().__init__(f"state record {name!r} does not decode: {reason}")
+        self.name = name
+        self.reason = reason
+
+
 _FORMAT = 1
 _PERSON_FORMAT = 2
 _META = struct.Struct("<B3xqq")
@@ -224,7 +240,8 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
     """Inverse of :func:`encode_state`; a missing ``"_meta"`` means a fresh recording.
 
     Raises:
-        PggError: a record that does not decode (corrupt store data, not caller input).
+        CorruptRecord: a record that does not decode (corrupt store data, not caller
+            input).
     """
     state = RecordingState()
     for name, data in records.items():
@@ -241,7 +258,7 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
             else:
                 state.beliefs[name] = TrackBelief.from_bytes(data)
         except (InvalidInput, UnicodeDecodeError) as exc:
-            raise PggError(f"state record {name!r} does not decode: {exc}") from exc
+            raise CorruptRecord(name, str(exc)) from exc
     return state
 
 
@@ -252,7 +269,7 @@ def decode_trackers(records: Mapping[str, bytes]) -> RecordingState:
     the other records as bytes.
 
     Raises:
-        PggError: a tracker record that does not decode.
+        CorruptRecord: a tracker record that does not decode.
     """
     return decode_state({n: b for n, b in records.items() if n.startswith(TRACKER_PREFIX)})
 
@@ -270,7 +287,7 @@ def check_records(records: Mapping[str, bytes]) -> None:
     the record is decoded: by the grounding stage, when a later window reads it.
 
     Raises:
-        PggError: naming the first record that is not framed right, as
+        CorruptRecord: naming the first record that is not framed right, as
             :func:`decode_state` would.
     """
     for name, data in records.items():
@@ -292,4 +309,4 @@ def check_records(records: Mapping[str, bytes]) -> None:
             else:
                 TrackBelief.check_bytes(data)
         except (InvalidInput, UnicodeDecodeError) as exc:
-            raise PggError(f"state record {name!r} does not decode: {exc}") from exc
+            raise CorruptRecord(name, str(exc)) from exc

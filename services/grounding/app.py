@@ -10,12 +10,13 @@ this replica's map alone; the gateway's publishes it to every replica.
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request, Response
 
+from pgg.errors import InvalidInput
 from pgg.grounding.config import config_by_name
 from pgg.grounding.window import GroundingConfig
 from pgg.pipeline import (
@@ -30,7 +31,7 @@ from pgg.pipeline import (
     records_to_wire,
 )
 from pgg.state.maps import registry_from_url
-from pgg.state.records import decode_state
+from pgg.state.records import CorruptRecord, decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
 from services.common.metrics import ServiceMetrics, batch_histogram
@@ -62,6 +63,15 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
 
     batch_windows = batch_histogram(metrics.registry)
 
+    @contextmanager
+    def _caller_records() -> Iterator[None]:
+        """A record the caller sent that does not decode is its bad input (422 at
+        ``records.<name>``), not this service's corrupt state (a gateway's 500)."""
+        try:
+            yield
+        except CorruptRecord as exc:
+            raise InvalidInput(f"records.{exc.name}", exc.reason) from exc
+
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         maps = registry_from_url(cfg.redis_url)
@@ -81,9 +91,10 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
               openapi_extra=json_body_openapi(GroundRequest))
     async def ground(req: Annotated[GroundRequest, Depends(json_body(GroundRequest))],
                      stage: StageDep) -> Response:
-        result, records = await stage.ground_records(req.window, records_from_wire(req.records),
-                                                     config=_config(req.model),
-                                                     map_sha256=req.map_sha256)
+        with _caller_records():
+            result, records = await stage.ground_records(
+                req.window, records_from_wire(req.records), config=_config(req.model),
+                map_sha256=req.map_sha256)
         out = GroundResponse(window_id=result.window_id, facts=result.facts,
                              counts=result.counts, skipped=result.skipped,
                              records=records_to_wire(records))
@@ -94,14 +105,16 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
               openapi_extra=json_body_openapi(FactsRequest))
     async def facts(req: Annotated[FactsRequest, Depends(json_body(FactsRequest))],
                     stage: StageDep) -> Response:
-        state = decode_state(records_from_wire(req.records))
+        with _caller_records():
+            state = decode_state(records_from_wire(req.records))
         return json_response(FactsResponse(facts=await stage.facts(
             state, smoothed=req.smoothed, config=_config(req.model),
             map_sha256=req.map_sha256)))
 
     @app.get("/v1/maps", response_model=MapInfo, tags=["maps"],
-             responses=problem_responses(503))
+             responses=problem_responses(422, 503))
     async def get_map(stage: StageDep, map_sha256: Annotated[str | None, Query(
+            pattern=r"^[0-9a-f]{64}$",
             description="the fleet's map (sent by the gateway): follow it first")] = None,
                       ) -> MapInfo:
         return await stage.map_info(map_sha256=map_sha256)

@@ -14,7 +14,14 @@ import pytest
 from fastapi import FastAPI
 from svc_helpers import AppClient
 
-from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
+from pgg.errors import (
+    Conflict,
+    InvalidInput,
+    NotFound,
+    PggError,
+    UpstreamUnavailable,
+    mapping_for,
+)
 from pgg.grounding.window import GALLERY, TRACKER_PREFIX, touched_tracks
 from pgg.osm.map import OsmMap
 from pgg.pipeline import (
@@ -32,7 +39,7 @@ from pgg.pipeline import (
 )
 from pgg.schemas import EncodedImage, FrameImages, Window
 from pgg.state import MemoryStore
-from pgg.state.records import META, PERSON_PREFIX
+from pgg.state.records import META, PERSON_PREFIX, CorruptRecord
 from services.augmentation.app import create_app as augmentation_app
 from services.common.problems import field_path, slug
 from services.grounding.app import create_app as grounding_app
@@ -303,3 +310,34 @@ def test_corrupt_records_from_the_grounding_service_are_rejected_and_nothing_is_
         await broken.grounding.close()
 
     asyncio.run(scenario())
+
+
+def test_corrupt_stored_records_are_a_500_with_a_remote_stage_as_with_a_local_one(
+        make_client: Callable[[FastAPI], AppClient], walk: list[Window],
+        vaduz: OsmMap) -> None:
+    """The grounding service answers 422 at ``records.<name>`` for a record it cannot
+    decode (its caller's input); the gateway that sent it from its own store reports
+    the corrupt record, as its in-process stage does, not an invalid window."""
+    g = make_client(grounding_app())
+    inner = httpx.ASGITransport(app=g.app)
+
+    async def scenario(grounding: Any) -> CorruptRecord:
+        store = MemoryStore()
+        key = recording_key(walk[0].robot_id, walk[0].recording_id)
+        pipe = Pipeline(store, grounding)
+        await pipe.submit(walk[0])
+        records = await store.tracks(key)
+        name = _first({n: "" for n in records}, PERSON_PREFIX)
+        records[name] = records[name][:-8]  # truncated in the store
+        await store.erase(key)
+        snap = await store.read(key, "seed", sorted(records))
+        await store.commit(key, "seed", walk[0].seq, snap.versions, records, b"{}")
+        with pytest.raises(CorruptRecord) as info:
+            await pipe.submit(walk[1])
+        assert info.value.name == name
+        return info.value
+
+    local = asyncio.run(scenario(LocalGrounding(vaduz)))
+    remote = asyncio.run(scenario(RemoteGrounding("http://g", transport=inner)))
+    assert mapping_for(remote).http_status == mapping_for(local).http_status == 500
+    assert remote.message.startswith("state record 'person:")

@@ -74,6 +74,36 @@ def test_grounding_is_stateless_and_names_bad_fields(make_client: Make,
     assert api.get("/v1/maps").json()["buildings"] > 100
 
 
+@pytest.mark.parametrize("route", ["/v1/ground", "/v1/facts"])
+@pytest.mark.parametrize(("name", "data"), [
+    ("person:t1", b""),                    # well-formed base64 of a record too short
+    ("_meta", b"\x01" + bytes(30)),        # a padded counter record
+    ("building:t2", b"\x07" + bytes(64)),  # an unknown version
+])
+def test_a_record_that_does_not_decode_is_the_callers_bad_input(
+        make_client: Make, walk: list[Window], route: str, name: str, data: bytes) -> None:
+    api = make_client(grounding_app())
+    req: dict[str, object] = {"model": "default", "smoothed": False,
+                              "records": {name: base64.b64encode(data).decode()}}
+    if route == "/v1/ground":
+        req = {"model": "default", "window": json.loads(walk[0].model_dump_json()),
+               "records": req["records"]}
+    resp = api.post(route, json=req)
+    assert resp.status_code == 422, resp.text  # not a 500: the records are the request's
+    assert resp.json()["field"] == f"records.{name}"
+
+
+@pytest.mark.parametrize("sha", ["", "AAA", "F" * 64, "0" * 63])
+def test_a_malformed_map_name_is_422(make_client: Make, walk: list[Window], sha: str) -> None:
+    api = make_client(grounding_app())
+    resp = api.get("/v1/maps", params={"map_sha256": sha})
+    assert resp.status_code == 422 and resp.json()["field"] == "map_sha256"
+    req = {"model": "default", "window": json.loads(walk[0].model_dump_json()), "records": {},
+           "map_sha256": sha}
+    ground = api.post("/v1/ground", json=req)
+    assert ground.status_code == 422 and ground.json()["field"] == "map_sha256"
+
+
 def test_person_settings_reach_the_grounding(monkeypatch: pytest.MonkeyPatch, make_client: Make,
                                              walk: list[Window]) -> None:
     """PGG_PERSON_HISTORY_MAX / PGG_PERSON_WINDOW_SPEED set what the grounding service

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from pgg.errors import PggError
+from pgg.errors import PggError, mapping_for
 from pgg.grounding.belief import TrackBelief
 from pgg.grounding.fold import Folded
 from pgg.grounding.kalman import KalmanState
@@ -20,6 +20,7 @@ from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.sim.walk import WalkConfig, walk_windows
 from pgg.state.records import (
     META,
+    CorruptRecord,
     check_records,
     decode_person,
     decode_state,
@@ -171,7 +172,8 @@ def test_bad_format_2_records_raise_pgg_error_naming_the_record(data: bytes) -> 
         decode_state({"person:p9": data})
     with pytest.raises(PggError, match="state record 'person:p9' does not decode") as info:
         check_records({"person:p9": data})
-    assert type(info.value) is PggError
+    assert type(info.value) is CorruptRecord and info.value.name == "person:p9"
+    assert mapping_for(info.value).http_status == 500  # corrupt state, not the caller's input
     check_records({"person:p9": FOLDED_RECORD})
 
 
@@ -281,7 +283,8 @@ def test_corrupt_records_raise_pgg_error_naming_the_record(name: str, data: byte
         decode_state({name: data})
     with pytest.raises(PggError, match=f"state record {name!r} does not decode") as info:
         check_records({**RECORDS, name: data})
-    assert type(info.value) is PggError
+    assert type(info.value) is CorruptRecord and info.value.name == name
+    assert mapping_for(info.value).http_status == 500
 
 
 def test_check_records_accepts_what_encode_state_writes_and_decode_trackers_reads_them() -> None:
