@@ -56,6 +56,8 @@ services:
       PGG_AUGMENTATION_URL: http://augmentation:8083
       # Passed through only when set on the host; unset = the bundled map.
       PGG_MAP:
+      # Browser origins allowed to call the API (e.g. an ops dashboard); unset = none.
+      PGG_CORS_ORIGINS:
     ports:
       - "${PGG_HTTP_HOST_PORT:-8080}:8080"
       - "${PGG_GRPC_HOST_PORT:-50051}:50051"
