@@ -143,7 +143,7 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
     """
     import httpx
 
-    failed = 0
+    failed = off_map = 0
     recordings: dict[tuple[str, str], None] = {}
     bar = sys.stderr.isatty() and not as_json
     nl = "\n" if bar else ""  # end the progress line before other output
@@ -161,6 +161,7 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
                     continue
                 recordings[(window["robot_id"], window["recording_id"])] = None
                 result = resp.json()
+                off_map += bool((result.get("skipped") or {}).get("off_map"))
                 if on_result is not None:
                     on_result(window, result)
                 print(json.dumps(result) if as_json else f"{nl}{describe(window, result)}")
@@ -180,6 +181,10 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
                               f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
     except httpx.HTTPError as exc:
         raise UpstreamUnavailable(f"gateway at {url}: {type(exc).__name__}: {exc}") from exc
+    if off_map:
+        print(f"pgg replay: {off_map} window(s) were driven off the gateway's map: their "
+              "buildings and paths were not matched (skipped.off_map); is it the map of "
+              "where the robot drove?", file=sys.stderr)
     return failed
 
 

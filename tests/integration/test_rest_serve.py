@@ -53,6 +53,20 @@ def test_replay_jsonl_directory_reports_failures(served: Child, tmp_path: Path) 
     assert "window bad: 422 invalid input: frames[0].pose.lat_deg" in out.stderr
 
 
+def test_replay_warns_of_windows_off_the_map(served: Child, tmp_path: Path) -> None:
+    windows, _ = walk_windows(load_map(BUNDLED_MAP), WalkConfig(seed=12, n_windows=2))
+    far = json.loads(windows[1].model_dump_json())
+    for frame in far["frames"]:
+        frame["pose"]["lat_deg"] += 0.3  # 33 km north of the bundled map
+    lines = [windows[0].model_dump_json(), json.dumps(far)]
+    (tmp_path / "windows.jsonl").write_text("\n".join(lines) + "\n")
+    out = _replay("--url", served.url, "--no-finalize", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "pgg replay: 1 window(s) were driven off the gateway's map" in out.stderr
+    quiet = _replay("--url", served.url, "--no-finalize", "--walk", "1")
+    assert "off the gateway's map" not in quiet.stderr
+
+
 def test_replay_without_gateway_fails_cleanly() -> None:
     out = _replay("--url", f"http://127.0.0.1:{free_port()}", "--walk", "1")
     assert out.returncode == 2 and "pgg: error: gateway at" in out.stderr
