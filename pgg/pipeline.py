@@ -163,6 +163,7 @@ class Pipeline:
             result, new_records = await self.grounding.ground_records(seen, records,
                                                                       map_sha256=fleet_map)
             t3 = time.perf_counter()
+            skipped.clear()  # a retried attempt's (after a version conflict) replaces it
             skipped.update(result.skipped)
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
             t4 = time.perf_counter()

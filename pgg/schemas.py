@@ -233,7 +233,7 @@ class Window(_Model):
     robot_id: str = Field(min_length=1, max_length=128)
     recording_id: str = Field(min_length=1, max_length=128)
     window_id: str = Field(min_length=1, max_length=256)
-    seq: WireInt = Field(ge=0)
+    seq: WireInt = Field(ge=0, lt=2**63)  # stored as a signed 64-bit integer
     t_start_s: FiniteFloat
     t_end_s: FiniteFloat
     camera: CameraInfo

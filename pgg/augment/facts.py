@@ -180,8 +180,14 @@ def _words(value: str | None) -> str | None:
     return value.replace("_", " ") if value else None
 
 
-def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None) -> FactSheet:
-    """Select the confident facts of a window (the same cuts as the template)."""
+def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None, *,
+               unnamed: bool = True) -> FactSheet:
+    """Select the confident facts of a window (the same cuts as the template).
+
+    ``unnamed``: buildings without a name too, by address and as a count (what the
+    template states); False: named buildings only, the sheet of prompt versions
+    written before (``augment_v1``, ``augment_v2``: :attr:`Prompt.unnamed`).
+    """
     sure = [f for f in facts if f.probability is None or f.probability >= MIN_PROBABILITY]
     paths: list[PathFact] = []
     seen: set[str] = set()
@@ -198,7 +204,10 @@ def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None) -
             p.speed_sigma_kmh is not None and p.speed_sigma_kmh > MAX_SPEED_SIGMA_KMH)
             else p.speed_kmh, place=place_of([p]))
         for p in sure if p.kind == "person")
-    labels, unnamed = building_mentions(sure)
+    labels, others = building_mentions(sure)
+    if not unnamed:
+        labels, others = [b for b in labels if any(
+            f.name == b for f in sure if f.kind == "building" and f.osm_id)], 0
     labelled = [f for f in sure if f.kind == "building" and f.osm_id
                 and building_label(f) in labels]
     places = {b: place_of(f for f in labelled if building_label(f) == b) for b in labels}
@@ -206,4 +215,4 @@ def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None) -
         buildings=tuple(labels), paths=tuple(paths), persons=persons,
         counts={k: v for k, v in (counts or {}).items() if k != "person" and v > 0},
         building_places={b: p for b, p in places.items() if p != NOWHERE},
-        unnamed_buildings=unnamed)
+        unnamed_buildings=others)

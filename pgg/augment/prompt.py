@@ -6,8 +6,9 @@ are replaced literally (no ``str.format``, so JSON braces in the text need no
 escaping). An optional ``### options`` section holds ``key: value`` lines; the
 one key so far is ``places: yes`` (the facts JSON then carries each object's
 ``distance_m`` and ``direction``, see :meth:`FactSheet.to_json`) and ``unnamed:
-yes`` (it carries ``unnamed_buildings``), so an older version keeps receiving
-exactly the JSON it was written for.
+yes`` (it carries addresses as building names and ``unnamed_buildings``), so an
+older version keeps receiving, and is checked against, exactly the JSON it was
+written for.
 
 A new wording is a new file (``augment_v2.txt``); a version once shipped is not
 edited, so a description can always be traced to the prompt that produced it.
@@ -56,7 +57,8 @@ class Prompt:
 
     Attributes:
         places: send each object's distance and direction in the facts JSON.
-        unnamed: send the number of buildings with neither name nor address.
+        unnamed: send buildings without a name (by address) and the number of matched
+            buildings the list leaves out (:attr:`FactSheet.unnamed_buildings`).
     """
 
     version: str

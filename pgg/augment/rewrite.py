@@ -113,7 +113,7 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
                client: ChatClient, settings: AugmentSettings,
                progress: _Progress) -> Augmented | None:
     prompt = load_prompt(settings.prompt_version)
-    sheet = fact_sheet(facts, counts)
+    sheet = fact_sheet(facts, counts, unnamed=prompt.unnamed)  # what this version is told
     messages = prompt.messages(baseline, sheet)
     schema = ANSWER_SCHEMA if settings.structured else None
     for attempt in range(settings.max_repairs + 1):

@@ -156,7 +156,8 @@ def _missing(text: str, sheet: FactSheet) -> list[str]:
             out.append(f"speed: {person.pseudonym} {round(person.speed_kmh)} km/h")
     out += [f"count: {v} {k}" for k, v in sorted(sheet.counts.items())
             if not _has_count(text, k.replace("_", " "), v)]
-    if sheet.unnamed_buildings and not _has_count(text, "building", sheet.unnamed_buildings):
+    if sheet.unnamed_buildings and not _has_count(_without_names(text, sheet), "building",
+                                                  sheet.unnamed_buildings):
         out.append(f"unnamed buildings: {sheet.unnamed_buildings}")
     return out
 
@@ -164,6 +165,13 @@ def _missing(text: str, sheet: FactSheet) -> list[str]:
 def _names_of(sheet: FactSheet) -> list[str]:
     names = [*sheet.buildings, *(p.name for p in sheet.paths if p.name)]
     return sorted(names, key=len, reverse=True)
+
+
+def _without_names(text: str, sheet: FactSheet) -> str:
+    """``text`` with the sheet's names blanked out (names may hold digits: "Haus 12")."""
+    for name in _names_of(sheet):
+        text = _phrase(name).sub(" ", text)
+    return text
 
 
 def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
@@ -174,9 +182,7 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         if m.group(0).lower() not in known_people and f"person: {m.group(0)}" not in out:
             out.append(f"person: {m.group(0)}")
     # names may hold digits ("Haus 12"): blank them before reading numbers
-    scrubbed = _PSEUDONYM.sub(" ", text)
-    for name in _names_of(sheet):
-        scrubbed = _phrase(name).sub(" ", scrubbed)
+    scrubbed = _without_names(_PSEUDONYM.sub(" ", text), sheet)
     base_numbers = {v for t in _NUMBER.findall(baseline) if (v := _number_value(t)) is not None}
     base_numbers |= {float(NUMBER_WORDS[w.lower()]) for w in _WORD.findall(baseline)
                      if w.lower() in NUMBER_WORDS}

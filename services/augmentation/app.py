@@ -25,7 +25,7 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     stage = LocalAugmentation(cfg.llm_settings(), vlm=cfg.vlm_settings())
 
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],
-              responses=problem_responses(413, 422),
+              responses=problem_responses(413, 415, 422),
               openapi_extra=json_body_openapi(AugmentRequest))
     async def augment(req: Annotated[AugmentRequest, Depends(json_body(AugmentRequest))],
                       ) -> Response:

@@ -11,7 +11,11 @@ from fastapi import FastAPI
 from services.common.gc_tuning import tune_gc
 from services.common.limits import BodyLimitMiddleware
 from services.common.metrics import ServiceMetrics, install_metrics
-from services.common.problems import add_problem_schema, install_problem_handlers
+from services.common.problems import (
+    UnexpectedErrors,
+    add_problem_schema,
+    install_problem_handlers,
+)
 from services.common.settings import ServiceSettings
 
 VERSION = "0.1.0"
@@ -40,6 +44,7 @@ def base_app(service: str, title: str, settings: ServiceSettings, *,
     app.add_middleware(BodyLimitMiddleware, limit_bytes=settings.max_body_bytes,
                        overrides=body_overrides)
     install_metrics(app, metrics)
+    app.add_middleware(UnexpectedErrors)  # outside the metrics: a crash is timed as a 500
 
     @app.get("/healthz", tags=["ops"], summary="Liveness: the process answers")
     async def healthz() -> dict[str, str]:

@@ -44,6 +44,7 @@ class _Decoder:
         self.out = 0
         self._z = zlib.decompressobj(DECODED[coding])
         self._started = False
+        self._head = b""  # deflate: the first byte, until a second tells zlib from raw
 
     def _too_large(self) -> BodyTooLarge:
         return BodyTooLarge(self.limit_name, self.limit, decoded=True)
@@ -51,6 +52,10 @@ class _Decoder:
     def feed(self, chunk: bytes, *, last: bool) -> bytes:
         """The decoded bytes of the next ``chunk`` (``last``: the body ends with it)."""
         if chunk and not self._started:
+            if self.coding == "deflate" and len(self._head + chunk) < 2 and not last:
+                self._head += chunk  # a zlib header is 2 bytes: wait for the second
+                return b""
+            chunk, self._head = self._head + chunk, b""
             self._started = True
             if self.coding == "deflate" and not _zlib_header(chunk):
                 self._z = zlib.decompressobj(-zlib.MAX_WBITS)  # raw deflate, no zlib header

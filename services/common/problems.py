@@ -18,6 +18,7 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from pgg.errors import PggError, mapping_for
 from pgg.schemas import error_loc
@@ -157,6 +158,36 @@ async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
     _LOG.exception("unhandled error on %s %s", request.method, request.url.path)
     return problem_response(request, 500, "internal error",
                             f"unexpected {type(exc).__name__}; see the service log")
+
+
+class UnexpectedErrors:
+    """The 500 problem for an exception no handler took, answered here, inside the
+    app's middleware, rather than by Starlette's outermost ``ServerErrorMiddleware``:
+    a middleware added later (the gateway's CORS) then adds its headers to it too.
+    An exception after the response has started is re-raised (nothing can be sent).
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracked(message: Message) -> None:
+            nonlocal started
+            started = started or message["type"] == "http.response.start"
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracked)
+        except Exception as exc:
+            if started:
+                raise
+            response = await _unexpected(Request(scope), exc)
+            await response(scope, receive, send)
 
 
 def install_problem_handlers(app: FastAPI, on_problem: Callable[[str], None] | None = None,

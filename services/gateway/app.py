@@ -2,14 +2,14 @@
 
 Settings come from the environment (``PGG_`` prefix, :class:`GatewaySettings`)
 unless passed in; the :class:`pgg.pipeline.Pipeline` is built at start-up
-(lifespan) from them, or injected (tests, ``pgg serve``).
+(lifespan) from them, or injected (tests).
 
 When ``PGG_GRPC_PORT`` is set (and not 0) the app also serves gRPC on the same
 pipeline at ``PGG_HOST:PGG_GRPC_PORT`` for as long as it runs, so the one command
 Docker, compose and Kubernetes run (they all set it) serves both APIs. Left unset,
 the app serves REST alone: several gateways started without it on one host (tests,
-benchmarks) do not fight over the default port. ``pgg serve`` starts gRPC itself
-(an ``on_start`` hook, default port 50051), never twice.
+benchmarks) do not fight over the default port. ``pgg serve`` asks for gRPC with
+``grpc=True`` (:func:`pgg.serve.serve_app`, default port 50051).
 """
 
 from __future__ import annotations
@@ -50,8 +50,8 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
     Args:
         settings: default :class:`GatewaySettings` read from the environment now.
         pipeline: use this pipeline instead of building one (the app does not close it).
-        on_start: awaited with the pipeline once it is ready (``pgg serve`` starts
-            its gRPC server here).
+        on_start: awaited with the pipeline once it is ready; may return a coroutine
+            function the app awaits at shutdown.
         grpc: serve gRPC on ``settings.host:settings.grpc_port`` (when the port is
             not 0) from start-up to shutdown, on the same pipeline. Default: when
             no ``on_start`` hook is given and ``grpc_port`` was set explicitly

@@ -13,12 +13,24 @@ from pgg.pipeline import PipelineConfig, WindowLimits
 from services.common.llm_settings import LlmFields
 from services.common.settings import PersonFields, ServiceSettings
 
-_ORIGIN = re.compile(r"https?://(\[[0-9A-Fa-f:.]+\]|[^\s/:?#\[\]]+)(:\d{1,5})?")
-"""A browser's ``Origin``: scheme, host (an IPv6 one bracketed) and an optional port."""
+_ORIGIN = re.compile(r"(https?)://(\[[0-9a-f:.]+\]|[^\s/:?#\[\]*]+)(?::(\d{1,5}))?")
+"""A browser's ``Origin``: scheme, host (an IPv6 one bracketed; no wildcard) and an
+optional port, matched after :func:`_normal` lowercased it."""
+_DEFAULT_PORTS = {"http": "80", "https": "443"}
+
+
+def _normal(origin: str) -> str:
+    """``origin`` as a browser sends it: lowercase, without its scheme's default port
+    (``HTTP://Ops.LAN:80`` -> ``http://ops.lan``); ``*`` and malformed ones as given."""
+    m = _ORIGIN.fullmatch(origin.lower())
+    if m is None:
+        return origin
+    scheme, host, port = m.groups()
+    return f"{scheme}://{host}" + ("" if port in (None, _DEFAULT_PORTS[scheme]) else f":{port}")
 
 
 def _split(origins: str) -> list[str]:
-    return [o.strip() for o in origins.split(",") if o.strip()]
+    return [_normal(o.strip()) for o in origins.split(",") if o.strip()]
 
 
 class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
@@ -102,10 +114,10 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     @classmethod
     def _origins(cls, value: str) -> str:
         for origin in _split(value):
-            if origin != "*" and not _ORIGIN.fullmatch(origin):
+            if origin != "*" and not _ORIGIN.fullmatch(origin.lower()):
                 raise ValueError(
-                    f"{origin!r} is not a browser origin: scheme://host[:port], no path or "
-                    "trailing slash (e.g. http://ops.lan:3000), or * for any")
+                    f"{origin!r} is not a browser origin: scheme://host[:port], no path, "
+                    "trailing slash or wildcard host (e.g. http://ops.lan:3000), or * for any")
         return value
 
     def cors_origin_list(self) -> list[str]:

@@ -120,7 +120,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
         return await stage.map_info(map_sha256=map_sha256)
 
     @app.put("/v1/maps", response_model=MapInfo, tags=["maps"],
-             responses=problem_responses(413, 422))
+             responses=problem_responses(413, 415, 422))
     async def put_map(request: Request, stage: StageDep,
                       format: Annotated[str, Query(description=", ".join(MAP_FORMATS))],
                       ) -> MapInfo:

@@ -25,7 +25,7 @@ def create_app(settings: PerceptionSettings | None = None) -> FastAPI:
     stage = ImagePerception(cfg.perception_config(), models=cfg.model_set())
 
     @app.post("/v1/perceive", response_model=Window, tags=["perception"],
-              responses=problem_responses(413, 422), openapi_extra=json_body_openapi(Window))
+              responses=problem_responses(413, 415, 422), openapi_extra=json_body_openapi(Window))
     async def perceive(window: Annotated[Window, Depends(json_body(Window))]) -> Response:
         return json_response(await stage.perceive(window))
 

@@ -17,7 +17,7 @@ from llm_server import ScriptedLlm
 from pgg.augment.facts import fact_sheet
 from pgg.augment.llm import ChatClient, LlmSettings
 from pgg.augment.prompt import DEFAULT_PROMPT, load_prompt
-from pgg.augment.rewrite import Augmented, augment
+from pgg.augment.rewrite import Augmented, AugmentSettings, augment
 from pgg.augment.template import complete_description, template_description
 from pgg.augment.validate import check
 from pgg.schemas import Fact
@@ -94,10 +94,15 @@ def test_the_sheet_carries_labels_and_the_unnamed_count() -> None:
     ("A person walks near 2 other buildings.", ["building: Städtle 32"], []),
     ("A person walks near Städtle 33 and 2 other buildings.", ["building: Städtle 32"],
      ["number: 33"]),  # a wrong house number is a foreign number
+    ("A person walks near Städtle 2 and other buildings.", ["building: Städtle 32",
+                                                            "unnamed buildings: 2"],
+     []),  # (with the address Städtle 2 below) its number is no count of buildings
 ])
 def test_the_check_wants_the_address_and_the_count(text: str, missing: list[str],
                                                    foreign: list[str]) -> None:
-    verdict = check(text, [ADDRESSED, *PLAIN])
+    two = building("19", address="Städtle 2")
+    facts = [ADDRESSED, *PLAIN] + ([two] if "Städtle 2 " in text else [])
+    verdict = check(text, facts)
     assert (verdict.missing, verdict.foreign) == (missing, foreign)
 
 
@@ -127,6 +132,27 @@ def test_prompt_v3_is_the_default_and_sends_addresses_and_the_count() -> None:
     for old in ("augment_v1", "augment_v2"):  # the JSON they were written for
         assert not load_prompt(old).unnamed
         assert "unnamed_buildings" not in _prompt_facts(old, [PATH, ADDRESSED, *PLAIN])
+
+
+def test_older_prompts_are_checked_against_what_they_were_told(llm: ScriptedLlm) -> None:
+    """v2 sends named buildings only: its answer is not asked for addresses or counts."""
+    baseline = "A person walks along an unpaved path near a building."
+    facts = [PATH, NAMED, ADDRESSED, *PLAIN]
+    said = ("A person walks along an unpaved path, the gravel footway Seeweiherweg, near "
+            "a building, the Rathaus Vaduz.")
+    llm.push(json.dumps({"description": said}))
+
+    async def go() -> Augmented:
+        settings = dataclasses.replace(LlmSettings.vllm("m", llm.base_url), retries=0)
+        async with ChatClient(settings) as client:
+            return await augment(baseline, facts, {}, client,
+                                 AugmentSettings(prompt_version="augment_v2"))
+
+    out = asyncio.run(go())
+    assert (out.text, out.path) == (said, "llm")
+    sent = llm.seen[0].body["messages"][1]["content"]
+    assert "Städtle 32" not in sent and "unnamed_buildings" not in sent
+    assert fact_sheet(facts, unnamed=False).buildings == ("Rathaus Vaduz",)
 
 
 def test_a_model_that_leaves_out_the_unnamed_buildings_is_asked_for_them(

@@ -83,6 +83,24 @@ def test_a_coded_body_streamed_in_small_chunks(api: AppClient, walk: list[Window
     assert _result(resp) == _result(plain)
 
 
+@pytest.mark.parametrize("encode", [zlib.compress, _raw_deflate])
+@pytest.mark.parametrize("first", [1, 2, 3])
+def test_deflate_whose_first_chunk_is_short(api: AppClient, walk: list[Window],
+                                            encode: Callable[[bytes], bytes],
+                                            first: int) -> None:
+    """A zlib header is 2 bytes: a 1-byte first chunk must not pass for raw deflate."""
+    body = encode(_raw(walk[0], f"short{first}"))
+
+    async def pieces() -> AsyncIterator[bytes]:
+        yield body[:first]
+        yield body[first:]
+
+    resp = api.post("/v1/windows", content=pieces(),
+                    headers=JSON | {"content-encoding": "deflate"})
+    plain = api.post("/v1/windows", content=_raw(walk[0], "plain"), headers=JSON)
+    assert _result(resp) == _result(plain)
+
+
 def test_a_byte_order_mark_is_skipped(api: AppClient, walk: list[Window]) -> None:
     resp = api.post("/v1/windows", content=b"\xef\xbb\xbf" + _raw(walk[0], "bom"), headers=JSON)
     assert resp.status_code == 200, resp.text

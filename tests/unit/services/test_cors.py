@@ -69,6 +69,38 @@ def test_any_origin(make_client: Make) -> None:
     assert resp.headers["access-control-allow-origin"] == "*"
 
 
+def test_origins_are_read_as_browsers_send_them(make_client: Make) -> None:
+    settings = GatewaySettings(cors_origins="HTTP://Ops.LAN:3000, https://x.example:443, "
+                                            "http://y.example:80, http://[::1]:8080")
+    assert settings.cors_origin_list() == [PAGE, "https://x.example", "http://y.example",
+                                           "http://[::1]:8080"]
+    api = make_client(create_app(settings))
+    pre = api.request("OPTIONS", "/v1/windows", headers=PREFLIGHT)
+    assert pre.status_code == 200 and pre.headers["access-control-allow-origin"] == PAGE
+
+
+def test_a_crash_is_a_500_problem_with_the_cors_headers(make_client: Make,
+                                                         monkeypatch: pytest.MonkeyPatch,
+                                                         walk: list[Window]) -> None:
+    app = create_app(GatewaySettings(cors_origins=PAGE))
+    api = make_client(app)
+
+    async def crash(*_: object) -> None:
+        raise RuntimeError("secret internals")
+
+    monkeypatch.setattr(app.state.pipeline, "submit", crash)
+    resp = api.post("/v1/windows", content=_window(walk[0], "crash"),
+                    headers={"Origin": PAGE, "content-type": "application/json"})
+    assert resp.status_code == 500
+    assert resp.headers["content-type"].startswith("application/problem+json")
+    assert resp.headers["access-control-allow-origin"] == PAGE
+    assert "secret" not in resp.text and resp.json()["title"] == "internal error"
+    count = app.state.metrics.registry.get_sample_value(
+        "pgg_http_request_duration_seconds_count",
+        {"service": "gateway", "method": "POST", "route": "/v1/windows", "status": "500"})
+    assert count == 1
+
+
 def test_origins_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PGG_CORS_ORIGINS", f" {PAGE} , http://[::1]:8080 ,")
     assert GatewaySettings().cors_origin_list() == [PAGE, "http://[::1]:8080"]
@@ -77,7 +109,7 @@ def test_origins_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 @pytest.mark.parametrize("origins", ["ops.lan:3000", "http://ops.lan:3000/", "ftp://ops.lan",
-                                     "http://ops.lan/app", "http://a b"])
+                                     "http://ops.lan/app", "http://a b", "http://*.lan"])
 def test_a_malformed_origin_fails_at_start(origins: str) -> None:
     with pytest.raises(ValidationError) as exc:
         GatewaySettings(cors_origins=origins)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import dataclasses
 import json
 from collections.abc import Callable
 from typing import Any
@@ -40,6 +41,7 @@ from pgg.pipeline import (
 from pgg.schemas import EncodedImage, FrameImages, Window
 from pgg.state import MemoryStore
 from pgg.state.records import META, PERSON_PREFIX, CorruptRecord
+from pgg.state.store import VersionConflict
 from services.augmentation.app import create_app as augmentation_app
 from services.common.problems import field_path, slug
 from services.grounding.app import create_app as grounding_app
@@ -341,3 +343,34 @@ def test_corrupt_stored_records_are_a_500_with_a_remote_stage_as_with_a_local_on
     remote = asyncio.run(scenario(RemoteGrounding("http://g", transport=inner)))
     assert mapping_for(remote).http_status == mapping_for(local).http_status == 500
     assert remote.message.startswith("state record 'person:")
+
+
+def test_the_skipped_counts_are_the_committed_attempts(walk: list[Window],
+                                                       vaduz: OsmMap) -> None:
+    """A commit that loses a race is grounded again; what ``/metrics`` counts as
+    skipped is the attempt that was stored, not the sum of both."""
+    class RacyStore(MemoryStore):
+        lost = False
+
+        async def commit(self, *args: Any, **kw: Any) -> Any:
+            if not self.lost:
+                self.lost = True
+                return VersionConflict(names=())
+            return await super().commit(*args, **kw)
+
+    class Counting(LocalGrounding):
+        calls = 0
+
+        async def ground_records(self, *args: Any, **kw: Any) -> Any:
+            result, records = await super().ground_records(*args, **kw)
+            self.calls += 1
+            result = dataclasses.replace(result, skipped={**result.skipped,
+                                                          f"attempt_{self.calls}": 1})
+            return result, records
+
+    grounding = Counting(vaduz)
+    pipe = Pipeline(RacyStore(), grounding)
+    done = asyncio.run(pipe.submit(walk[0]))
+    assert grounding.calls == 2
+    assert dict(done.skipped) == done.result.skipped
+    assert "attempt_2" in done.skipped and "attempt_1" not in done.skipped

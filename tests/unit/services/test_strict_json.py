@@ -38,6 +38,8 @@ def _body(window: Window, recording: str) -> dict[str, Any]:
     (("camera", "width_px"), "2448", "camera.width_px"),
     (("camera", "width_px"), 2448.5, "camera.width_px"),
     (("seq",), True, "seq"),
+    (("seq",), 2**63, "seq"),   # stored as a signed 64-bit integer
+    (("seq",), 1e19, "seq"),
 ])
 def test_a_wrong_json_type_is_422_naming_the_field(api: AppClient, walk: list[Window],
                                                    path: tuple[Any, ...], value: Any,
