@@ -55,7 +55,7 @@ from pgg.augment.facts import FactSheet, PathFact, fact_sheet
 from pgg.augment.llm import ChatClient, LlmSettings
 from pgg.augment.prompt import ANSWER_SCHEMA, DEFAULT_PROMPT, load_prompt, parse_answer
 from pgg.augment.rewrite import AugmentSettings, augment
-from pgg.augment.template import MIN_PROBABILITY, complete_description
+from pgg.augment.template import MIN_PROBABILITY, complete_description, unnamed_phrase
 from pgg.augment.validate import check
 from pgg.eval.metrics import wilson_ci
 from pgg.eval.report import DescriptionRecord, ErrorTable, Prevalence, error_table, missing_items
@@ -136,8 +136,11 @@ def correct_text(baseline: str, sheet: FactSheet, *, drop_building: str | None =
         sentence = "The robot moves"
     if paths:
         sentence += f" along {_article(_path_phrase(paths[0]))}"
-    if buildings:
-        sentence += " near " + ", ".join(buildings)
+    near = list(buildings)
+    if sheet.unnamed_buildings:  # the matched buildings the list leaves out, as a count
+        near.append(unnamed_phrase(sheet.unnamed_buildings, other=bool(buildings)))
+    if near:
+        sentence += " near " + ", ".join(near)
     if foreign:
         sentence += f", next to {foreign}"
     sentence += "."

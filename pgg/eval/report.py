@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from pgg.augment.template import usage_words
 from pgg.errors import InvalidInput
 from pgg.eval.metrics import (
     Estimate,
@@ -280,8 +281,10 @@ def missing_items(text: str, facts: Sequence[Fact],
     """The facts a description leaves out, per automatic error category.
 
     * buildings: a building fact with a name is included if its name appears;
-    * paths: a path fact is included if its usage appears, and its surface too
-      when it has one (a path with neither is not checked);
+    * paths: a path fact is included if its usage appears (the OSM value, or the
+      phrase the template writes for it, :func:`pgg.augment.template.usage_words`:
+      "minor road" for ``unclassified``), and its surface too when it has one (a
+      path with neither is not checked);
     * persons: a person fact is included if its pseudonym (``track_id``) appears;
     * objects: each count > 0 (persons excepted) is included if the number
       appears as digits or a number word (see :func:`mentions_count`).
@@ -296,7 +299,10 @@ def missing_items(text: str, facts: Sequence[Fact],
             missing["buildings"].add(f.name)
         elif f.kind == "path" and (f.usage or f.surface):
             parts = [p for p in (f.usage, f.surface) if p]
-            if not all(mentions(text, p) for p in parts):
+            said = (not f.usage or mentions(text, f.usage)
+                    or mentions(text, usage_words(f.usage))) and (
+                not f.surface or mentions(text, f.surface))
+            if not said:
                 missing["paths"].add(" ".join(reversed(parts)))
         elif f.kind == "person" and not mentions(text, f.track_id):
             missing["persons"].add(f.track_id)

@@ -140,6 +140,20 @@ def test_mentions_count(text: str, n: int, found: bool) -> None:
     assert mentions_count(text, n) is found
 
 
+@pytest.mark.parametrize(("usage", "text", "missing"), [
+    ("unclassified", "along an asphalt minor road", []),    # the template's phrase
+    ("unclassified", "along an asphalt unclassified road", []),  # the OSM value
+    ("unclassified", "along an asphalt road", ["asphalt unclassified"]),
+    ("service", "along an asphalt service road", []),
+    ("living_street", "along an asphalt living street", []),
+])
+def test_missing_items_reads_a_usage_as_its_phrase_or_its_value(
+        usage: str, text: str, missing: list[str]) -> None:
+    facts = [Fact(kind="path", track_id="robot", osm_id="way/1", usage=usage,
+                  surface="asphalt")]
+    assert missing_items(text, facts, {})["paths"] == missing
+
+
 def test_missing_items_path_without_usage_checks_its_surface() -> None:
     facts = [Fact(kind="path", track_id="p", surface="gravel"), Fact(kind="path", track_id="q")]
     assert missing_items("a path", facts, {})["paths"] == ["gravel"]
