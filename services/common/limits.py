@@ -1,7 +1,7 @@
 """Request body limits and content codings, enforced as the body streams in (pure ASGI).
 
 A body sent with ``Content-Encoding: gzip`` or ``deflate`` (a robot on a thin link
-compresses its 60-90 KiB windows about 4:1) is decoded here, chunk by chunk, so
+compresses its 60-90 KiB windows about 8:1) is decoded here, chunk by chunk, so
 every route sees plain bytes; the limit then holds for the wire bytes and again
 for the decoded ones, so a small bomb cannot inflate past it.
 """
