@@ -265,6 +265,8 @@ class CandidateEvidence(_Model):
     osm_id: str
     name: str | None
     probability: Probability
+    address: str | None = None
+    """A building's postal address (as :attr:`Fact.address`)."""
 
 
 class Fact(_Model):

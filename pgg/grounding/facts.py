@@ -47,7 +47,12 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
         i = index.get(key)
         return None if i is None else feats.names[i]
 
-    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p))
+    def address(key: int) -> str | None:
+        i = index.get(key)
+        return None if i is None else feats.addresses[i]
+
+    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p),
+                                  address=address(k))
                 for k, p in result.evidence[:EVIDENCE_TOP]]
     fields: dict[str, object] = {
         "kind": kind, "track_id": name.split(":", 1)[1],
@@ -56,7 +61,7 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
     if result.best_key is not None:
         i = index.get(result.best_key)
         fields.update(osm_id=key_to_id(result.best_key), name=label(result.best_key),
-                      address=None if i is None else feats.addresses[i],
+                      address=address(result.best_key),
                       usage=None if i is None else feats.usage[i],
                       surface=None if i is None else feats.surface[i])
     return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]

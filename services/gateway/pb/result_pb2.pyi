@@ -25,14 +25,16 @@ FACT_KIND_CAR: FactKind
 FACT_KIND_COUNT: FactKind
 
 class CandidateEvidence(_message.Message):
-    __slots__ = ("osm_id", "name", "probability")
+    __slots__ = ("osm_id", "name", "probability", "address")
     OSM_ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     PROBABILITY_FIELD_NUMBER: _ClassVar[int]
+    ADDRESS_FIELD_NUMBER: _ClassVar[int]
     osm_id: str
     name: str
     probability: float
-    def __init__(self, osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ...) -> None: ...
+    address: str
+    def __init__(self, osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., address: _Optional[str] = ...) -> None: ...
 
 class Fact(_message.Message):
     __slots__ = ("kind", "track_id", "osm_id", "name", "probability", "usage", "surface", "speed_kmh", "speed_sigma_kmh", "n_observations", "evidence", "distance_m", "bearing_deg", "address")

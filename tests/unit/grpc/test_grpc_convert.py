@@ -71,7 +71,9 @@ RESULT = GroundedResult(
         Fact(kind="car", track_id="c1", n_observations=0),
         Fact(kind="count", track_id="dog", n_observations=2),
         Fact(kind="building", track_id="b4", osm_id="way/2", address="Städtle 32",
-             probability=0.88, usage="yes", n_observations=5),
+             probability=0.88, usage="yes", n_observations=5,
+             evidence=[CandidateEvidence(osm_id="way/2", name=None, probability=0.88,
+                                         address="Städtle 32")]),
     ],
     counts={"person": 1, "dog": 2}, skipped={"no_depth": 3},
     timings_ms={"grounding": 1.25, "total": 2.5})

@@ -60,6 +60,11 @@ def test_unnamed_buildings_are_described_by_address_or_number() -> None:
             if want:
                 addressed.add(want)
                 assert want in result.description
+            for alt in fact.evidence:  # the alternatives carry theirs too
+                tags_alt = raw[alt.osm_id]
+                assert alt.address == (
+                    f"{tags_alt['addr:street']} {tags_alt['addr:housenumber']}"
+                    if "addr:housenumber" in tags_alt else None)
         matched += len(sure)
         right += len(sure.keys() & truth[result.window_id])
         unnamed = len([f for f in sure.values() if not f.address])
