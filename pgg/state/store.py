@@ -30,6 +30,12 @@ def _check_id(field: str, value: str) -> None:
     if bad:
         raise InvalidInput(field, f"must not contain {' or '.join(map(repr, bad))} "
                                   "(reserved for the Redis Cluster hash tag)")
+    if "/" in value:  # a client's %2F reaches the router as '/'
+        raise InvalidInput(field, "must not contain '/': the REST routes "
+                                  "/v1/recordings/{robot_id}/{recording_id} could not name "
+                                  "the recording (to read, finalize or erase it)")
+    if any(ord(c) < 0x20 or ord(c) == 0x7F for c in value):
+        raise InvalidInput(field, "must not contain control characters")
 
 
 def _escape(part: str) -> str:
@@ -43,7 +49,8 @@ class RecordingKey:
     """Which recording a piece of state belongs to.
 
     Attributes:
-        robot_id: non-empty, at most 128 characters, no ``{`` or ``}``.
+        robot_id: non-empty, at most 128 characters, no ``{``, ``}`` (the Redis
+            Cluster hash tag), ``/`` (the REST paths) or control characters.
         recording_id: same rules.
 
     Raises:

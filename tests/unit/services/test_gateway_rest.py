@@ -42,6 +42,23 @@ def api(make_client: Make) -> AppClient:
     return make_client(create_app(GatewaySettings()))
 
 
+def test_every_accepted_recording_can_be_read_and_erased(api: AppClient,
+                                                          walk: list[Window]) -> None:
+    """Ids the REST paths can name: spaces and unicode are fine (percent-encoded); a
+    '/' is refused when the window comes, since its recording could never be erased."""
+    from urllib.parse import quote
+
+    for robot, recording in (("robot 1", "run ä"), ("r:x", "a%2Fb")):
+        body = _body(walk[0], robot_id=robot, recording_id=recording)
+        assert api.post("/v1/windows", json=body).status_code == 200
+        path = f"/v1/recordings/{quote(robot, safe='')}/{quote(recording, safe='')}"
+        assert api.get(path + "/tracks").status_code == 200
+        assert api.request("DELETE", path).status_code == 200
+        assert api.get(path + "/tracks").status_code == 404
+    refused = api.post("/v1/windows", json=_body(walk[0], robot_id="fleet/7"))
+    _problem(refused, 422, "robot_id")
+
+
 def test_window_returns_grounded_facts(api: AppClient, walk: list[Window]) -> None:
     resp = api.post("/v1/windows", json=_body(walk[0]))
     assert resp.status_code == 200, resp.text

@@ -63,6 +63,10 @@ async def _count(state: RecordingState) -> tuple[bytes, RecordingState]:
     ("r" * 129, "rec", "robot_id"),
     ("r{x}", "rec", "robot_id"),
     ("r", "a}", "recording_id"),
+    ("fleet/7", "rec", "robot_id"),      # the REST paths could not name it
+    ("r", "run/1", "recording_id"),
+    ("r\n1", "rec", "robot_id"),         # control characters
+    ("r", "a\x00", "recording_id"),
 ])
 def test_recording_key_rejects_bad_ids(robot: str, recording: str, field: str) -> None:
     with pytest.raises(InvalidInput) as info:
