@@ -40,6 +40,10 @@ logger = logging.getLogger(__name__)
 SERVICE_NAME: str = grounding_pb2.DESCRIPTOR.services_by_name["Grounding"].full_name
 """``"pgg.v1.Grounding"``: the name health checks and reflection know the service by."""
 
+DUPLICATE_KEY = "pgg-duplicate"
+"""Initial metadata of ``GroundWindow``: ``"true"`` when the result is the one stored for
+a repeated ``window_id`` (nothing applied again), else ``"false"``."""
+
 DEFAULT_MAX_MESSAGE_BYTES = 8 * 1024 * 1024
 """Largest message accepted (RESOURCE_EXHAUSTED above it); the REST default body limit."""
 
@@ -90,7 +94,8 @@ class GroundingService:
         self._metrics = metrics
 
     async def _ground(self, request: grounding_pb2.GroundWindowRequest) -> (
-            result_pb2.GroundedResult | PggError):
+            tuple[result_pb2.GroundedResult, bool] | PggError):
+        """The result and whether it is the one stored for a repeated ``window_id``."""
         try:
             if not request.HasField("window"):
                 raise InvalidInput("window", "the request carries no window")
@@ -103,7 +108,7 @@ class GroundingService:
                 raise
             if self._metrics is not None:
                 self._metrics.count_window(done)
-            return grpc_convert.result_to_proto(done.result)
+            return grpc_convert.result_to_proto(done.result), done.duplicate
         except PggError as exc:
             return exc
         except Exception as exc:
@@ -113,11 +118,15 @@ class GroundingService:
     async def GroundWindow(  # noqa: N802
             self, request: grounding_pb2.GroundWindowRequest,
             context: grpc.aio.ServicerContext) -> result_pb2.GroundedResult:
-        """Unary: one window in, its grounded result out."""
+        """Unary: one window in, its grounded result out; initial metadata
+        ``pgg-duplicate`` says ``true`` for the result stored for a repeated
+        ``window_id`` (REST's ``X-PGG-Duplicate``)."""
         outcome = await self._ground(request)
         if isinstance(outcome, PggError):
             await _abort(context, outcome)
-        return outcome
+        result, duplicate = outcome
+        await context.send_initial_metadata(((DUPLICATE_KEY, str(duplicate).lower()),))
+        return result
 
     async def StreamWindows(  # noqa: N802
             self, requests: AsyncIterator[grounding_pb2.GroundWindowRequest],
@@ -130,7 +139,9 @@ class GroundingService:
                 yield grounding_pb2.StreamResponse(window_id=window_id,
                                                    error=grpc_convert.error_to_proto(outcome))
             else:
-                yield grounding_pb2.StreamResponse(window_id=window_id, result=outcome)
+                result, duplicate = outcome
+                yield grounding_pb2.StreamResponse(window_id=window_id, result=result,
+                                                   duplicate=duplicate)
 
     async def Finalize(  # noqa: N802
             self, request: grounding_pb2.FinalizeRequest,

@@ -105,9 +105,11 @@ def test_unary_ground_window_matches_embedded(vaduz_map: OsmMap, windows: list[W
             _same(got, want)
         assert any(f.kind == "building" and f.osm_id for f in expected[0].facts)
         # a retry of an applied window gets the stored result back (exactly once)
-        again = grpc_convert.result_from_proto(await stub.GroundWindow(_request(windows[1])))
+        call = stub.GroundWindow(_request(windows[1]))
+        again = grpc_convert.result_from_proto(await call)
         _same(again, expected[1])
         assert again.timings_ms == got.timings_ms
+        assert dict(await call.initial_metadata())["pgg-duplicate"] == "true"
 
     _run(vaduz_map, test)
 

@@ -29,14 +29,16 @@ class Error(_message.Message):
     def __init__(self, code: _Optional[str] = ..., title: _Optional[str] = ..., message: _Optional[str] = ..., field: _Optional[str] = ...) -> None: ...
 
 class StreamResponse(_message.Message):
-    __slots__ = ("window_id", "result", "error")
+    __slots__ = ("window_id", "result", "error", "duplicate")
     WINDOW_ID_FIELD_NUMBER: _ClassVar[int]
     RESULT_FIELD_NUMBER: _ClassVar[int]
     ERROR_FIELD_NUMBER: _ClassVar[int]
+    DUPLICATE_FIELD_NUMBER: _ClassVar[int]
     window_id: str
     result: _result_pb2.GroundedResult
     error: Error
-    def __init__(self, window_id: _Optional[str] = ..., result: _Optional[_Union[_result_pb2.GroundedResult, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ...) -> None: ...
+    duplicate: bool
+    def __init__(self, window_id: _Optional[str] = ..., result: _Optional[_Union[_result_pb2.GroundedResult, _Mapping]] = ..., error: _Optional[_Union[Error, _Mapping]] = ..., duplicate: _Optional[bool] = ...) -> None: ...
 
 class FinalizeRequest(_message.Message):
     __slots__ = ("robot_id", "recording_id")

@@ -58,7 +58,8 @@ class GroundingServicer:
     """Missing associated documentation comment in .proto file."""
 
     def GroundWindow(self, request, context):
-        """Ground one window; exactly once per window_id (a retry returns the stored result).
+        """Ground one window; exactly once per window_id (a retry returns the stored result,
+        initial metadata pgg-duplicate: "true"; else "false").
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

@@ -36,6 +36,7 @@ class FakePipeline:
         self.seen: list[str] = []
 
     async def submit(self, window: Window) -> Submitted:
+        repeated = window.window_id in self.seen
         self.seen.append(window.window_id)
         if window.window_id in FAILURES:
             raise FAILURES[window.window_id]
@@ -43,7 +44,7 @@ class FakePipeline:
             window_id=window.window_id, description=f"{len(window.frames)} frames",
             facts=[Fact(kind="count", track_id="frames", n_observations=len(window.frames))],
             counts={"frames": len(window.frames)}, timings_ms={"total": 0.5})
-        return Submitted(result.model_dump_json().encode(), duplicate=False)
+        return Submitted(result.model_dump_json().encode(), duplicate=repeated)
 
     async def finalize(self, key: RecordingKey) -> FinalizeResult:
         if key.recording_id == "unknown":
@@ -125,6 +126,25 @@ def test_gzip_compressed_calls_and_streams() -> None:
             ("z1", "result"), ("z2", "result")]
 
     assert _run(test).seen == ["z0", "z1", "z2"]
+
+
+def test_a_repeated_window_says_it_is_the_stored_result() -> None:
+    """REST's X-PGG-Duplicate: initial metadata pgg-duplicate (unary), a field (stream)."""
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        for expected in ("false", "true"):
+            call = stub.GroundWindow(grounding_pb2.GroundWindowRequest(window=_window("d0")))
+            await call
+            assert dict(await call.initial_metadata())["pgg-duplicate"] == expected
+
+        async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
+            for window_id in ("d1", "d1", "d0"):
+                yield grounding_pb2.GroundWindowRequest(window=_window(window_id))
+
+        replies = [r async for r in stub.StreamWindows(requests())]
+        assert [(r.window_id, r.duplicate) for r in replies] == [
+            ("d1", False), ("d1", True), ("d0", True)]
+
+    _run(test)
 
 
 UNARY_ERRORS = [
