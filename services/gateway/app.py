@@ -15,7 +15,7 @@ benchmarks) do not fight over the default port. ``pgg serve`` asks for gRPC with
 from __future__ import annotations
 
 import logging
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
@@ -34,9 +34,6 @@ logger = logging.getLogger(__name__)
 GRPC_GRACE_S = 1.0
 """On shutdown, in-flight gRPC calls get this long before they are cancelled."""
 
-OnStart = Callable[[Pipeline], Awaitable[Callable[[], Awaitable[None]] | None]]
-"""Start-up hook (e.g. start gRPC on the same pipeline); may return a stop coroutine."""
-
 DESCRIPTION = """Physico-geospatial grounding: robots post windows of detections and poses,
 pgg returns facts about OSM buildings/paths and persons' speeds. Errors are RFC 9457
 problem+json (`field` names the offending input field). Late windows (seq not after the
@@ -44,23 +41,20 @@ last applied) get 409; a repeated window_id returns the stored result."""
 
 
 def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | None = None,
-               on_start: OnStart | None = None, grpc: bool | None = None) -> FastAPI:
+               grpc: bool | None = None) -> FastAPI:
     """The gateway FastAPI app.
 
     Args:
         settings: default :class:`GatewaySettings` read from the environment now.
         pipeline: use this pipeline instead of building one (the app does not close it).
-        on_start: awaited with the pipeline once it is ready; may return a coroutine
-            function the app awaits at shutdown.
         grpc: serve gRPC on ``settings.host:settings.grpc_port`` (when the port is
             not 0) from start-up to shutdown, on the same pipeline. Default: when
-            no ``on_start`` hook is given and ``grpc_port`` was set explicitly
-            (``PGG_GRPC_PORT`` or the ``GatewaySettings`` argument), not left at
-            its default.
+            ``grpc_port`` was set explicitly (``PGG_GRPC_PORT`` or the
+            ``GatewaySettings`` argument), not left at its default.
     """
     cfg = settings or GatewaySettings()
     explicit = "grpc_port" in cfg.model_fields_set
-    serve_grpc = (on_start is None and explicit) if grpc is None else grpc
+    serve_grpc = explicit if grpc is None else grpc
     serve_grpc = serve_grpc and cfg.grpc_port > 0
     metrics = GatewayMetrics()
 
@@ -72,7 +66,6 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         if isinstance(pipe.grounding, LocalGrounding):
             pipe.grounding.on_batch = metrics.batch_windows.observe
         app.state.pipeline = pipe
-        stop = await on_start(pipe) if on_start is not None else None
         grpc_server = None
         try:
             if serve_grpc:
@@ -84,8 +77,6 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         finally:
             if grpc_server is not None:
                 await grpc_server.stop(GRPC_GRACE_S)
-            if stop is not None:
-                await stop()
             if own:
                 await pipe.close()
 
