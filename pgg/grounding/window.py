@@ -181,6 +181,7 @@ class _Work:
     rot_f: FloatArray
     pos_f: FloatArray
     sig_pos_f: FloatArray
+    on_map_f: npt.NDArray[np.bool_]  # frames whose robot the map can see (off_map_margin_m)
     flat: _Flat
     skipped: dict[str, int]
     beliefs: dict[str, TrackBelief]
@@ -212,17 +213,18 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
                                         [f.pose.alt_m for f in frames])
     sig_pos_f = np.array([f.pose.sigma_pos_m for f in frames])
     sig_yaw_f = np.array([f.pose.sigma_yaw_rad for f in frames])
+    on_map_f = ~osm_map.outside(pos_f, cfg.off_map_margin_m)
     flat = _flatten(window)
     skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
     if unconfirmed:
         skipped["unconfirmed_track"] = unconfirmed
-    work = _Work(window, state, t_f, rot_f, pos_f, sig_pos_f, flat, skipped,
+    work = _Work(window, state, t_f, rot_f, pos_f, sig_pos_f, on_map_f, flat, skipped,
                  dict(state.beliefs), dict(state.persons))
     if not len(flat.label):
         return work
     _check_boxes(flat, camera)
     mapped = np.array([lab in ("building", "path") for lab in flat.label], dtype=bool)
-    off_map = mapped & osm_map.outside(pos_f, cfg.off_map_margin_m)[flat.frame]
+    off_map = mapped & ~on_map_f[flat.frame]
     off_map &= ~np.isnan(flat.depth)
     if off_map.any():
         skipped["off_map"] = int(off_map.sum())
@@ -273,8 +275,7 @@ def _associate_all(osm_map: OsmMap, works: Sequence[_Work], cfg: GroundingConfig
         if parts:
             _associate(osm_map, kind, parts, cfg,
                        kind == "path" or cfg.association.facade_foot)
-    on_map = [(w, ~osm_map.outside(w.pos_f, cfg.off_map_margin_m)) for w in works]
-    on_map = [(w, m) for w, m in on_map if m.any()]  # poses off the map have nothing to match
+    on_map = [(w, w.on_map_f) for w in works if w.on_map_f.any()]  # off it: nothing to match
     if cfg.association.own_path and on_map:
         # The robot changes ways as it moves: each window grounds the way under it
         # from that window's poses alone (60 poses at 20 Hz are plenty).
