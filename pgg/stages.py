@@ -131,7 +131,9 @@ class MapInfo(_Wire):
     """SHA-256 of the map's file (hex): the map's identity across replicas."""
 
 
-Sha256Hex = Annotated[str, Field(pattern=r"^[0-9a-f]{64}$")]
+SHA256_PATTERN = r"^[0-9a-f]{64}$"
+"""A map file's SHA-256 as pgg names it (:func:`pgg.state.maps.map_sha256`)."""
+Sha256Hex = Annotated[str, Field(pattern=SHA256_PATTERN)]
 """A map file's SHA-256, 64 lowercase hex digits (:func:`pgg.state.maps.map_sha256`)."""
 
 
@@ -549,13 +551,9 @@ class _Queued:
 def _load_bytes(data: bytes, suffix: str, config: GroundingConfig) -> OsmMap:
     """The map in ``data`` (a ``suffix`` file), prepared for ``config`` (in a thread: the
     event loop serves the windows meanwhile, on the old map)."""
-    osm_map = _read_bytes(data, suffix)
-    prepare_map(osm_map, config.association)
-    return osm_map
-
-
-def _read_bytes(data: bytes, suffix: str) -> OsmMap:
     with tempfile.TemporaryDirectory(prefix="pgg-map-") as tmp:
         path = Path(tmp) / f"upload{suffix}"
         path.write_bytes(data)
-        return load_map(path)
+        osm_map = load_map(path)
+    prepare_map(osm_map, config.association)
+    return osm_map

@@ -204,10 +204,8 @@ def fact_sheet(facts: Sequence[Fact], counts: Mapping[str, int] | None = None, *
             p.speed_sigma_kmh is not None and p.speed_sigma_kmh > MAX_SPEED_SIGMA_KMH)
             else p.speed_kmh, place=place_of([p]))
         for p in sure if p.kind == "person")
-    labels, others = building_mentions(sure)
-    if not unnamed:
-        labels, others = [b for b in labels if any(
-            f.name == b for f in sure if f.kind == "building" and f.osm_id)], 0
+    labels, others = building_mentions(sure) if unnamed else (
+        sorted({f.name for f in sure if f.kind == "building" and f.osm_id and f.name}), 0)
     labelled = [f for f in sure if f.kind == "building" and f.osm_id
                 and building_label(f) in labels]
     places = {b: place_of(f for f in labelled if building_label(f) == b) for b in labels}

@@ -43,16 +43,12 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
     feats = osm_map.features(kind)
     index = feats.index_of_key
 
-    def label(key: int) -> str | None:
+    def of(values: list[str | None], key: int) -> str | None:
         i = index.get(key)
-        return None if i is None else feats.names[i]
+        return None if i is None else values[i]
 
-    def address(key: int) -> str | None:
-        i = index.get(key)
-        return None if i is None else feats.addresses[i]
-
-    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=label(k), probability=min(1.0, p),
-                                  address=address(k))
+    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=of(feats.names, k),
+                                  probability=min(1.0, p), address=of(feats.addresses, k))
                 for k, p in result.evidence[:EVIDENCE_TOP]]
     fields: dict[str, object] = {
         "kind": kind, "track_id": name.split(":", 1)[1],
@@ -60,8 +56,8 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
         "n_observations": result.n_updates, "evidence": evidence}
     if result.best_key is not None:
         i = index.get(result.best_key)
-        fields.update(osm_id=key_to_id(result.best_key), name=label(result.best_key),
-                      address=address(result.best_key),
+        fields.update(osm_id=key_to_id(result.best_key), name=of(feats.names, result.best_key),
+                      address=of(feats.addresses, result.best_key),
                       usage=None if i is None else feats.usage[i],
                       surface=None if i is None else feats.surface[i])
     return Fact(**fields, **_where_fields(where))  # type: ignore[arg-type]

@@ -30,6 +30,7 @@ from pgg.pipeline import (
     records_from_wire,
     records_to_wire,
 )
+from pgg.stages import SHA256_PATTERN
 from pgg.state.maps import registry_from_url
 from pgg.state.records import CorruptRecord, decode_state
 from services.common.app import base_app
@@ -114,7 +115,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     @app.get("/v1/maps", response_model=MapInfo, tags=["maps"],
              responses=problem_responses(422, 503))
     async def get_map(stage: StageDep, map_sha256: Annotated[str | None, Query(
-            pattern=r"^[0-9a-f]{64}$",
+            pattern=SHA256_PATTERN,
             description="the fleet's map (sent by the gateway): follow it first")] = None,
                       ) -> MapInfo:
         return await stage.map_info(map_sha256=map_sha256)
