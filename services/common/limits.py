@@ -68,12 +68,11 @@ class _Decoder:
                     raise self._too_large()
                 parts.append(part)
                 chunk = self._z.unused_data if self._z.eof else b""
-                if chunk.strip(b"\0") and self.coding != "deflate":
-                    self._z = zlib.decompressobj(DECODED[self.coding])  # the next member
-                elif chunk.strip(b"\0"):
+                if not chunk.strip(b"\0"):
+                    break  # all consumed, or NUL padding after the end
+                if self.coding == "deflate":
                     raise InvalidInput("body", "bytes after the end of the deflate stream")
-                else:
-                    chunk = b""
+                self._z = zlib.decompressobj(DECODED[self.coding])  # the next gzip member
             if last and self._started:
                 tail = self._z.flush()
                 self.out += len(tail)
