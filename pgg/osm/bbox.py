@@ -1,4 +1,9 @@
-"""Geographic bounding boxes ``(min_lon, min_lat, max_lon, max_lat)`` in WGS84 degrees."""
+"""Geographic bounding boxes ``(min_lon, min_lat, max_lon, max_lat)`` in WGS84 degrees.
+
+A box whose ``min_lon`` exceeds its ``max_lon`` crosses the antimeridian (as in
+RFC 7946, section 5.2): ``(179.9, -16.6, -179.9, -16.4)`` is 0.2 degrees wide
+around longitude 180.
+"""
 
 from __future__ import annotations
 
@@ -6,12 +11,18 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 import shapely
 
 from pgg.errors import InvalidInput
 from pgg.geo.frames import EnuFrame
 
 BBox = tuple[float, float, float, float]
+FloatArray = npt.NDArray[np.float64]
+
+#: widest box across the antimeridian (degrees of longitude); a wider "crossing" box
+#: is taken for swapped longitudes and refused
+MAX_CROSSING_SPAN_DEG = 180.0
 
 
 def validate_bbox(bbox: Sequence[float | str]) -> BBox:
@@ -19,7 +30,10 @@ def validate_bbox(bbox: Sequence[float | str]) -> BBox:
 
     Raises:
         InvalidInput: field ``bbox`` when it has not four finite numbers, a
-            min not below its max, or a value outside [-180, 180] / [-90, 90].
+            min not below its max, or a value outside [-180, 180] / [-90, 90]. A
+            ``min_lon`` above ``max_lon`` is a box across the antimeridian when it
+            spans at most :data:`MAX_CROSSING_SPAN_DEG` (else, most likely swapped
+            longitudes, an error).
     """
     try:
         values = tuple(float(v) for v in bbox)
@@ -35,10 +49,52 @@ def validate_bbox(bbox: Sequence[float | str]) -> BBox:
         raise InvalidInput("bbox", "longitudes must lie in [-180, 180] degrees")
     if not (-90.0 <= min_lat <= 90.0 and -90.0 <= max_lat <= 90.0):
         raise InvalidInput("bbox", "latitudes must lie in [-90, 90] degrees")
-    if not (min_lon < max_lon and min_lat < max_lat):
+    span = lon_span(min_lon, max_lon)
+    if not (span > 0.0 and (min_lon < max_lon or span <= MAX_CROSSING_SPAN_DEG)
+            and min_lat < max_lat):
         raise InvalidInput("bbox", "min_lon must be < max_lon and min_lat < max_lat "
-                           f"(got {min_lon}, {min_lat}, {max_lon}, {max_lat})")
+                           f"(got {min_lon}, {min_lat}, {max_lon}, {max_lat}); a box across "
+                           f"the antimeridian has min_lon > max_lon and spans at most "
+                           f"{MAX_CROSSING_SPAN_DEG:g} degrees of longitude")
     return min_lon, min_lat, max_lon, max_lat
+
+
+def wrap_lon(lon: npt.ArrayLike) -> FloatArray:
+    """Longitudes (deg) wrapped into [-180, 180)."""
+    out: FloatArray = (np.asarray(lon, dtype=np.float64) + 180.0) % 360.0 - 180.0
+    return out
+
+
+def lon_span(min_lon: float, max_lon: float) -> float:
+    """Degrees east from ``min_lon`` to ``max_lon``, in [0, 360): across 180 when min > max."""
+    return (max_lon - min_lon) % 360.0 if max_lon != min_lon + 360.0 else 360.0
+
+
+def unwrap_lon(lon: npt.ArrayLike, min_lon: float) -> FloatArray:
+    """Longitudes (deg) shifted by whole turns into [min_lon, min_lon + 360).
+
+    Past the antimeridian a box's and its ways' longitudes then increase without
+    a jump, so planar tests in degrees (inside, crossing) hold there too.
+    """
+    out: FloatArray = min_lon + (np.asarray(lon, dtype=np.float64) - min_lon) % 360.0
+    return out
+
+
+def lon_centre(lon: npt.ArrayLike) -> float:
+    """Centre (deg, in [-180, 180)) of the shortest arc of longitudes holding every ``lon``.
+
+    The arc leaves out the widest gap between neighbouring longitudes around the
+    circle, so points on both sides of the antimeridian (179.9 and -179.9) centre
+    on 180, not on 0.
+    """
+    v = np.sort(np.unique(wrap_lon(np.ravel(lon))))
+    if len(v) == 0:
+        raise ValueError("no longitudes")
+    gaps = np.diff(np.concatenate([v, v[:1] + 360.0]))  # gap after each value, east
+    widest = int(np.argmax(gaps))
+    start = v[(widest + 1) % len(v)]  # the arc runs east from here ...
+    span = 360.0 - float(gaps[widest])  # ... this far
+    return float(wrap_lon(start + span / 2.0))
 
 
 def parse_bbox(text: str) -> BBox:
@@ -47,16 +103,17 @@ def parse_bbox(text: str) -> BBox:
 
 
 def bbox_centre(bbox: BBox) -> tuple[float, float]:
-    """``(lat, lon)`` of the box centre, degrees."""
-    return (bbox[1] + bbox[3]) / 2.0, (bbox[0] + bbox[2]) / 2.0
+    """``(lat, lon)`` of the box centre, degrees (across the antimeridian too)."""
+    return (bbox[1] + bbox[3]) / 2.0, float(wrap_lon(bbox[0] + lon_span(bbox[0], bbox[2]) / 2.0))
 
 
 def bbox_polygon_enu(frame: EnuFrame, bbox: BBox, samples: int = 16) -> shapely.Polygon:
     """The box as a polygon in ``frame``'s ENU metres, edges densified to ``samples`` points."""
     min_lon, min_lat, max_lon, max_lat = bbox
+    span = lon_span(min_lon, max_lon)
     t = np.linspace(0.0, 1.0, samples, endpoint=False)
-    lon = np.concatenate([min_lon + t * (max_lon - min_lon), np.full(samples, max_lon),
-                          max_lon - t * (max_lon - min_lon), np.full(samples, min_lon)])
+    lon = wrap_lon(np.concatenate([min_lon + t * span, np.full(samples, min_lon + span),
+                                   min_lon + span - t * span, np.full(samples, min_lon)]))
     lat = np.concatenate([np.full(samples, min_lat), min_lat + t * (max_lat - min_lat),
                           np.full(samples, max_lat), max_lat - t * (max_lat - min_lat)])
     enu = frame.from_geodetic(lat, lon, 0.0)

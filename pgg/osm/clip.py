@@ -10,7 +10,7 @@ import osmium
 import shapely
 
 from pgg.errors import InvalidInput
-from pgg.osm.bbox import BBox, validate_bbox
+from pgg.osm.bbox import BBox, bbox_centre, lon_span, unwrap_lon, validate_bbox
 
 OUT_SUFFIXES = (".osm", ".osm.gz", ".osm.bz2", ".osm.pbf", ".pbf")
 #: relation types copied into an extract; routes, boundaries and other collections
@@ -18,8 +18,27 @@ OUT_SUFFIXES = (".osm", ".osm.gz", ".osm.bz2", ".osm.pbf", ".pbf")
 AREA_RELATIONS = frozenset({"multipolygon", "building"})
 
 
-def _way_touches(coords: list[tuple[float, float]], bbox: BBox, box: shapely.Polygon) -> bool:
-    xy = np.asarray(coords)
+def _unwrapped(bbox: BBox) -> tuple[BBox, float]:
+    """``bbox`` in longitudes that run on from its centre, and where they start.
+
+    Longitudes within half a turn of the box's centre keep no jump there: a box
+    across the antimeridian gets a ``max_lon`` past 180 (``west`` is where
+    :func:`_lon` starts its turn).
+    """
+    west = bbox_centre(bbox)[1] - 180.0
+    lo = _lon(bbox[0], west)
+    return (lo, bbox[1], lo + lon_span(bbox[0], bbox[2]), bbox[3]), west
+
+
+def _lon(lon: float, west: float) -> float:
+    return west + (lon - west) % 360.0
+
+
+def _way_touches(coords: list[tuple[float, float]], bbox: BBox, box: shapely.Polygon,
+                 west: float) -> bool:
+    """Whether a way's (lon, lat) ``coords`` touch ``bbox`` (both unwrapped, :func:`_unwrapped`)."""
+    xy = np.asarray(coords, dtype=np.float64)
+    xy[:, 0] = unwrap_lon(xy[:, 0], west)
     inside = ((xy[:, 0] >= bbox[0]) & (xy[:, 0] <= bbox[2])
               & (xy[:, 1] >= bbox[1]) & (xy[:, 1] <= bbox[3]))
     if inside.any():
@@ -46,7 +65,8 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
 
     Args:
         src: an OSM file (PBF or XML).
-        bbox: ``(min_lon, min_lat, max_lon, max_lat)`` degrees.
+        bbox: ``(min_lon, min_lat, max_lon, max_lat)`` degrees (``min_lon`` above
+            ``max_lon``: across the antimeridian).
         out: ``.osm``, ``.osm.gz``, ``.osm.bz2`` or ``.osm.pbf`` path.
         overwrite: replace ``out`` if it exists.
 
@@ -57,7 +77,8 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
         InvalidInput: ``bbox`` for a bad box; ``map`` for an unreadable source;
             ``out`` for an unsupported output name.
     """
-    box_t = validate_bbox(bbox)
+    # In degrees east of min_lon, so that a box across the antimeridian is one interval.
+    box_t, west = _unwrapped(validate_bbox(bbox))
     src_p, out_p = Path(src), Path(out)
     if not src_p.is_file():
         raise InvalidInput("map", f"no such file: {src_p}")
@@ -74,7 +95,7 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
             for obj in osmium.FileProcessor(str(src_p)).with_locations():
                 if isinstance(obj, osmium.osm.Node):
                     loc = obj.location
-                    if loc.valid() and box_t[0] <= loc.lon <= box_t[2] \
+                    if loc.valid() and box_t[0] <= _lon(loc.lon, west) <= box_t[2] \
                             and box_t[1] <= loc.lat <= box_t[3]:
                         node_ids.add(obj.id)
                         if len(obj.tags):
@@ -83,7 +104,7 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
                 elif isinstance(obj, osmium.osm.Way):
                     coords = [(n.location.lon, n.location.lat) for n in obj.nodes
                               if n.location.valid()]
-                    if coords and _way_touches(coords, box_t, box):
+                    if coords and _way_touches(coords, box_t, box, west):
                         writer.add_way(obj)
                         way_ids.add(obj.id)
                         counts["ways"] += 1

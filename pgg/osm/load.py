@@ -23,7 +23,7 @@ import shapely
 
 from pgg.errors import InvalidInput
 from pgg.geo.frames import EnuFrame
-from pgg.osm.bbox import BBox, bbox_centre, bbox_polygon_enu, validate_bbox
+from pgg.osm.bbox import BBox, bbox_centre, bbox_polygon_enu, lon_centre, validate_bbox
 from pgg.osm.features import FeatureKind, FeatureSet, id_to_key, osm_key
 from pgg.osm.map import STAT_KEYS, OsmMap
 
@@ -205,8 +205,8 @@ def _frame_for(origin: Origin, bbox: BBox | None, lon: np.ndarray, lat: np.ndarr
         return EnuFrame(*bbox_centre(bbox))
     if len(lon) == 0:
         raise InvalidInput("map", "contains no buildings or paths")
-    return EnuFrame((float(lat.min()) + float(lat.max())) / 2.0,
-                    (float(lon.min()) + float(lon.max())) / 2.0)
+    # the shortest arc of the longitudes: a map across the antimeridian centres on 180
+    return EnuFrame((float(lat.min()) + float(lat.max())) / 2.0, lon_centre(lon))
 
 
 def _finish(frame: EnuFrame, found: Mapping[FeatureKind, tuple[list[int], list[Any],
