@@ -87,12 +87,15 @@ def lon_centre(lon: npt.ArrayLike) -> float:
     circle, so points on both sides of the antimeridian (179.9 and -179.9) centre
     on 180, not on 0.
     """
-    v = np.sort(np.unique(wrap_lon(np.ravel(lon))))
-    if len(v) == 0:
+    raw = np.ravel(np.asarray(lon, dtype=np.float64))
+    if len(raw) == 0:
         raise ValueError("no longitudes")
+    v = np.unique(wrap_lon(raw))  # sorted
     gaps = np.diff(np.concatenate([v, v[:1] + 360.0]))  # gap after each value, east
     widest = int(np.argmax(gaps))
-    start = v[(widest + 1) % len(v)]  # the arc runs east from here ...
+    if widest == len(v) - 1:  # the arc does not cross 180: the plain midpoint
+        return (float(raw.min()) + float(raw.max())) / 2.0
+    start = v[widest + 1]  # the arc runs east from here ...
     span = 360.0 - float(gaps[widest])  # ... this far
     return float(wrap_lon(start + span / 2.0))
 
