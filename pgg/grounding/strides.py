@@ -16,8 +16,12 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
 
-#: Slack (in strides) of :func:`view_rows`' interval boundaries against rounding.
+#: Slack (in strides) of the cell boundaries against rounding, for clocks too large
+#: for whole microseconds (:func:`_cells`).
 _STRIDE_EPS = 1e-6
+#: Largest |time| (s) counted in whole microseconds exactly by a float64 (2**53 us,
+#: the year 2255 as Unix time).
+_MAX_US_CLOCK_S = 2.0 ** 53 / 1e6
 
 
 def view_rows(track_index: IntArray, t_s: FloatArray, stride_s: float) -> IntArray:
@@ -57,13 +61,30 @@ def _cell_runs(track_index: IntArray, t_s: FloatArray, stride_s: float,
     track, t = track_index[order], t_s[order]
     head = np.ones(n, dtype=bool)
     head[1:] = track[1:] != track[:-1]
-    if from_track_start:
-        t = t - t[np.flatnonzero(head)][np.cumsum(head) - 1]
-    # the epsilon keeps frames at exact multiples of the stride out of rounding's way
-    cell = np.floor(t / stride_s + _STRIDE_EPS)
+    first = t[np.flatnonzero(head)][np.cumsum(head) - 1] if from_track_start else None
+    cell = _cells(t, stride_s, first)
     new = head.copy()
     new[1:] |= cell[1:] != cell[:-1]
     return order, new
+
+
+def _cells(t_s: FloatArray, stride_s: float, since: FloatArray | None) -> npt.NDArray[np.generic]:
+    """``floor((t - since) / stride_s)`` (``since`` None: of the clock itself).
+
+    Counted in whole microseconds, so that a frame at an exact multiple of the
+    stride falls in the cell it starts, on a robot clock that counts from boot and
+    on one that counts Unix time (1.7e9 s, where a float's own rounding is 1e-7 s)
+    alike: the same frames land in the same cells either way. Clocks beyond
+    :data:`_MAX_US_CLOCK_S` use the float quotient with a slack of
+    :data:`_STRIDE_EPS` strides.
+    """
+    if np.all(np.abs(t_s) < _MAX_US_CLOCK_S):
+        us = np.rint(t_s * 1e6).astype(np.int64)
+        if since is not None:
+            us -= np.rint(since * 1e6).astype(np.int64)
+        return us // max(1, round(stride_s * 1e6))
+    t = t_s if since is None else t_s - since
+    return np.floor(t / stride_s + _STRIDE_EPS)
 
 
 def stride_sample(track_index: IntArray, t_s: FloatArray, stride_s: float,

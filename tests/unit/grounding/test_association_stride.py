@@ -38,6 +38,13 @@ def osm_map() -> OsmMap:
     ([1, 0, 1, 0, 1], [0.15, 0.1, 0.1, 0.19, 0.1], 0.1, [1, 2], [2, 3]),
     # a frame at exactly one stride opens the next cell (rounding kept out of the way)
     ([0, 0, 0], [0.3, 0.35, 0.4], 0.1, [0, 2], [2, 1]),
+    # the same frames on a Unix-time clock, where a float's own rounding (1e-7 s) is
+    # larger than any slack in strides: 1766000000.1 and .6 open their cells (a
+    # float quotient put them in the cells before)
+    ([0, 0, 0, 0], [1766000000.05, 1766000000.1, 1766000000.15, 1766000000.2], 0.1,
+     [0, 1, 3], [1, 2, 1]),
+    ([0, 0, 0], [1766000000.55, 1766000000.6, 1766000000.65], 0.1, [0, 1], [1, 2]),
+    ([0, 0, 0], [1766000000.25, 1766000000.45, 1766000000.5], 0.25, [0, 2], [2, 1]),
 ])
 def test_stride_sample_hand_worked(track: list[int], t: list[float], stride: float,
                                    keep: list[int], weight: list[float]) -> None:

@@ -1,0 +1,62 @@
+"""A robot's clock may count from boot or Unix time: the grounding is the same.
+
+The sample recording's times (from 0 s) are shifted to Unix time (1.766e9 s, where
+a float64 resolves 2.4e-7 s) and both are grounded from scratch. Differences are
+what a float's rounding of the shifted times allows, nothing more: the same OSM
+matches with the same beliefs, speeds to 1e-4 km/h. (A shift by a fraction of
+``association_stride_s`` moves the clock's cells over the frames and so changes
+which frame each cell keeps: a different, equally valid subsample.)
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from pgg.demo import SAMPLE
+from pgg.grounding import window as win
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.schemas import Fact, Window
+from pgg.sim import read_recording
+
+UNIX_S = 1_766_000_000.0  # 2025-12-17
+
+
+def _shifted(w: Window, dt: float) -> Window:
+    frames = [f.model_copy(update={"t_s": f.t_s + dt}) for f in w.frames]
+    return w.model_copy(update={"t_start_s": w.t_start_s + dt, "t_end_s": w.t_end_s + dt,
+                                "frames": frames})
+
+
+def _facts(windows: list[Window]) -> tuple[list[dict[tuple[str, str], Fact]], list[Fact]]:
+    osm_map = load_map(BUNDLED_MAP)
+    cfg = win.GroundingConfig()
+    state = win.RecordingState()
+    out = []
+    for w in windows:
+        result, state = win.ground_window(osm_map, w, state, cfg)
+        out.append({(f.kind, f.track_id): f for f in result.facts})
+    return out, win.finalize(state, cfg)
+
+
+# whole multiples of the strides (0.1 s, 0.25 s), whose cells are of the clock itself
+@pytest.mark.parametrize("dt", [UNIX_S, 3 * 86_400.0])
+def test_the_clock_origin_does_not_change_the_grounding(dt: float) -> None:
+    windows = read_recording(SAMPLE).windows[:24]
+    assert windows[0].t_start_s < 10.0  # the sample counts from its start
+    base, base_final = _facts(windows)
+    moved, moved_final = _facts([_shifted(w, dt) for w in windows])
+    n_path = 0
+    for a, b in zip(base, moved, strict=True):
+        assert a.keys() == b.keys()
+        for key, fa in a.items():
+            fb = b[key]
+            assert fb.osm_id == fa.osm_id, key
+            if fa.probability is not None:
+                assert fb.probability == pytest.approx(fa.probability, abs=1e-6), key
+                n_path += key[0] == "path"
+            if fa.speed_kmh is not None:
+                assert fb.speed_kmh == pytest.approx(fa.speed_kmh, abs=1e-4), key
+    assert n_path > 50
+    speeds = {f.track_id: f.speed_kmh for f in base_final}
+    assert speeds and speeds == pytest.approx({f.track_id: f.speed_kmh for f in moved_final},
+                                              abs=0.02)
