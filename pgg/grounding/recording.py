@@ -147,6 +147,8 @@ class RecordingState:
         trackers: ByteTrack state per label, for detections without track ids.
         gallery: the re-ID gallery (None until a window with persons); with it,
             ``n_persons`` is its number of identities.
+        t_last_s: time of the last frame applied so far (None before the first
+            window); a later window may not start before it.
     """
 
     beliefs: dict[str, TrackBelief] = field(default_factory=dict)
@@ -155,6 +157,7 @@ class RecordingState:
     gallery: Gallery | None = None
     n_persons: int = 0
     windows_applied: int = 0
+    t_last_s: float | None = None
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ from pgg.grounding.window_tracking import (
     untracked_labels,
 )
 from pgg.osm.map import OsmMap
-from pgg.schemas import LABELS, Window
+from pgg.schemas import FRAME_TIME_SLACK_S, LABELS, Window
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -115,6 +115,29 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
     work = _prepare(osm_map, window, state, cfg)
     _associate_all(osm_map, [work], cfg)
     return _finish(osm_map, work, cfg)
+
+
+def check_clock(window: Window, state: RecordingState) -> None:
+    """Refuse a window that starts before the recording's last applied frame.
+
+    Each observation counts once in the beliefs and the person tracks, in time
+    order; a window from the past (a robot's clock reset, a replay of an older
+    window under a new ``window_id``, windows that overlap) would be folded in
+    twice or out of order and skipped by the person filters. A shared boundary
+    frame (the same time, within :data:`~pgg.schemas.FRAME_TIME_SLACK_S`) is allowed.
+
+    Raises:
+        InvalidInput: ``frames[0].t_s``, naming the last applied frame's time.
+    """
+    if state.t_last_s is None:
+        return
+    t0 = window.frames[0].t_s
+    if t0 < state.t_last_s - FRAME_TIME_SLACK_S:
+        raise InvalidInput("frames[0].t_s",
+                           f"{t0} s precedes the recording's last applied frame at "
+                           f"{state.t_last_s} s (after {state.windows_applied} windows): the "
+                           "recording's clock must not go backwards and its windows must "
+                           "not overlap")
 
 
 def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
@@ -201,6 +224,7 @@ class _Work:
 def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
              cfg: GroundingConfig) -> _Work:
     """Track, check and project one window's detections (everything before association)."""
+    check_clock(window, state)
     window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
     state = replace(state, trackers=trackers)
     camera, mount = camera_rig(window.camera)
@@ -325,8 +349,12 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
     facts = facts_for(osm_map, touched, work.beliefs, persons, relative, speeds)
+    t_last = work.window.frames[-1].t_s
+    if state.t_last_s is not None:
+        t_last = max(t_last, state.t_last_s)  # within the slack of check_clock
     new_state = replace(state, beliefs=work.beliefs, persons=persons, n_persons=n_persons,
-                        gallery=gallery, windows_applied=state.windows_applied + 1)
+                        gallery=gallery, windows_applied=state.windows_applied + 1,
+                        t_last_s=t_last)
     return WindowResult(work.window.window_id, facts, counts, work.skipped), new_state
 
 

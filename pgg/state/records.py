@@ -26,7 +26,9 @@ record name             bytes
                         P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
                         (64: under 4 KB). Format 1 (still read, as a track with nothing
                         folded) is the same without the 220 folded bytes.
-``"_meta"``             ``<B3xqq``: format, ``n_persons``, ``windows_applied`` (20 B)
+``"_meta"``             ``<B3xqqd``: format 2, ``n_persons``, ``windows_applied``,
+                        ``t_last_s`` (NaN: none) (28 B); format 1 (still read, as no
+                        ``t_last_s``) is the first 20 B
 ``"_tracker:<label>"``  :meth:`pgg.tracking.TrackerState.to_bytes` (ByteTrack per label)
 ``"_gallery"``          :meth:`pgg.grounding.reid.Gallery.to_bytes` (re-ID identities)
 ======================  ===================================================================
@@ -68,9 +70,10 @@ class CorruptRecord(PggError):
         self.reason = reason
 
 
-_FORMAT = 1
+_META_FORMAT = 2
 _PERSON_FORMAT = 2
-_META = struct.Struct("<B3xqq")
+_META = struct.Struct("<B3xqqd")
+_META_V1 = struct.Struct("<B3xqq")
 _PERSON = struct.Struct("<BBHI")
 #: observations folded, samples counted, residual quartile weight, speed sum, sigma
 #: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum,
@@ -227,13 +230,27 @@ def encode_state(state: RecordingState) -> dict[str, bytes]:
         out[f"{TRACKER_PREFIX}{label}"] = tracker.to_bytes()
     if state.gallery is not None:
         out[GALLERY] = state.gallery.to_bytes()
-    out[META] = _META.pack(_FORMAT, state.n_persons, state.windows_applied)
+    t_last = math.nan if state.t_last_s is None else state.t_last_s
+    out[META] = _META.pack(_META_FORMAT, state.n_persons, state.windows_applied, t_last)
     return out
 
 
 def _check_meta(data: bytes) -> None:
-    if len(data) != _META.size or data[0] != _FORMAT:
-        raise InvalidInput("_meta", f"expected {_META.size} bytes of version 1")
+    if not ((len(data) == _META.size and data[:1] == bytes([_META_FORMAT]))
+            or (len(data) == _META_V1.size and data[:1] == b"\x01")):
+        raise InvalidInput("_meta", f"expected {_META.size} bytes of version {_META_FORMAT} "
+                           f"or {_META_V1.size} of version 1")
+
+
+def _decode_meta(data: bytes, state: RecordingState) -> None:
+    _check_meta(data)
+    if len(data) == _META_V1.size:
+        _, state.n_persons, state.windows_applied = _META_V1.unpack(data)
+        return
+    _, state.n_persons, state.windows_applied, t_last = _META.unpack(data)
+    if math.isinf(t_last):
+        raise InvalidInput("_meta", "t_last_s is infinite")
+    state.t_last_s = None if math.isnan(t_last) else t_last
 
 
 def decode_state(records: Mapping[str, bytes]) -> RecordingState:
@@ -247,8 +264,7 @@ def decode_state(records: Mapping[str, bytes]) -> RecordingState:
     for name, data in records.items():
         try:
             if name == META:
-                _check_meta(data)
-                _, state.n_persons, state.windows_applied = _META.unpack(data)
+                _decode_meta(data, state)
             elif name == GALLERY:
                 state.gallery = Gallery.from_bytes(data, GALLERY)
             elif name.startswith(TRACKER_PREFIX):

@@ -1,4 +1,5 @@
-"""A robot's clock may count from boot or Unix time: the grounding is the same.
+"""A robot's clock may count from boot or Unix time: the grounding is the same; a
+window from before the last applied frame is refused.
 
 The sample recording's times (from 0 s) are shifted to Unix time (1.766e9 s, where
 a float64 resolves 2.4e-7 s) and both are grounded from scratch. Differences are
@@ -13,6 +14,7 @@ from __future__ import annotations
 import pytest
 
 from pgg.demo import SAMPLE
+from pgg.errors import InvalidInput
 from pgg.grounding import window as win
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.schemas import Fact, Window
@@ -60,3 +62,25 @@ def test_the_clock_origin_does_not_change_the_grounding(dt: float) -> None:
     speeds = {f.track_id: f.speed_kmh for f in base_final}
     assert speeds and speeds == pytest.approx({f.track_id: f.speed_kmh for f in moved_final},
                                               abs=0.02)
+
+
+def test_a_window_before_the_last_applied_frame_is_refused() -> None:
+    osm_map = load_map(BUNDLED_MAP)
+    windows = read_recording(SAMPLE).windows[:3]
+    state = win.RecordingState()
+    for w in windows[:2]:
+        _, state = win.ground_window(osm_map, w, state)
+    assert state.t_last_s == windows[1].frames[-1].t_s
+    back = _shifted(windows[2], windows[0].t_start_s - windows[2].t_start_s)
+    with pytest.raises(InvalidInput) as info:
+        win.ground_window(osm_map, back, state)
+    assert info.value.field == "frames[0].t_s"
+    assert f"last applied frame at {state.t_last_s} s (after 2 windows)" in info.value.reason
+    # grounded together with another recording's window, it fails alone
+    out = win.ground_windows(osm_map, [(back, state), (windows[0], win.RecordingState())])
+    assert isinstance(out[0], InvalidInput)
+    assert not isinstance(out[1], Exception) and out[1][1].t_last_s == windows[0].frames[-1].t_s
+    # within FRAME_TIME_SLACK_S of the last frame (a shared boundary frame) is applied
+    edge = _shifted(windows[2], state.t_last_s - 0.5e-3 - windows[2].frames[0].t_s)
+    _, after = win.ground_window(osm_map, edge, state)
+    assert after.windows_applied == 3 and after.t_last_s == edge.frames[-1].t_s

@@ -250,8 +250,8 @@ def _truncate_person(records: dict[str, str]) -> None:
     records[name] = base64.b64encode(base64.b64decode(records[name])[:-8]).decode()
 
 
-def _meta_format_2(records: dict[str, str]) -> None:
-    records[META] = base64.b64encode(b"\x02" + base64.b64decode(records[META])[1:]).decode()
+def _meta_format_3(records: dict[str, str]) -> None:
+    records[META] = base64.b64encode(b"\x03" + base64.b64decode(records[META])[1:]).decode()
 
 
 def _flip_gallery_byte(records: dict[str, str]) -> None:
@@ -270,7 +270,8 @@ def _meta_not_base64(records: dict[str, str]) -> None:
 
 @pytest.mark.parametrize(("corrupt", "match"), [
     (_truncate_person, r"state record 'person:\S+' does not decode: person: "),
-    (_meta_format_2, r"state record '_meta' does not decode: _meta: expected 20 bytes"),
+    (_meta_format_3, r"state record '_meta' does not decode: _meta: expected 28 bytes of "
+                     r"version 2 or 20 of version 1"),
     (_flip_gallery_byte, r"state record '_gallery' does not decode: .*checksum mismatch"),
     (_drop_meta, r"the state records lack '_meta'"),
     (_meta_not_base64, r"records\._meta: not valid base64"),

@@ -72,7 +72,8 @@ def _assert_person_equal(a: PersonTrack, b: PersonTrack) -> None:
 
 
 def _assert_state_equal(a: RecordingState, b: RecordingState) -> None:
-    assert (a.n_persons, a.windows_applied) == (b.n_persons, b.windows_applied)
+    assert (a.n_persons, a.windows_applied, a.t_last_s) == (b.n_persons, b.windows_applied,
+                                                            b.t_last_s)
     assert a.beliefs.keys() == b.beliefs.keys()
     assert all(a.beliefs[k] == b.beliefs[k] for k in a.beliefs)
     assert a.persons.keys() == b.persons.keys()
@@ -216,8 +217,24 @@ def test_sizes_of_a_realistic_track() -> None:
     records = encode_state(state)
     assert len(records["building:b1"]) == 40 + 16 * 8
     assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + 9 + 48 * 60 == 3245
-    assert len(records[META]) == 20
+    assert len(records[META]) == 28
     _assert_state_equal(state, decode_state(records))
+
+
+def test_meta_keeps_the_last_frame_time_and_reads_version_1() -> None:
+    state = RecordingState(n_persons=3, windows_applied=7, t_last_s=1_766_000_020.95)
+    records = encode_state(state)
+    # hand-packed: format 2, 3 padding bytes, two int64 and a float64, little-endian
+    assert records[META] == struct.pack("<B3xqqd", 2, 3, 7, 1_766_000_020.95)
+    assert decode_state(records).t_last_s == 1_766_000_020.95
+    assert decode_state(encode_state(RecordingState())).t_last_s is None
+    # a record written before the time was kept: 20 bytes of version 1
+    old = decode_state({META: struct.pack("<B3xqq", 1, 3, 7)})
+    assert (old.n_persons, old.windows_applied, old.t_last_s) == (3, 7, None)
+    check_records({META: struct.pack("<B3xqq", 1, 3, 7)})
+    # a value inside a well-framed record is checked where it is decoded
+    with pytest.raises(CorruptRecord, match="t_last_s is infinite"):
+        decode_state({META: struct.pack("<B3xqqd", 2, 0, 1, math.inf)})
 
 
 def test_empty_state_is_only_meta_and_missing_meta_is_fresh() -> None:
@@ -260,7 +277,9 @@ def _with(name: str, edit: int | slice, value: bytes = b"") -> tuple[str, bytes]
 
 CORRUPT = [
     (META, b"\x01" * 7),
-    (META, b"\x02" + bytes(19)),
+    (META, b"\x02" + bytes(19)),  # version 2 is 28 bytes
+    (META, b"\x01" + bytes(27)),  # version 1 is 20
+    (META, b"\x03" + bytes(27)),
     ("person:p", b"\x01" * 20),
     ("person:p", encode_person(_person(2))[:-8]),
     ("building:b", b"\x01" * 39),
