@@ -83,6 +83,8 @@ services:
       PGG_SERVICE: grounding
       PGG_PORT: "8081"
       PGG_MAP:
+      # OSM name languages the facts prefer (e.g. "en" or "en,de"); unset = the local name.
+      PGG_NAME_LANGUAGES:
       # the fleet's map registry: a map PUT through the gateway reaches every replica
       PGG_REDIS_URL: ${PGG_REDIS_URL:-redis://redis:6379/0}
     expose:

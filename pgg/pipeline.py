@@ -297,6 +297,7 @@ class PipelineConfig:
     max_batch: int = 32  # in-process grounding: most windows grounded together
     person_history_max: int | None = 64  # GroundingConfig.person_history_max
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
+    name_languages: tuple[str, ...] = ()  # GroundingConfig.name_languages
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
     model_dir: str | Path | None = None  # None: the weight-free perception defaults
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
@@ -312,7 +313,8 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     """
     config = GroundingConfig(association=config_by_name(cfg.model),
                              person_history_max=cfg.person_history_max,
-                             person_window_speed=cfg.person_window_speed)
+                             person_window_speed=cfg.person_window_speed,
+                             name_languages=cfg.name_languages)
     store = store_from_url(cfg.redis_url, result_ttl_s=cfg.result_ttl_s,
                            recording_ttl_s=cfg.recording_ttl_s)
     maps = registry_from_url(cfg.redis_url)

@@ -273,7 +273,8 @@ def state_facts(osm_map: OsmMap, state: RecordingState, config: GroundingConfig,
     With ``smoothed`` the speeds are RTS-smoothed over the whole history
     (persons with one observation are left out), else the filter's current ones.
     """
-    matches = facts_for(osm_map, {n: n.split(":", 1)[0] for n in state.beliefs}, state.beliefs, {})
+    matches = facts_for(osm_map, {n: n.split(":", 1)[0] for n in state.beliefs}, state.beliefs, {},
+                        languages=config.name_languages)
     if smoothed:
         persons = finalize(state, config)
     else:

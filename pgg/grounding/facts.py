@@ -9,7 +9,7 @@ the RTS-smoothed speeds of a recording's persons at its end.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Literal, TypedDict
 
 import numpy as np
@@ -38,16 +38,18 @@ def distance_bearing(point: FloatArray, robot: FloatArray, yaw_rad: float) -> tu
 
 
 def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: str,
-                      belief: TrackBelief, where: tuple[float, float] | None) -> Fact:
+                      belief: TrackBelief, where: tuple[float, float] | None,
+                      languages: Sequence[str]) -> Fact:
     result = summarize(belief)
     feats = osm_map.features(kind)
     index = feats.index_of_key
+    names = feats.names_in(languages)
 
     def of(values: list[str | None], key: int) -> str | None:
         i = index.get(key)
         return None if i is None else values[i]
 
-    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=of(feats.names, k),
+    evidence = [CandidateEvidence(osm_id=key_to_id(k), name=of(names, k),
                                   probability=min(1.0, p), address=of(feats.addresses, k))
                 for k, p in result.evidence[:EVIDENCE_TOP]]
     fields: dict[str, object] = {
@@ -56,7 +58,7 @@ def _association_fact(osm_map: OsmMap, kind: Literal["building", "path"], name: 
         "n_observations": result.n_updates, "evidence": evidence}
     if result.best_key is not None:
         i = index.get(result.best_key)
-        fields.update(osm_id=key_to_id(result.best_key), name=of(feats.names, result.best_key),
+        fields.update(osm_id=key_to_id(result.best_key), name=of(names, result.best_key),
                       address=of(feats.addresses, result.best_key),
                       usage=None if i is None else feats.usage[i],
                       surface=None if i is None else feats.surface[i])
@@ -79,6 +81,7 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
               persons: dict[str, PersonTrack],
               relative: dict[str, tuple[float, float]] | None = None,
               speeds: Mapping[str, tuple[float, float] | None] | None = None,
+              languages: Sequence[str] = (),
               ) -> list[Fact]:
     """Facts of the named tracks (``touched``: state key -> kind), sorted by key.
 
@@ -87,7 +90,8 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
     ``speeds``: per person state key, the window's smoothed speed and its sigma
     (km/h, ``GroundingConfig.person_window_speed``), or None: the track is no one
     object's (:func:`pgg.grounding.robust.coherent`) and its fact has no speed; a
-    person not in ``speeds`` gets the online filter's.
+    person not in ``speeds`` gets the online filter's. ``languages``: the OSM
+    ``name:<code>`` names preferred over ``name`` (``GroundingConfig.name_languages``).
     """
     facts: list[Fact] = []
     where = relative or {}
@@ -98,7 +102,7 @@ def facts_for(osm_map: OsmMap, touched: dict[str, str], beliefs: dict[str, Track
             continue
         if kind in ("building", "path"):
             fact = _association_fact(osm_map, kind, name, beliefs[name],  # type: ignore[arg-type]
-                                     where.get(name))
+                                     where.get(name), languages)
         else:
             track = persons[name]
             value: float | None

@@ -18,6 +18,7 @@ from pgg.grounding.config import AssociationConfig
 from pgg.grounding.kalman import KalmanConfig
 from pgg.grounding.persons import MIN_PERSON_HISTORY, PersonTrack
 from pgg.grounding.reid import Gallery, ReidConfig
+from pgg.osm.features import check_name_languages
 from pgg.schemas import Fact
 from pgg.tracking import ByteTrackConfig, TrackerState
 
@@ -97,6 +98,9 @@ class GroundingConfig:
             ``skipped['off_map']``, so a robot beyond the map's edge, or a
             service holding another city's map, shows in every result instead of
             as silent unmatched facts. Persons are tracked as anywhere.
+        name_languages: the languages whose OSM names (``name:<code>``, such as
+            ``name:en``) the facts give, first preference first, where a feature is
+            tagged with one; else its ``name``. Empty: ``name`` (the local name).
     """
 
     association: AssociationConfig = field(default_factory=AssociationConfig.default)
@@ -112,8 +116,10 @@ class GroundingConfig:
     person_fold_lag_s: float = 1.5
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
     off_map_margin_m: float = 500.0
+    name_languages: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "name_languages", check_name_languages(self.name_languages))
         if self.person_window_speed not in ("smoothed", "filter"):
             raise InvalidInput("person_window_speed", "must be 'smoothed' or 'filter', got "
                                                       f"{self.person_window_speed!r}")

@@ -348,7 +348,8 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     counted = [i for i, lab in enumerate(flat.label) if lab not in ("building", "path")]
     counts = count_tracks([flat.label[i] for i in counted], [flat.track[i] for i in counted],
                           valid_labels=LABELS).as_dict() if counted else {}
-    facts = facts_for(osm_map, touched, work.beliefs, persons, relative, speeds)
+    facts = facts_for(osm_map, touched, work.beliefs, persons, relative, speeds,
+                      cfg.name_languages)
     t_last = work.window.frames[-1].t_s
     if state.t_last_s is not None:
         t_last = max(t_last, state.t_last_s)  # within the slack of check_clock

@@ -32,6 +32,11 @@ _CODE_TYPES: dict[int, str] = {v: k for k, v in _TYPE_CODES.items()}
 #: metres per storey when only ``building:levels`` is tagged.
 METRES_PER_LEVEL = 3.0
 
+#: The language part of a ``name:<code>`` key kept with a feature: an ISO 639 code,
+#: optionally with script / region subtags (``en``, ``zh-Hans``, ``sr-Latn``, ``de-CH``);
+#: ``name:etymology`` and other ``name:`` keys that are not languages are dropped.
+NAME_LANGUAGE = re.compile(r"[a-z]{2,3}(?:-[A-Za-z0-9]{2,8})*")
+
 BUILDING_TAGS = ("name", "ref", "building", "height", "building:levels")
 PATH_TAGS = ("name", "ref", "highway", "surface", "width", "lanes", "area", "service",
              "footway", "smoothness", "tracktype", "access", "foot", "bicycle", "oneway",
@@ -113,15 +118,37 @@ def parse_lanes(value: str | None) -> int:
 def keep_tags(kind: FeatureKind, tags: Mapping[str, str]) -> dict[str, str]:
     """The tags pgg keeps for a feature of ``kind`` (names, address, usage, sizes)."""
     wanted = BUILDING_TAGS if kind == "building" else PATH_TAGS
-    kept = {k: v for k, v in tags.items() if k in wanted}
+    kept = {k: v for k, v in tags.items()
+            if k in wanted or (k.startswith("name:") and NAME_LANGUAGE.fullmatch(k[5:]))}
     if kind == "building":
         kept.update({k: v for k, v in tags.items() if k.startswith("addr:")})
     return kept
 
 
-def display_name(tags: Mapping[str, str]) -> str | None:
-    """``name``, else ``ref``, else None."""
+def display_name(tags: Mapping[str, str], languages: Sequence[str] = ()) -> str | None:
+    """``name:<language>`` for the first of ``languages`` tagged, else ``name``, else
+    ``ref``, else None."""
+    for lang in languages:
+        if value := tags.get(f"name:{lang}"):
+            return value
     return tags.get("name") or tags.get("ref") or None
+
+
+def check_name_languages(languages: Sequence[str], field: str = "name_languages",
+                         ) -> tuple[str, ...]:
+    """``languages`` as a tuple, each an OSM ``name:<code>`` suffix (:data:`NAME_LANGUAGE`).
+
+    Raises:
+        InvalidInput: ``field``, naming the first code that is not one.
+    """
+    if isinstance(languages, str):
+        raise InvalidInput(field, f"expected a sequence of language codes, got {languages!r}")
+    out = tuple(languages)
+    for lang in out:
+        if not (isinstance(lang, str) and NAME_LANGUAGE.fullmatch(lang)):
+            raise InvalidInput(field, f"{lang!r} is not a language code of OSM's name:<code> "
+                               "keys (such as en, de, zh-Hans, sr-Latn)")
+    return out
 
 
 #: ``addr:country`` codes (ISO 3166-1 alpha-2) whose postal convention writes the
@@ -165,7 +192,8 @@ class FeatureSet:
         kind: ``"building"`` or ``"path"``.
         keys: int64 (F,) OSM keys (see :func:`osm_key`).
         geoms: object (F,) shapely geometries, local ENU metres (east, north).
-        names: F display names (``name``, else ``ref``, else None).
+        names: F display names (``name``, else ``ref``, else None); in other
+            languages where tagged: :meth:`names_in`.
         tags: F dicts of kept tags.
         height_m: float (F,) building height in metres (NaN unknown; NaN for paths).
         usage: F strings: the ``highway`` value of a path, the ``building`` value
@@ -215,6 +243,18 @@ class FeatureSet:
         if self.kind != "building":
             return [None] * len(self)
         return [address(t) for t in self.tags]
+
+    def names_in(self, languages: Sequence[str]) -> list[str | None]:
+        """F display names preferring ``languages`` (:func:`display_name`); built once
+        per preference (``()``: :attr:`names`)."""
+        key = tuple(languages)
+        if not key:
+            return self.names
+        cache: dict[tuple[str, ...], list[str | None]] = self.__dict__.setdefault(
+            "_names_in", {})
+        if key not in cache:
+            cache[key] = [display_name(t, key) for t in self.tags]
+        return cache[key]
 
     @cached_property
     def index_of_key(self) -> dict[int, int]:

@@ -7,9 +7,11 @@ from typing import Literal
 from pydantic import BaseModel, Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from pgg.errors import InvalidInput
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.persons import MIN_PERSON_HISTORY
 from pgg.grounding.window import GroundingConfig
+from pgg.osm.features import check_name_languages
 
 
 class ServiceSettings(BaseSettings):
@@ -46,10 +48,15 @@ class PersonFields(BaseModel):
             (``PGG_PERSON_WINDOW_SPEED``);
             :attr:`pgg.grounding.recording.GroundingConfig.person_window_speed`.
             ``person_history_max=0`` with ``filter`` costs least CPU per window.
+        name_languages: languages whose OSM names the facts give where tagged
+            (``PGG_NAME_LANGUAGES``, comma-separated ``name:<code>`` codes, first
+            preference first, e.g. ``en`` or ``en,de``; empty: the local ``name``);
+            :attr:`pgg.grounding.recording.GroundingConfig.name_languages`.
     """
 
     person_history_max: int = Field(default=64, ge=0)
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
+    name_languages: str = ""
 
     @field_validator("person_history_max")
     @classmethod
@@ -57,6 +64,20 @@ class PersonFields(BaseModel):
         if 0 < value < MIN_PERSON_HISTORY:
             raise ValueError(f"must be 0 (never fold) or >= {MIN_PERSON_HISTORY}")
         return value
+
+    @field_validator("name_languages")
+    @classmethod
+    def _languages(cls, value: str) -> str:
+        try:
+            check_name_languages(split_languages(value))
+        except InvalidInput as exc:
+            raise ValueError(exc.reason) from None
+        return value
+
+    @property
+    def language_list(self) -> tuple[str, ...]:
+        """``name_languages`` as :class:`GroundingConfig` takes it."""
+        return split_languages(self.name_languages)
 
     @property
     def history_limit(self) -> int | None:
@@ -66,4 +87,10 @@ class PersonFields(BaseModel):
     def grounding_config(self, association: AssociationConfig) -> GroundingConfig:
         """A :class:`GroundingConfig` of ``association`` with these person fields."""
         return GroundingConfig(association=association, person_history_max=self.history_limit,
-                               person_window_speed=self.person_window_speed)
+                               person_window_speed=self.person_window_speed,
+                               name_languages=self.language_list)
+
+
+def split_languages(value: str) -> tuple[str, ...]:
+    """``"en, de"`` -> ``("en", "de")``."""
+    return tuple(part.strip() for part in value.split(",") if part.strip())

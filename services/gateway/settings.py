@@ -70,8 +70,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         max_batch: most windows the in-process grounding grounds together
             (``PGG_MAX_BATCH``; 1: one at a time; see
             :class:`pgg.stages.LocalGrounding`).
-        person_history_max, person_window_speed: of the in-process grounding
-            (``PGG_PERSON_HISTORY_MAX``, ``PGG_PERSON_WINDOW_SPEED``), see
+        person_history_max, person_window_speed, name_languages: of the in-process
+            grounding (``PGG_PERSON_HISTORY_MAX``, ``PGG_PERSON_WINDOW_SPEED``,
+            ``PGG_NAME_LANGUAGES``), see
             :class:`services.common.settings.PersonFields`; a remote grounding
             service reads its own.
     """
@@ -143,4 +144,4 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
             map_check_s=self.map_check_s,
             max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
             person_history_max=self.history_limit,
-            person_window_speed=self.person_window_speed)
+            person_window_speed=self.person_window_speed, name_languages=self.language_list)

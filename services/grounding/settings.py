@@ -18,7 +18,7 @@ class GroundingSettings(ServiceSettings, PersonFields):
         max_map_bytes: largest ``PUT /v1/maps`` upload (``PGG_MAX_MAP_BYTES``).
         max_batch: most concurrent windows grounded together (``PGG_MAX_BATCH``;
             1: one at a time; see :class:`pgg.stages.LocalGrounding`).
-        person_history_max, person_window_speed: see
+        person_history_max, person_window_speed, name_languages: see
             :class:`services.common.settings.PersonFields`.
     """
 
