@@ -42,7 +42,7 @@ import math
 import struct
 import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -139,6 +139,43 @@ class Gallery:
             if ident.pseudonym == pseudonym:
                 return ident
         raise InvalidInput("pseudonym", f"no identity {pseudonym!r} in the gallery")
+
+    def forget(self, horizon_s: float) -> Gallery:
+        """This gallery with the embeddings of identities unseen since before
+        ``horizon_s`` dropped: they are no longer matched (rule 2 needs one)."""
+        if not any(i.embedding and i.last_t_s < horizon_s for i in self.identities):
+            return self
+        return replace(self, identities=tuple(
+            replace(i, embedding=()) if i.embedding and i.last_t_s < horizon_s else i
+            for i in self.identities))
+
+    def retire(self, horizon_s: float) -> Gallery:
+        """This gallery without the identities that no new track can take over: no
+        embedding and unseen since before ``horizon_s``. Their tracks' bindings go
+        with them (``next_index`` stays), so the gallery holds the persons of the
+        last ``reid_memory_s`` rather than of the whole recording. A retired
+        person's track that comes back is bound again from its person record
+        (:meth:`restore`)."""
+        gone = {i.pseudonym for i in self.identities
+                if not i.embedding and i.last_t_s < horizon_s}
+        if not gone:
+            return self
+        return Gallery(tuple(i for i in self.identities if i.pseudonym not in gone),
+                       {t: p for t, p in self.tracks.items() if p not in gone}, self.next_index)
+
+    def restore(self, track: str, pseudonym: str, last_t_s: float) -> Gallery:
+        """``track`` bound to ``pseudonym`` again, its identity (without an embedding,
+        last seen at ``last_t_s``) added back where :meth:`retire` removed it.
+
+        Raises:
+            InvalidInput: ``track`` is bound already.
+        """
+        if track in self.tracks:
+            raise InvalidInput("track", f"{track!r} is bound already")
+        identities = self.identities
+        if not any(i.pseudonym == pseudonym for i in identities):
+            identities = (*identities, Identity(pseudonym, (), 0, last_t_s, last_t_s, track))
+        return Gallery(identities, {**self.tracks, track: pseudonym}, self.next_index)
 
     def to_bytes(self) -> bytes:
         """Deterministic binary encoding (see the module doc)."""

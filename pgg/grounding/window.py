@@ -483,16 +483,23 @@ def _pseudonyms(state: RecordingState, tracks: Sequence[str],
     Every observation is folded in, in time order, so an identity is busy for
     as long as its track is seen and a second, simultaneous track cannot take
     it over. A recording stored before the gallery existed continues its
-    numbering from ``n_persons``.
+    numbering from ``n_persons``. The gallery keeps the identities seen within
+    ``reid_memory_s`` (:meth:`Gallery.retire`); a track of an older one keeps the
+    pseudonym of its person record.
     """
     gallery = state.gallery or Gallery(next_index=state.n_persons + 1)
     horizon = float(np.min(t_s)) - cfg.reid_memory_s
-    if any(i.embedding and i.last_t_s < horizon for i in gallery.identities):
-        gallery = replace(gallery, identities=tuple(
-            replace(i, embedding=()) if i.embedding and i.last_t_s < horizon else i
-            for i in gallery.identities))
+    # Identities unseen for reid_memory_s are matched no more; without an embedding
+    # they are dropped, so that the gallery (read and written with every window that
+    # has persons) does not grow with the recording's length.
+    gallery = gallery.forget(horizon).retire(horizon)
     rows = [(f"person:{track}", emb, float(t))
             for track, emb, t in zip(tracks, embeddings, t_s.tolist(), strict=True)]
+    for name in dict.fromkeys(row[0] for row in rows):
+        known = state.persons.get(name)
+        if name not in gallery.tracks and known is not None and known.pseudonym:
+            # a retired person's track back after reid_memory_s: the same pseudonym
+            gallery = gallery.restore(name, known.pseudonym, known.state.t_s)
     names, gallery = assign_many(gallery, rows, cfg.reid)
     return gallery, names
 
