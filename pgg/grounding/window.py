@@ -137,7 +137,8 @@ def check_clock(window: Window, state: RecordingState) -> None:
                            f"{t0} s precedes the recording's last applied frame at "
                            f"{state.t_last_s} s (after {state.windows_applied} windows): the "
                            "recording's clock must not go backwards and its windows must "
-                           "not overlap")
+                           "not overlap (a robot with several cameras sends each camera's "
+                           "windows as a recording of its own)")
 
 
 def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
