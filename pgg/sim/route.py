@@ -68,7 +68,11 @@ def build_graph(osm_map: OsmMap, usages: tuple[str, ...]) -> WayGraph:
                 ends.append(coords[1:])
                 owners.append(np.full(len(coords) - 1, f, dtype=np.int64))
     if not starts:
-        raise InvalidInput("map", f"has no walkable ways (highway in {list(usages)})")
+        present = sorted(set(paths.usage))
+        hint = (f"; its ways are highway {present}: where pedestrians walk the streets, "
+                "name them in ScenarioConfig.walkable_usages (pgg simulate --config-json "
+                "'{\"walkable_usages\": [\"residential\", \"footway\"]}')" if present else "")
+        raise InvalidInput("map", f"has no walkable ways (highway in {list(usages)}){hint}")
     a, b = np.concatenate(starts), np.concatenate(ends)
     owner = np.concatenate(owners)
     snapped = np.round(np.concatenate([a, b]) / SNAP_M).astype(np.int64)

@@ -190,3 +190,9 @@ def test_map_without_buildings_or_walkable_ways(vaduz: OsmMap) -> None:
     with pytest.raises(InvalidInput) as exc:
         simulate(no_walk, ScenarioConfig(), seed=0, minutes=0.1)
     assert exc.value.field == "map" and "walkable" in exc.value.reason
+    # the message names the ways the map has and the setting that walks them
+    assert "its ways are highway ['primary', 'secondary']" in exc.value.reason
+    assert "walkable_usages" in exc.value.reason
+    streets = simulate(no_walk, ScenarioConfig(walkable_usages=("primary", "secondary")),
+                       seed=0, minutes=0.1)
+    assert streets.windows
