@@ -13,7 +13,9 @@ Three rules, each a cheap lexical test (no model):
   fact's distance rounded to whole metres, as the prompt carries it), and
   capitalised tokens that are not sentence-initial (a capitalised run such as
   "The Kunsthaus" is checked word by word; a lone sentence-initial word is not,
-  since "Pedestrians" and "Nearby" start sentences too -- a known blind spot).
+  since "Pedestrians" and "Nearby" start sentences too -- a known blind spot),
+  and every word in a script without letter case ("新宿駅", "الكورنيش"): names
+  on a map of Japan or Egypt have no capitals to tell them by.
 * **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
   content words (crudely stemmed) survive in the text.
 """
@@ -227,22 +229,33 @@ def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
     found: list[str] = []
     i = 0
     while i < len(words):
-        if not words[i].group(0)[0].isupper():
+        if not _name_like(words[i].group(0)):
             i += 1
             continue
         run = [words[i]]
-        while (i + len(run) < len(words) and words[i + len(run)].group(0)[0].isupper()
+        while (i + len(run) < len(words) and _name_like(words[i + len(run)].group(0))
                and text[run[-1].end():words[i + len(run)].start()].strip() == ""):
             run.append(words[i + len(run)])
         initial = bool(_SENTENCE_START.search(text[:run[0].start()]))
         i += len(run)
-        if initial and len(run) == 1:
+        if initial and len(run) == 1 and not _caseless(run[0].group(0)):
             continue
         bad = [w.group(0) for w in run
                if _stem(w.group(0)) not in vocab and w.group(0).lower() not in COMMON_CAPITALISED]
         if bad and " ".join(bad) not in found:
             found.append(" ".join(bad))
     return found
+
+
+def _caseless(word: str) -> bool:
+    """Whether ``word`` has letters of a script without letter case (Han, kana, Hangul,
+    Arabic, Hebrew, Thai, Devanagari...): in an English description, a name."""
+    return any(ch.isalpha() and not ch.isupper() and not ch.islower() for ch in word)
+
+
+def _name_like(word: str) -> bool:
+    """Capitalised, or in a script without case (:func:`_caseless`)."""
+    return word[0].isupper() or _caseless(word)
 
 
 def _content_stems(text: str) -> set[str]:

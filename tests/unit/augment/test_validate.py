@@ -87,6 +87,28 @@ def test_a_lone_sentence_initial_word_is_not_taken_for_a_name() -> None:
     assert v.foreign == []
 
 
+@pytest.mark.parametrize(("name", "other"), [
+    ("東京駅", "新宿駅"),            # Japanese: no capitals to tell a name by
+    ("北京站", "天安门"),            # Chinese
+    ("경복궁", "남대문"),            # Korean
+    ("الكورنيش", "الأزهر"),          # Arabic
+    ("הכותל", "המצודה"),             # Hebrew
+])
+def test_names_in_scripts_without_case(name: str, other: str) -> None:
+    facts = [Fact(kind="building", track_id="b", osm_id="way/1", name=name, probability=0.9)]
+    assert check(f"The robot passes {name}.", facts).ok
+    assert check(f"{name} is on the left.", facts).ok
+    # an invented one is foreign, also where it starts the sentence
+    assert check(f"The robot passes {name} and {other}.", facts).foreign == [f"name: {other}"]
+    assert check(f"{other} is close. The robot passes {name}.", facts).foreign == [
+        f"name: {other}"]
+    # and a dropped one is missing
+    assert check("The robot passes a building.", facts).missing == [f"building: {name}"]
+    # what the robot's own sentence says is not foreign
+    assert check(f"The robot passes {name} near {other}.", facts,
+                 baseline=f"A building near {other}.").foreign == []
+
+
 def test_a_dropped_baseline_is_flagged() -> None:
     v = check(DROPPED, FACTS, COUNTS, BASELINE)
     assert v.missing == [] and v.foreign == []
