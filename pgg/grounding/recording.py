@@ -51,8 +51,10 @@ class GroundingConfig:
             gallery (a person who comes back under a new track id keeps their
             pseudonym when the detections carry embeddings).
         reid_memory_s: an identity unseen for longer than this (s) forgets its
-            appearance and is no longer matched, which bounds the gallery's
-            size on long recordings (the pseudonym bindings stay).
+            appearance and is no longer matched; it then leaves the gallery with
+            its track bindings (:meth:`pgg.grounding.reid.Gallery.retire`), which
+            bounds the gallery on long recordings. Its tracks keep their pseudonyms
+            in their person records.
         body_height_m: height (m) of the pose's origin (the body frame) above the
             ground it stands on; the local ground for ``ground_height`` is the
             pose's altitude minus this.

@@ -70,16 +70,6 @@ def lon_span(min_lon: float, max_lon: float) -> float:
     return (max_lon - min_lon) % 360.0 if max_lon != min_lon + 360.0 else 360.0
 
 
-def unwrap_lon(lon: npt.ArrayLike, min_lon: float) -> FloatArray:
-    """Longitudes (deg) shifted by whole turns into [min_lon, min_lon + 360).
-
-    Past the antimeridian a box's and its ways' longitudes then increase without
-    a jump, so planar tests in degrees (inside, crossing) hold there too.
-    """
-    out: FloatArray = min_lon + (np.asarray(lon, dtype=np.float64) - min_lon) % 360.0
-    return out
-
-
 def lon_centre(lon: npt.ArrayLike) -> float:
     """Centre (deg, in [-180, 180)) of the shortest arc of longitudes holding every ``lon``.
 
@@ -90,11 +80,14 @@ def lon_centre(lon: npt.ArrayLike) -> float:
     raw = np.ravel(np.asarray(lon, dtype=np.float64))
     if len(raw) == 0:
         raise ValueError("no longitudes")
-    v = np.unique(wrap_lon(raw))  # sorted
+    lo, hi = float(raw.min()), float(raw.max())
+    if hi < 180.0 and hi - lo <= 180.0:
+        return (lo + hi) / 2.0  # the arc from lo to hi is the shortest: its plain midpoint
+    v = np.unique(wrap_lon(raw))  # sorted; +180 is -180
     gaps = np.diff(np.concatenate([v, v[:1] + 360.0]))  # gap after each value, east
     widest = int(np.argmax(gaps))
-    if widest == len(v) - 1:  # the arc does not cross 180: the plain midpoint
-        return (float(raw.min()) + float(raw.max())) / 2.0
+    if widest == len(v) - 1:  # the arc does not cross 180
+        return (float(v[0]) + float(v[-1])) / 2.0
     start = v[widest + 1]  # the arc runs east from here ...
     span = 360.0 - float(gaps[widest])  # ... this far
     return float(wrap_lon(start + span / 2.0))
@@ -107,16 +100,23 @@ def parse_bbox(text: str) -> BBox:
 
 def bbox_centre(bbox: BBox) -> tuple[float, float]:
     """``(lat, lon)`` of the box centre, degrees (across the antimeridian too)."""
-    return (bbox[1] + bbox[3]) / 2.0, float(wrap_lon(bbox[0] + lon_span(bbox[0], bbox[2]) / 2.0))
+    lat = (bbox[1] + bbox[3]) / 2.0
+    if bbox[0] <= bbox[2]:
+        return lat, (bbox[0] + bbox[2]) / 2.0
+    return lat, float(wrap_lon(bbox[0] + lon_span(bbox[0], bbox[2]) / 2.0))
 
 
 def bbox_polygon_enu(frame: EnuFrame, bbox: BBox, samples: int = 16) -> shapely.Polygon:
     """The box as a polygon in ``frame``'s ENU metres, edges densified to ``samples`` points."""
     min_lon, min_lat, max_lon, max_lat = bbox
-    span = lon_span(min_lon, max_lon)
     t = np.linspace(0.0, 1.0, samples, endpoint=False)
-    lon = wrap_lon(np.concatenate([min_lon + t * span, np.full(samples, min_lon + span),
-                                   min_lon + span - t * span, np.full(samples, min_lon)]))
+    if min_lon <= max_lon:
+        lon = np.concatenate([min_lon + t * (max_lon - min_lon), np.full(samples, max_lon),
+                              max_lon - t * (max_lon - min_lon), np.full(samples, min_lon)])
+    else:  # across the antimeridian: east from min_lon past 180, wrapped back
+        span = lon_span(min_lon, max_lon)
+        lon = wrap_lon(np.concatenate([min_lon + t * span, np.full(samples, min_lon + span),
+                                       min_lon + span - t * span, np.full(samples, min_lon)]))
     lat = np.concatenate([np.full(samples, min_lat), min_lat + t * (max_lat - min_lat),
                           np.full(samples, max_lat), max_lat - t * (max_lat - min_lat)])
     enu = frame.from_geodetic(lat, lon, 0.0)

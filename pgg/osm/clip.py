@@ -10,7 +10,7 @@ import osmium
 import shapely
 
 from pgg.errors import InvalidInput
-from pgg.osm.bbox import BBox, bbox_centre, lon_span, unwrap_lon, validate_bbox
+from pgg.osm.bbox import BBox, validate_bbox
 
 OUT_SUFFIXES = (".osm", ".osm.gz", ".osm.bz2", ".osm.pbf", ".pbf")
 #: relation types copied into an extract; routes, boundaries and other collections
@@ -18,38 +18,38 @@ OUT_SUFFIXES = (".osm", ".osm.gz", ".osm.bz2", ".osm.pbf", ".pbf")
 AREA_RELATIONS = frozenset({"multipolygon", "building"})
 
 
-def _unwrapped(bbox: BBox) -> tuple[BBox, float]:
-    """``bbox`` in longitudes that run on from its centre, and where they start.
-
-    Longitudes within half a turn of the box's centre keep no jump there: a box
-    across the antimeridian gets a ``max_lon`` past 180 (``west`` is where
-    :func:`_lon` starts its turn).
-    """
-    west = bbox_centre(bbox)[1] - 180.0
-    lo = _lon(bbox[0], west)
-    return (lo, bbox[1], lo + lon_span(bbox[0], bbox[2]), bbox[3]), west
+def _east_max(bbox: BBox) -> float:
+    """The box's ``max_lon``, past 180 (by a turn) where it crosses the antimeridian."""
+    return bbox[2] if bbox[0] <= bbox[2] else bbox[2] + 360.0
 
 
-def _lon(lon: float, west: float) -> float:
-    return west + (lon - west) % 360.0
+def _node_lon(lon: float, bbox: BBox) -> float:
+    """``lon`` on the box's side of a crossing: a turn on where it lies west of min_lon
+    (left as is for a box that does not cross, whose tests it then fails as before)."""
+    return lon + 360.0 if lon < bbox[0] else lon
 
 
-def _way_touches(coords: list[tuple[float, float]], bbox: BBox, box: shapely.Polygon,
-                 west: float) -> bool:
-    """Whether a way's (lon, lat) ``coords`` touch ``bbox`` (both unwrapped, :func:`_unwrapped`)."""
+def _way_touches(coords: list[tuple[float, float]], bbox: BBox, box: shapely.Polygon) -> bool:
+    """Whether a way's (lon, lat) ``coords`` touch ``bbox`` (``box``: it as a polygon from
+    ``min_lon`` to :func:`_east_max`). The way's longitudes are made continuous where it
+    crosses 180 and tried at whole turns from there, so neither the way nor the box
+    needs to lie on one side of the antimeridian."""
     xy = np.asarray(coords, dtype=np.float64)
-    xy[:, 0] = unwrap_lon(xy[:, 0], west)
-    inside = ((xy[:, 0] >= bbox[0]) & (xy[:, 0] <= bbox[2])
-              & (xy[:, 1] >= bbox[1]) & (xy[:, 1] <= bbox[3]))
-    if inside.any():
-        return True
-    if len(xy) < 2:
-        return False
-    if (xy[:, 0].max() < bbox[0] or xy[:, 0].min() > bbox[2]
-            or xy[:, 1].max() < bbox[1] or xy[:, 1].min() > bbox[3]):
-        return False
-    # a long edge crossing the box with no node inside it
-    return bool(shapely.intersects(shapely.LineString(xy), box))
+    lon = np.unwrap(xy[:, 0], period=360.0)
+    east = _east_max(bbox)
+    for turn in (0.0, 360.0, -360.0):
+        x = lon + turn if turn else lon
+        if x.max() < bbox[0] or x.min() > east or xy[:, 1].max() < bbox[1] \
+                or xy[:, 1].min() > bbox[3]:
+            continue
+        inside = (x >= bbox[0]) & (x <= east) & (xy[:, 1] >= bbox[1]) & (xy[:, 1] <= bbox[3])
+        if inside.any():
+            return True
+        # a long edge crossing the box with no node inside it
+        if len(xy) >= 2 and shapely.intersects(shapely.LineString(np.column_stack([x, xy[:, 1]])),
+                                               box):
+            return True
+    return False
 
 
 def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
@@ -77,15 +77,15 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
         InvalidInput: ``bbox`` for a bad box; ``map`` for an unreadable source;
             ``out`` for an unsupported output name.
     """
-    # In degrees east of min_lon, so that a box across the antimeridian is one interval.
-    box_t, west = _unwrapped(validate_bbox(bbox))
+    box_t = validate_bbox(bbox)
     src_p, out_p = Path(src), Path(out)
     if not src_p.is_file():
         raise InvalidInput("map", f"no such file: {src_p}")
     if not out_p.name.lower().endswith(OUT_SUFFIXES):
         raise InvalidInput("out", f"unsupported output {out_p.name!r}; expected one of "
                            f"{', '.join(OUT_SUFFIXES)}")
-    box = shapely.box(*box_t)
+    east = _east_max(box_t)
+    box = shapely.box(box_t[0], box_t[1], east, box_t[3])
     counts = {"nodes": 0, "ways": 0, "relations": 0}
     way_ids: set[int] = set()
     node_ids: set[int] = set()
@@ -95,7 +95,7 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
             for obj in osmium.FileProcessor(str(src_p)).with_locations():
                 if isinstance(obj, osmium.osm.Node):
                     loc = obj.location
-                    if loc.valid() and box_t[0] <= _lon(loc.lon, west) <= box_t[2] \
+                    if loc.valid() and box_t[0] <= _node_lon(loc.lon, box_t) <= east \
                             and box_t[1] <= loc.lat <= box_t[3]:
                         node_ids.add(obj.id)
                         if len(obj.tags):
@@ -104,7 +104,7 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
                 elif isinstance(obj, osmium.osm.Way):
                     coords = [(n.location.lon, n.location.lat) for n in obj.nodes
                               if n.location.valid()]
-                    if coords and _way_touches(coords, box_t, box, west):
+                    if coords and _way_touches(coords, box_t, box):
                         writer.add_way(obj)
                         way_ids.add(obj.id)
                         counts["ways"] += 1

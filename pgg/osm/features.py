@@ -33,9 +33,10 @@ _CODE_TYPES: dict[int, str] = {v: k for k, v in _TYPE_CODES.items()}
 METRES_PER_LEVEL = 3.0
 
 #: The language part of a ``name:<code>`` key kept with a feature: an ISO 639 code,
-#: optionally with script / region subtags (``en``, ``zh-Hans``, ``sr-Latn``, ``de-CH``);
-#: ``name:etymology`` and other ``name:`` keys that are not languages are dropped.
-NAME_LANGUAGE = re.compile(r"[a-z]{2,3}(?:-[A-Za-z0-9]{2,8})*")
+#: optionally with script / region / transcription subtags (``en``, ``zh-Hans``,
+#: ``sr-Latn``, ``de-CH``, ``ja_rm``, ``zh_pinyin``); ``name:etymology`` and other
+#: ``name:`` keys that are not languages are dropped.
+NAME_LANGUAGE = re.compile(r"[a-z]{2,3}(?:[-_][A-Za-z0-9]{2,8})*")
 
 BUILDING_TAGS = ("name", "ref", "building", "height", "building:levels")
 PATH_TAGS = ("name", "ref", "highway", "surface", "width", "lanes", "area", "service",

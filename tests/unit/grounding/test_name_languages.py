@@ -68,9 +68,10 @@ def test_only_language_names_are_kept() -> None:
     kept = keep_tags("building", {"building": "yes", "name": "x", "name:en": "a",
                                   "name:zh-Hans": "b", "name:sr-Latn": "c",
                                   "name:etymology": "d", "name:etymology:wikidata": "Q1",
-                                  "name:left": "e"})
+                                  "name:left": "e", "name:ja_rm": "f"})
     assert sorted(k for k in kept if k.startswith("name")) == [
-        "name", "name:en", "name:sr-Latn", "name:zh-Hans"]
+        "name", "name:en", "name:ja_rm", "name:sr-Latn", "name:zh-Hans"]
+    assert GroundingConfig(name_languages=("ja_rm", "en")).name_languages == ("ja_rm", "en")
 
 
 @pytest.mark.parametrize("bad", [("EN",), ("en_GB!",), ("",), "en"])

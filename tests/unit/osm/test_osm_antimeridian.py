@@ -19,6 +19,7 @@ from pgg.errors import InvalidInput
 from pgg.osm import load_map
 from pgg.osm.bbox import bbox_centre, bbox_polygon_enu, lon_centre, validate_bbox
 from pgg.osm.clip import clip_file
+from pgg.osm.features import key_to_id
 from pgg.pipeline import LocalGrounding, Pipeline
 from pgg.schemas import GroundedResult
 from pgg.sim import ScenarioConfig, simulate
@@ -70,6 +71,13 @@ def test_lon_centre_takes_the_shortest_arc() -> None:
     # 179.5 E east to 178 W: 2.5 degrees, centred 1.25 past 179.5 E
     assert lon_centre([-179.0, -178.0, 179.5]) == pytest.approx(-179.25)
     assert lon_centre([5.0]) == 5.0
+    # OSM splits ways at the antimeridian: nodes at exactly +180 are -180
+    assert lon_centre([-170.0, 180.0]) == pytest.approx(-175.0)
+    assert lon_centre([-179.9, -179.8, 180.0]) == pytest.approx(-179.9)
+    assert lon_centre([170.0, 180.0]) == pytest.approx(175.0)
+    # a map that does not cross keeps the plain midpoint, to the bit
+    assert lon_centre([9.52, 9.5234567]) == (9.52 + 9.5234567) / 2
+    assert bbox_centre((9.5, 47.1, 9.6, 47.2)) == ((47.1 + 47.2) / 2, (9.5 + 9.6) / 2)
 
 
 def test_a_box_across_the_antimeridian_is_accepted_and_centred_on_180() -> None:
@@ -128,6 +136,47 @@ def test_clip_across_the_antimeridian(tmp_path: Path) -> None:
     assert {t.get("name") for t in clipped.buildings.tags} == {
         "East Hall", "West Hall", "Meridian House"}
     assert len(clipped.paths) == 1
+
+
+def _write(path: Path, nodes: list[str], ways: list[str]) -> Path:
+    path.write_text('<?xml version="1.0"?><osm version="0.6">' + "".join(nodes + ways)
+                    + "</osm>", encoding="utf-8")
+    return path
+
+
+def test_clip_keeps_nodes_and_ways_on_the_box_edge(tmp_path: Path) -> None:
+    # a tagged node and a way's first node exactly on max_lon
+    src = _write(tmp_path / "edge.osm",
+                 [_node(1, 47.5, 8.9125127).replace("/>", '><tag k="amenity" v="bench"/></node>'),
+                  _node(2, 47.5, 8.95)],
+                 ['<way id="7"><nd ref="1"/><nd ref="2"/><tag k="highway" v="footway"/></way>'])
+    assert clip_file(src, (8.6022018, 47.0, 8.9125127, 48.0), tmp_path / "c.osm") == {
+        "nodes": 1, "ways": 1, "relations": 0}
+    # the same on a box across the antimeridian, at its western and eastern edges
+    src = _write(tmp_path / "edge180.osm",
+                 [_node(1, LAT, 179.9).replace("/>", '><tag k="amenity" v="bench"/></node>'),
+                  _node(2, LAT, -179.9).replace("/>", '><tag k="amenity" v="bench"/></node>')],
+                 [])
+    assert clip_file(src, (179.9, LAT - 1, -179.9, LAT + 1), tmp_path / "c.osm")["nodes"] == 2
+
+
+def test_clip_ignores_ways_on_the_far_side_of_the_earth(tmp_path: Path) -> None:
+    # a box in Kansas and a short footway in Xinjiang, 180 degrees away
+    src = _write(tmp_path / "far.osm",
+                 [_node(1, 38.5, 79.9), _node(2, 38.51, 80.1),
+                  _node(3, 38.5, -100.08), _node(4, 38.51, -100.02)],
+                 ['<way id="7"><nd ref="1"/><nd ref="2"/><tag k="highway" v="footway"/></way>',
+                  '<way id="8"><nd ref="3"/><nd ref="4"/><tag k="highway" v="footway"/></way>'])
+    out = tmp_path / "c.osm"
+    assert clip_file(src, (-100.1, 38.0, -100.0, 39.0), out)["ways"] == 1
+    assert [key_to_id(k) for k in load_map(out).paths.keys] == ["way/8"]
+    # a way across 180 whose nodes lie outside a box that it crosses
+    src = _write(tmp_path / "across.osm", [_node(1, LAT, 179.5), _node(2, LAT, -179.5)],
+                 ['<way id="9"><nd ref="1"/><nd ref="2"/><tag k="highway" v="footway"/></way>'])
+    assert clip_file(src, (179.9, LAT - 1, -179.9, LAT + 1), out)["ways"] == 1
+    assert clip_file(src, (179.6, LAT - 1, 179.8, LAT + 1), out)["ways"] == 1
+    assert clip_file(src, (-179.8, LAT - 1, -179.6, LAT + 1), out)["ways"] == 1
+    assert clip_file(src, (10.0, LAT - 1, 11.0, LAT + 1), out)["ways"] == 0
 
 
 def test_clip_keeps_a_way_crossing_the_box_with_no_node_inside(tmp_path: Path) -> None:
