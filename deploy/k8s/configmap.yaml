@@ -26,4 +26,5 @@ data:
   PGG_AUGMENTATION_URL: http://augmentation:8083
   PGG_GRPC_PORT: "50051"
   # PGG_MAP: /maps/map.osm.gz
+  # PGG_NAME_LANGUAGES: en                    # name:<code> names preferred (grounding)
   # PGG_LLM_URL: http://ollama:11434/v1      # an OpenAI-compatible server for augmentation

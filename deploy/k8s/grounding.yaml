@@ -59,6 +59,14 @@ spec:
                   name: pgg-config
                   key: PGG_MAP
                   optional: true
+            # OSM name languages the facts prefer (e.g. "en" or "en,de"); unset:
+            # the local name. The same on every replica.
+            - name: PGG_NAME_LANGUAGES
+              valueFrom:
+                configMapKeyRef:
+                  name: pgg-config
+                  key: PGG_NAME_LANGUAGES
+                  optional: true
             # The fleet's map registry: a map PUT through a gateway reaches every
             # replica, the ones the HPA starts later included.
             - name: PGG_REDIS_URL
