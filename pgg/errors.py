@@ -58,6 +58,18 @@ class UpstreamUnavailable(PggError):
     title = "upstream unavailable"
 
 
+class Overloaded(UpstreamUnavailable):
+    """The service holds as many requests as it may (load shedding): retry after
+    ``retry_after_s`` seconds. Reported as 503 with ``Retry-After`` / gRPC
+    ``UNAVAILABLE``, both of which clients retry."""
+
+    title = "overloaded"
+
+    def __init__(self, message: str, retry_after_s: int = 1) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
 @dataclass(frozen=True)
 class ErrorMapping:
     """How one error class is reported on each transport."""

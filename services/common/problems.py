@@ -20,7 +20,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from pgg.errors import PggError, mapping_for
+from pgg.errors import Overloaded, PggError, mapping_for
 from pgg.schemas import error_loc
 from pgg.schemas import field_path as schema_field_path
 from services.common.body import add_body_schemas
@@ -98,13 +98,17 @@ def problem_response(request: Request, status: int, title: str, detail: str, *,
     return JSONResponse(body, status_code=status, media_type=PROBLEM_MEDIA_TYPE, headers=headers)
 
 
-async def _pgg_error(request: Request, exc: Exception) -> JSONResponse:
+async def pgg_error_response(request: Request, exc: Exception) -> JSONResponse:
+    """The problem+json of a :class:`~pgg.errors.PggError` (its status, ``field``, and
+    ``Retry-After`` for :class:`~pgg.errors.Overloaded`)."""
     assert isinstance(exc, PggError)
     mapping = mapping_for(exc)
-    if mapping.http_status >= 500:
+    if mapping.http_status >= 500 and not isinstance(exc, Overloaded):  # shed load quietly
         _LOG.warning("%s %s: %s", request.method, request.url.path, exc)
+    headers = ({"Retry-After": str(exc.retry_after_s)} if isinstance(exc, Overloaded)
+               else None)
     return problem_response(request, mapping.http_status, exc.title, exc.message,
-                            field=getattr(exc, "field", None))
+                            field=getattr(exc, "field", None), headers=headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -194,7 +198,7 @@ def install_problem_handlers(app: FastAPI, on_problem: Callable[[str], None] | N
                              ) -> None:
     """Route every error of ``app`` to problem+json; ``on_problem(slug)`` counts them."""
     app.state.on_problem = on_problem
-    app.add_exception_handler(PggError, _pgg_error)
+    app.add_exception_handler(PggError, pgg_error_response)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(BodyTooLarge, _too_large)
     app.add_exception_handler(StarletteHTTPException, _http_error)
@@ -207,7 +211,8 @@ def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
              413: "body over PGG_MAX_BODY_BYTES (as sent, and decoded)",
              415: "a Content-Encoding other than gzip or deflate",
              422: "invalid input (field names the path)",
-             503: "a dependency (state store, stage service) is unavailable"}
+             503: "a dependency (state store, stage service) is unavailable, or the "
+                  "gateway is overloaded (PGG_MAX_INFLIGHT; Retry-After says when to retry)"}
     ref = {"$ref": "#/components/schemas/Problem"}
     return {s: {"description": words.get(s, "error"),
                 "content": {PROBLEM_MEDIA_TYPE: {"schema": ref}}} for s in statuses}

@@ -25,6 +25,7 @@ from pgg.pipeline import Pipeline, build_pipeline
 from pgg.stages import LocalGrounding
 from services.common.app import base_app
 from services.gateway.grpc_server import start_grpc_server
+from services.gateway.inflight import InflightLimit, InflightMiddleware
 from services.gateway.metrics import GatewayMetrics, TimedStore
 from services.gateway.routes import ops, router
 from services.gateway.settings import GatewaySettings
@@ -57,6 +58,7 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
     serve_grpc = explicit if grpc is None else grpc
     serve_grpc = serve_grpc and cfg.grpc_port > 0
     metrics = GatewayMetrics()
+    inflight = InflightLimit(cfg.max_inflight, on_refused=metrics.count_rejected)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -71,7 +73,7 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
             if serve_grpc:
                 grpc_server = await start_grpc_server(pipe, cfg.grpc_port, cfg.host,
                                                       max_message_bytes=cfg.max_body_bytes,
-                                                      metrics=metrics)
+                                                      metrics=metrics, inflight=inflight)
                 logger.info("gateway: gRPC on %s:%d", cfg.host, cfg.grpc_port)
             yield
         finally:
@@ -85,6 +87,9 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
     app.include_router(router)
     app.include_router(ops)
+    # outside the body limit and the metrics: a shed window's body is never read
+    app.add_middleware(InflightMiddleware, limit=inflight)
+    app.state.inflight = inflight
     origins = cfg.cors_origin_list()
     if origins:  # outermost: problem responses (413, 422, ...) carry the headers too
         app.add_middleware(CORSMiddleware, allow_origins=origins,

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import AsyncIterator
+from contextlib import nullcontext
 from typing import Any, NoReturn, Protocol
 
 import grpc
@@ -32,6 +33,7 @@ from pgg.pipeline import FinalizeResult, Submitted
 from pgg.schemas import Window
 from pgg.state import RecordingKey
 from services.gateway import grpc_convert
+from services.gateway.inflight import InflightLimit
 from services.gateway.metrics import GatewayMetrics
 from services.gateway.pb import grounding_pb2, grounding_pb2_grpc, result_pb2
 
@@ -89,13 +91,23 @@ class GroundingService:
     """
 
     def __init__(self, pipeline: GroundingPipeline,
-                 metrics: GatewayMetrics | None = None) -> None:
+                 metrics: GatewayMetrics | None = None,
+                 inflight: InflightLimit | None = None) -> None:
         self._pipeline = pipeline
         self._metrics = metrics
+        self._inflight = inflight
 
     async def _ground(self, request: grounding_pb2.GroundWindowRequest) -> (
             tuple[result_pb2.GroundedResult, bool] | PggError):
         """The result and whether it is the one stored for a repeated ``window_id``."""
+        try:
+            with self._inflight.slot() if self._inflight is not None else nullcontext():
+                return await self._ground_held(request)
+        except PggError as exc:  # Overloaded: refused before the window is converted
+            return exc
+
+    async def _ground_held(self, request: grounding_pb2.GroundWindowRequest) -> (
+            tuple[result_pb2.GroundedResult, bool] | PggError):
         try:
             if not request.HasField("window"):
                 raise InvalidInput("window", "the request carries no window")
@@ -166,7 +178,8 @@ def _address(host: str, port: int) -> str:
 
 async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = "127.0.0.1", *,
                             max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
-                            metrics: GatewayMetrics | None = None) -> grpc.aio.Server:
+                            metrics: GatewayMetrics | None = None,
+                            inflight: InflightLimit | None = None) -> grpc.aio.Server:
     """Start the gRPC server (Grounding, health, reflection) on ``host:port``.
 
     Must be awaited inside the event loop that will serve it. Stop it with
@@ -180,6 +193,7 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
             ``"0.0.0.0"`` opens it to the LAN (no TLS: keep it behind the LAN).
         max_message_bytes: largest request and response, bytes.
         metrics: the gateway's metrics, counting gRPC windows with the REST ones.
+        inflight: the gateway's in-flight window limit, shared with REST; None: none.
 
     Raises:
         OSError: the address cannot be bound.
@@ -191,7 +205,7 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
     ]
     server = grpc.aio.server(options=options)
     grounding_pb2_grpc.add_GroundingServicer_to_server(  # type: ignore[no-untyped-call]
-        GroundingService(pipeline, metrics), server)
+        GroundingService(pipeline, metrics, inflight), server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     reflection.enable_server_reflection(

@@ -70,6 +70,10 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         max_batch: most windows the in-process grounding grounds together
             (``PGG_MAX_BATCH``; 1: one at a time; see
             :class:`pgg.stages.LocalGrounding`).
+        max_inflight: most windows (REST and gRPC together) in the gateway at once
+            (``PGG_MAX_INFLIGHT``); past it a window is refused with 503 / gRPC
+            UNAVAILABLE and ``Retry-After``, before its body is read
+            (:mod:`services.gateway.inflight`).
         person_history_max, person_window_speed, name_languages: of the in-process
             grounding (``PGG_PERSON_HISTORY_MAX``, ``PGG_PERSON_WINDOW_SPEED``,
             ``PGG_NAME_LANGUAGES``), see
@@ -104,6 +108,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     map_check_s: float = Field(default=1.0, ge=0)
     stage_timeout_s: float = Field(default=10.0, gt=0)
     max_batch: int = Field(default=32, ge=1, le=1024)
+    max_inflight: int = Field(default=128, ge=1)
 
     def perception_config(self) -> PerceptionConfig:
         """The in-process perception stage's parameters."""

@@ -278,3 +278,61 @@ def test_taken_port_fails_to_start() -> None:
     ("localhost", "localhost:50051")])
 def test_address(host: str, address: str) -> None:
     assert _address(host, 50051) == address
+
+
+def test_windows_past_the_inflight_limit_are_unavailable_and_streams_survive() -> None:
+    from services.gateway.inflight import InflightLimit
+
+    class Held(FakePipeline):
+        def __init__(self) -> None:
+            super().__init__()
+            self.gate = asyncio.Event()
+            self.holding = False
+
+        async def submit(self, window: Window) -> Submitted:
+            if window.window_id == "held":
+                self.holding = True
+                await self.gate.wait()
+            return await super().submit(window)
+
+    async def main() -> None:
+        pipeline = Held()
+        port = _free_port()
+        server = await start_grpc_server(pipeline, port, inflight=InflightLimit(1))
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+                stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
+                first = asyncio.ensure_future(stub.GroundWindow(
+                    grounding_pb2.GroundWindowRequest(window=_window("held"))))
+                for _ in range(500):  # until "held" holds the only slot (at most 5 s)
+                    if pipeline.holding:
+                        break
+                    await asyncio.sleep(0.01)
+                assert pipeline.holding
+                with pytest.raises(grpc.aio.AioRpcError) as err:
+                    await stub.GroundWindow(grounding_pb2.GroundWindowRequest(
+                        window=_window("w1", 1)))
+                assert err.value.code() == grpc.StatusCode.UNAVAILABLE
+                assert "PGG_MAX_INFLIGHT=1" in (err.value.details() or "")
+                released = asyncio.Event()
+
+                async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
+                    yield grounding_pb2.GroundWindowRequest(window=_window("w2", 2))
+                    await released.wait()
+                    yield grounding_pb2.GroundWindowRequest(window=_window("w3", 3))
+
+                replies = []
+                async for reply in stub.StreamWindows(requests()):
+                    replies.append(reply)
+                    if len(replies) == 1:  # refused while "held" holds the slot
+                        pipeline.gate.set()
+                        await first
+                        released.set()
+                assert [r.window_id for r in replies] == ["w2", "w3"]
+                assert replies[0].error.code == "UNAVAILABLE"
+                assert replies[1].HasField("result")
+        finally:
+            await server.stop(None)
+        assert pipeline.seen == ["held", "w3"]  # the refused ones never reached it
+
+    asyncio.run(main())
