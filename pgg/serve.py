@@ -15,6 +15,7 @@ import asyncio
 import gzip
 import json
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -111,6 +112,26 @@ def _walk(n: int) -> list[dict[str, Any]]:
     return [json.loads(w.model_dump_json()) for w in windows]
 
 
+#: How long ``pgg replay`` keeps retrying a window the gateway shed (503 with
+#: ``Retry-After``) before counting it as failed (s).
+SHED_RETRY_S = 60.0
+
+
+def _post_window(client: Any, window: dict[str, Any]) -> Any:
+    """POST one window; a window the gateway shed (503 + ``Retry-After``) is sent again
+    after the time it asks for, before any later window (a later ``seq`` applied first
+    would make the retry late), for up to :data:`SHED_RETRY_S`."""
+    waited = 0.0
+    while True:
+        resp = client.post("/v1/windows", json=window)
+        after = resp.headers.get("retry-after", "") if resp.status_code == 503 else ""
+        if not after.isdigit() or waited >= SHED_RETRY_S:
+            return resp
+        pause = max(0.1, float(after))
+        time.sleep(pause)
+        waited += pause
+
+
 def _bar(done: int, total: int, width: int = 30) -> str:
     filled = width * done // max(total, 1)
     return f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}"
@@ -150,7 +171,7 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
     try:
         with httpx.Client(base_url=url.rstrip("/"), timeout=30.0) as client:
             for i, window in enumerate(windows, 1):
-                resp = client.post("/v1/windows", json=window)
+                resp = _post_window(client, window)
                 wid = window.get("window_id", f"#{i}")
                 if bar:
                     print(_bar(i, len(windows)), end="", file=sys.stderr, flush=True)

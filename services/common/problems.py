@@ -205,14 +205,16 @@ def install_problem_handlers(app: FastAPI, on_problem: Callable[[str], None] | N
     app.add_exception_handler(Exception, _unexpected)
 
 
-def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:
-    """OpenAPI ``responses=`` entries documenting problem+json for ``statuses``."""
+def problem_responses(*statuses: int, shed: bool = False) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses=`` entries documenting problem+json for ``statuses``
+    (``shed``: the route's 503 is also the gateway's load shedding)."""
     words = {400: "bad request", 404: "unknown resource", 409: "conflict",
              413: "body over PGG_MAX_BODY_BYTES (as sent, and decoded)",
              415: "a Content-Encoding other than gzip or deflate",
              422: "invalid input (field names the path)",
-             503: "a dependency (state store, stage service) is unavailable, or the "
-                  "gateway is overloaded (PGG_MAX_INFLIGHT; Retry-After says when to retry)"}
+             503: "a dependency (state store, stage service) is unavailable"
+                  + (", or the gateway holds PGG_MAX_INFLIGHT windows (overloaded; "
+                     "Retry-After says when to retry)" if shed else "")}
     ref = {"$ref": "#/components/schemas/Problem"}
     return {s: {"description": words.get(s, "error"),
                 "content": {PROBLEM_MEDIA_TYPE: {"schema": ref}}} for s in statuses}

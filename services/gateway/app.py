@@ -87,7 +87,8 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
                    body_overrides={"/v1/maps": (cfg.max_map_bytes, "PGG_MAX_MAP_BYTES")})
     app.include_router(router)
     app.include_router(ops)
-    # outside the body limit and the metrics: a shed window's body is never read
+    # outside the body limit and the metrics: the slot is taken as the raw body ends,
+    # and a refusal is answered (and timed, and counted) as any other problem
     app.add_middleware(InflightMiddleware, limit=inflight)
     app.state.inflight = inflight
     origins = cfg.cors_origin_list()
@@ -95,7 +96,7 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         app.add_middleware(CORSMiddleware, allow_origins=origins,
                            allow_methods=["GET", "POST", "PUT", "DELETE"],
                            allow_headers=["content-type", "content-encoding", "authorization"],
-                           expose_headers=["X-PGG-Duplicate"], max_age=600)
+                           expose_headers=["X-PGG-Duplicate", "Retry-After"], max_age=600)
     return app
 
 

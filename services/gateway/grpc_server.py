@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import AsyncIterator
-from contextlib import nullcontext
 from typing import Any, NoReturn, Protocol
 
 import grpc
@@ -97,11 +96,20 @@ class GroundingService:
         self._metrics = metrics
         self._inflight = inflight
 
-    async def _ground(self, request: grounding_pb2.GroundWindowRequest) -> (
-            tuple[result_pb2.GroundedResult, bool] | PggError):
-        """The result and whether it is the one stored for a repeated ``window_id``."""
+    async def _ground(self, request: grounding_pb2.GroundWindowRequest, *,
+                      wait: bool = False) -> tuple[result_pb2.GroundedResult, bool] | PggError:
+        """The result and whether it is the one stored for a repeated ``window_id``.
+
+        Past the gateway's in-flight limit a call is refused (:class:`Overloaded`) or,
+        with ``wait`` (a stream's next window), waits for a slot.
+        """
+        if self._inflight is None:
+            return await self._ground_held(request)
+        if wait:
+            async with self._inflight.waited_slot():
+                return await self._ground_held(request)
         try:
-            with self._inflight.slot() if self._inflight is not None else nullcontext():
+            with self._inflight.slot():
                 return await self._ground_held(request)
         except PggError as exc:  # Overloaded: refused before the window is converted
             return exc
@@ -145,7 +153,9 @@ class GroundingService:
             context: grpc.aio.ServicerContext) -> AsyncIterator[grounding_pb2.StreamResponse]:
         """Bidirectional: one response per window, in order; errors do not end the stream."""
         async for request in requests:
-            outcome = await self._ground(request)
+            # a stream waits for a slot: refusing this window while the next one is
+            # applied would make its retry late
+            outcome = await self._ground(request, wait=True)
             window_id = request.window.window_id
             if isinstance(outcome, PggError):
                 yield grounding_pb2.StreamResponse(window_id=window_id,

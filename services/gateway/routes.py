@@ -54,7 +54,7 @@ WindowBody = Annotated[Window, Depends(json_body(Window))]
 
 @router.post("/windows", response_model=GroundedResult, tags=["windows"],
              summary="Ground one window (exactly once by window_id)",
-             responses=problem_responses(409, 413, 415, 422, 503),
+             responses=problem_responses(409, 413, 415, 422, 503, shed=True),
              openapi_extra=json_body_openapi(Window))
 async def post_window(window: WindowBody, pipeline: PipelineDep, metrics: MetricsDep,
                       ) -> Response:

@@ -71,8 +71,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
             (``PGG_MAX_BATCH``; 1: one at a time; see
             :class:`pgg.stages.LocalGrounding`).
         max_inflight: most windows (REST and gRPC together) in the gateway at once
-            (``PGG_MAX_INFLIGHT``); past it a window is refused with 503 / gRPC
-            UNAVAILABLE and ``Retry-After``, before its body is read
+            (``PGG_MAX_INFLIGHT``); past it a REST or unary gRPC window is refused
+            (503 with ``Retry-After`` / ``UNAVAILABLE``) once its body has arrived and
+            before it is parsed, and a gRPC stream waits for a slot
             (:mod:`services.gateway.inflight`).
         person_history_max, person_window_speed, name_languages: of the in-process
             grounding (``PGG_PERSON_HISTORY_MAX``, ``PGG_PERSON_WINDOW_SPEED``,

@@ -77,3 +77,38 @@ def test_template_states_only_confident_facts() -> None:
     unsure = [f.model_copy(update={"speed_sigma_kmh": 4.0}) if f.kind == "person" else f
               for f in facts]
     assert template_description(unsure).startswith("A person, Person_01, walks along a sand")
+
+
+class _Resp:
+    def __init__(self, status: int, retry_after: str | None = None) -> None:
+        self.status_code = status
+        self.headers = {} if retry_after is None else {"retry-after": retry_after}
+
+
+def test_replay_resends_a_shed_window_before_the_next(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A window the gateway shed (503 + Retry-After) is sent again, after the wait it
+    asks for, before any later window; other errors are not retried."""
+    from pgg import serve
+
+    slept: list[float] = []
+    monkeypatch.setattr(serve.time, "sleep", slept.append)
+
+    class Client:
+        def __init__(self, answers: list[_Resp]) -> None:
+            self.answers, self.sent = answers, 0
+
+        def post(self, path: str, json: object) -> _Resp:
+            self.sent += 1
+            return self.answers.pop(0)
+
+    shed_twice = Client([_Resp(503, "1"), _Resp(503, "2"), _Resp(200)])
+    assert serve._post_window(shed_twice, {}).status_code == 200
+    assert shed_twice.sent == 3 and slept == [1.0, 2.0]
+    down = Client([_Resp(503), _Resp(200)])  # a 503 without Retry-After: Redis down
+    assert serve._post_window(down, {}).status_code == 503 and down.sent == 1
+    # it gives up after SHED_RETRY_S
+    monkeypatch.setattr(serve, "SHED_RETRY_S", 3.0)
+    slept.clear()
+    always = Client([_Resp(503, "2")] * 10)
+    assert serve._post_window(always, {}).status_code == 503
+    assert slept == [2.0, 2.0] and always.sent == 3

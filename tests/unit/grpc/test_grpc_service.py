@@ -280,7 +280,9 @@ def test_address(host: str, address: str) -> None:
     assert _address(host, 50051) == address
 
 
-def test_windows_past_the_inflight_limit_are_unavailable_and_streams_survive() -> None:
+def test_past_the_inflight_limit_unary_calls_are_unavailable_and_streams_wait() -> None:
+    """A stream's window waits for a slot: refusing it while the stream's next window is
+    applied would make its retry late (409), the window lost."""
     from services.gateway.inflight import InflightLimit
 
     class Held(FakePipeline):
@@ -298,7 +300,8 @@ def test_windows_past_the_inflight_limit_are_unavailable_and_streams_survive() -
     async def main() -> None:
         pipeline = Held()
         port = _free_port()
-        server = await start_grpc_server(pipeline, port, inflight=InflightLimit(1))
+        limit = InflightLimit(1)
+        server = await start_grpc_server(pipeline, port, inflight=limit)
         try:
             async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
                 stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
@@ -314,25 +317,27 @@ def test_windows_past_the_inflight_limit_are_unavailable_and_streams_survive() -
                         window=_window("w1", 1)))
                 assert err.value.code() == grpc.StatusCode.UNAVAILABLE
                 assert "PGG_MAX_INFLIGHT=1" in (err.value.details() or "")
-                released = asyncio.Event()
 
                 async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
-                    yield grounding_pb2.GroundWindowRequest(window=_window("w2", 2))
-                    await released.wait()
-                    yield grounding_pb2.GroundWindowRequest(window=_window("w3", 3))
+                    for seq, window_id in ((2, "w2"), (3, "w3")):
+                        yield grounding_pb2.GroundWindowRequest(window=_window(window_id, seq))
 
-                replies = []
-                async for reply in stub.StreamWindows(requests()):
-                    replies.append(reply)
-                    if len(replies) == 1:  # refused while "held" holds the slot
-                        pipeline.gate.set()
-                        await first
-                        released.set()
+                replies: list[Any] = []
+
+                async def read() -> None:
+                    replies.extend([r async for r in stub.StreamWindows(requests())])
+
+                reader = asyncio.ensure_future(read())
+                await asyncio.sleep(0.3)
+                assert replies == [] and not reader.done()  # w2 waits for the slot
+                pipeline.gate.set()
+                await first
+                await asyncio.wait_for(reader, 10)
                 assert [r.window_id for r in replies] == ["w2", "w3"]
-                assert replies[0].error.code == "UNAVAILABLE"
-                assert replies[1].HasField("result")
+                assert all(r.HasField("result") for r in replies)
         finally:
             await server.stop(None)
-        assert pipeline.seen == ["held", "w3"]  # the refused ones never reached it
+        assert pipeline.seen == ["held", "w2", "w3"]  # the refused unary never reached it
+        assert limit.current == 0
 
     asyncio.run(main())

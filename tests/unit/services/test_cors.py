@@ -51,7 +51,7 @@ def test_an_allowed_origin(make_client: Make, walk: list[Window]) -> None:
     resp = api.post("/v1/windows", content=_window(walk[0], "b"),
                     headers={"Origin": PAGE, "content-type": "application/json"})
     assert resp.status_code == 200 and resp.headers["access-control-allow-origin"] == PAGE
-    assert resp.headers["access-control-expose-headers"] == "X-PGG-Duplicate"
+    assert resp.headers["access-control-expose-headers"] == "X-PGG-Duplicate, Retry-After"
     bad = api.post("/v1/windows", content=b"{}",
                    headers={"Origin": PAGE, "content-type": "application/json"})
     assert bad.status_code == 422 and bad.headers["access-control-allow-origin"] == PAGE

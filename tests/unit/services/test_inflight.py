@@ -1,5 +1,6 @@
-"""Load shedding at the gateway: past PGG_MAX_INFLIGHT windows a new one is refused at
-once with 503 problem+json and Retry-After, before its body is read."""
+"""Load shedding at the gateway: past PGG_MAX_INFLIGHT windows a new REST window is
+refused at once with 503 problem+json and Retry-After, before it is parsed; a gRPC
+stream waits for a slot instead (tests/unit/grpc)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import json
 from collections.abc import Callable
 from typing import Any
 
+import httpx
 import pytest
 from fastapi import FastAPI
 from svc_helpers import AppClient
@@ -51,7 +53,7 @@ def test_windows_past_the_limit_are_shed_and_the_slots_come_back(
                 break
             await asyncio.sleep(0.01)
         assert api.app.state.inflight.current == 2
-        # a third is refused at once, even one whose body would not parse: it is not read
+        # a third is refused at once, even one whose body would not parse: it is not parsed
         shed = await api.client.post("/v1/windows", content=b"{not json",
                                      headers={"content-type": "application/json"})
         shed_valid = await api.client.post("/v1/windows", json=_body(walk[2], robot_id="r9"))
@@ -103,3 +105,46 @@ def test_slot_counts_and_refuses() -> None:
     with pytest.raises(RuntimeError), limit.slot():
         raise RuntimeError("a crash inside gives the slot back")
     assert limit.current == 0
+
+
+def test_the_limit_holds_under_a_root_path(make_client: Make, walk: list[Window]) -> None:
+    """Behind a proxy that mounts the API under a prefix (uvicorn --root-path), the
+    path the middleware sees carries it."""
+    api = make_client(create_app(GatewaySettings(max_inflight=1)))
+    api.app.state.inflight.current = 1  # the only slot taken
+
+    async def post() -> httpx.Response:
+        transport = httpx.ASGITransport(app=api.app, root_path="/pgg")
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
+            return await client.post("/pgg/v1/windows", json=_body(walk[0]))
+
+    assert api.run(post()).status_code == 503
+    api.app.state.inflight.current = 0
+    assert api.run(post()).status_code == 200
+
+
+def test_waiting_streams_are_served_first_come_and_a_cancelled_wait_leaks_nothing() -> None:
+    async def main() -> None:
+        limit = InflightLimit(1)
+        order: list[str] = []
+
+        async def stream(name: str) -> None:
+            async with limit.waited_slot():
+                order.append(name)
+                await asyncio.sleep(0.01)
+
+        limit.acquire()  # a REST window holds the only slot
+        tasks = [asyncio.ensure_future(stream(n)) for n in ("a", "b", "c")]
+        await asyncio.sleep(0.01)
+        assert order == [] and limit.current == 1
+        with pytest.raises(Overloaded):  # a new REST window does not jump the queue
+            limit.acquire()
+        tasks[1].cancel()  # b gives up waiting
+        limit.release()
+        await asyncio.gather(tasks[0], tasks[2])
+        assert tasks[1].cancelled()
+        assert order == ["a", "c"] and limit.current == 0
+        limit.acquire()  # the slots all came back
+        limit.release()
+
+    asyncio.run(main())
