@@ -3,7 +3,7 @@
 Each window in flight holds its parsed body (about 0.5 MB for a window of 600
 detections) and waits for the same CPU as the others; a gateway with remote stages
 keeps reading new windows while earlier ones wait on the grounding service (1,000
-robots' streams at once: ~1,000 MB without a limit, 469 MB at the default 128).
+robots' streams at once, ``bench/burst.py``: 957 MB without a limit, 475 MB at 128).
 REST and gRPC windows share one count.
 
 * **REST** (``POST /v1/windows``) and **unary gRPC**: a window takes its slot once its
