@@ -12,6 +12,7 @@ which frame each cell keeps: a different, equally valid subsample.)
 from __future__ import annotations
 
 import pytest
+from window_time import later
 
 from pgg.demo import SAMPLE
 from pgg.errors import InvalidInput
@@ -21,12 +22,6 @@ from pgg.schemas import Fact, Window
 from pgg.sim import read_recording
 
 UNIX_S = 1_766_000_000.0  # 2025-12-17
-
-
-def _shifted(w: Window, dt: float) -> Window:
-    frames = [f.model_copy(update={"t_s": f.t_s + dt}) for f in w.frames]
-    return w.model_copy(update={"t_start_s": w.t_start_s + dt, "t_end_s": w.t_end_s + dt,
-                                "frames": frames})
 
 
 def _facts(windows: list[Window]) -> tuple[list[dict[tuple[str, str], Fact]], list[Fact]]:
@@ -46,7 +41,7 @@ def test_the_clock_origin_does_not_change_the_grounding(dt: float) -> None:
     windows = read_recording(SAMPLE).windows[:24]
     assert windows[0].t_start_s < 10.0  # the sample counts from its start
     base, base_final = _facts(windows)
-    moved, moved_final = _facts([_shifted(w, dt) for w in windows])
+    moved, moved_final = _facts([later(w, dt) for w in windows])
     n_path = 0
     for a, b in zip(base, moved, strict=True):
         assert a.keys() == b.keys()
@@ -71,7 +66,7 @@ def test_a_window_before_the_last_applied_frame_is_refused() -> None:
     for w in windows[:2]:
         _, state = win.ground_window(osm_map, w, state)
     assert state.t_last_s == windows[1].frames[-1].t_s
-    back = _shifted(windows[2], windows[0].t_start_s - windows[2].t_start_s)
+    back = later(windows[2], windows[0].t_start_s - windows[2].t_start_s)
     with pytest.raises(InvalidInput) as info:
         win.ground_window(osm_map, back, state)
     assert info.value.field == "frames[0].t_s"
@@ -81,6 +76,6 @@ def test_a_window_before_the_last_applied_frame_is_refused() -> None:
     assert isinstance(out[0], InvalidInput)
     assert not isinstance(out[1], Exception) and out[1][1].t_last_s == windows[0].frames[-1].t_s
     # within FRAME_TIME_SLACK_S of the last frame (a shared boundary frame) is applied
-    edge = _shifted(windows[2], state.t_last_s - 0.5e-3 - windows[2].frames[0].t_s)
+    edge = later(windows[2], state.t_last_s - 0.5e-3 - windows[2].frames[0].t_s)
     _, after = win.ground_window(osm_map, edge, state)
     assert after.windows_applied == 3 and after.t_last_s == edge.frames[-1].t_s

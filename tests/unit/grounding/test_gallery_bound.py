@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from window_time import later
 
 from pgg.demo import SAMPLE
 from pgg.errors import InvalidInput
@@ -77,18 +78,12 @@ def _ground(windows: list[Window], retire: bool, monkeypatch: pytest.MonkeyPatch
     return out, state
 
 
-def _later(w: Window, dt: float) -> Window:
-    return w.model_copy(update={
-        "t_start_s": w.t_start_s + dt, "t_end_s": w.t_end_s + dt,
-        "frames": [f.model_copy(update={"t_s": f.t_s + dt}) for f in w.frames]})
-
-
 def test_tracks_back_after_the_memory_keep_their_pseudonyms(
         monkeypatch: pytest.MonkeyPatch) -> None:
     """The sample's second minute 700 s later (> reid_memory_s): its continuing tracks
     are those of persons whose identities were retired in between."""
     windows = read_recording(SAMPLE).windows
-    gap = [*windows[:20], *(_later(w, 700.0) for w in windows[20:])]
+    gap = [*windows[:20], *(later(w, 700.0) for w in windows[20:])]
     kept, state_kept = _ground(gap, retire=False, monkeypatch=monkeypatch)
     pruned, state = _ground(gap, retire=True, monkeypatch=monkeypatch)
     assert pruned == kept
@@ -98,9 +93,9 @@ def test_tracks_back_after_the_memory_keep_their_pseudonyms(
     # some track of the first minute was seen again after the gap, and kept its name
     first = {n for w in windows[:20] for f in w.frames for d in f.detections
              if d.label == "person" for n in [f"person:{d.track_id}"]}
-    later = {n for w in windows[20:] for f in w.frames for d in f.detections
-             if d.label == "person" for n in [f"person:{d.track_id}"]}
-    back = first & later & set(state.persons)
+    second = {n for w in windows[20:] for f in w.frames for d in f.detections
+              if d.label == "person" for n in [f"person:{d.track_id}"]}
+    back = first & second & set(state.persons)
     assert back
     for name in back:
         assert state.gallery.tracks[name] == state.persons[name].pseudonym

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 from fastapi import FastAPI
 from svc_helpers import AppClient
+from window_time import later
 
 from pgg.osm.load import BUNDLED_MAP
 from pgg.schemas import Window
@@ -97,16 +98,6 @@ def test_late_window_is_409(api: AppClient, walk: list[Window]) -> None:
     assert body["title"] == "conflict"
 
 
-def _moved(window: Window, dt: float, **changes: Any) -> dict[str, Any]:
-    """``window``'s body with every time ``dt`` s later."""
-    data = _body(window, **changes)
-    data["t_start_s"] += dt
-    data["t_end_s"] += dt
-    for frame in data["frames"]:
-        frame["t_s"] += dt
-    return data
-
-
 def test_a_window_from_the_recordings_past_is_422_and_changes_nothing(
         api: AppClient, walk: list[Window]) -> None:
     """A next seq whose clock went back (a reset clock, an old window re-sent under a
@@ -116,17 +107,17 @@ def test_a_window_from_the_recordings_past_is_422_and_changes_nothing(
     path = f"/v1/recordings/{walk[0].robot_id}/{walk[0].recording_id}/tracks"
     before = api.get(path).content
     # walk[2] under the clock of walk[0]: seq in order, times 6 s back
-    back = _moved(walk[2], walk[0].t_start_s - walk[2].t_start_s)
+    back = _body(later(walk[2], walk[0].t_start_s - walk[2].t_start_s))
     body = _problem(api.post("/v1/windows", json=back), 422, "frames[0].t_s")
     last = walk[1].frames[-1].t_s
     assert f"precedes the recording's last applied frame at {last} s" in body["detail"]
     # overlapping the last window by half of it is refused the same way
     half = (walk[1].t_end_s - walk[1].t_start_s) / 2
-    _problem(api.post("/v1/windows", json=_moved(walk[2], walk[1].t_start_s + half
-                                                 - walk[2].t_start_s)), 422, "frames[0].t_s")
+    overlap = later(walk[2], walk[1].t_start_s + half - walk[2].t_start_s)
+    _problem(api.post("/v1/windows", json=_body(overlap)), 422, "frames[0].t_s")
     assert api.get(path).content == before
     # a window that starts on the last applied frame (a shared boundary frame) is applied
-    shared = _moved(walk[2], last - walk[2].frames[0].t_s)
+    shared = _body(later(walk[2], last - walk[2].frames[0].t_s))
     assert api.post("/v1/windows", json=shared).status_code == 200
     assert api.get(path).json()["windows_applied"] == 3
 

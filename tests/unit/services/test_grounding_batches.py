@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from window_time import later
 
 from pgg.errors import InvalidInput
 from pgg.grounding.config import AssociationConfig
@@ -123,16 +124,14 @@ def test_records_round_trip_through_the_batch(vaduz: OsmMap, windows: list[Windo
     stage = LocalGrounding(vaduz)
     state = ground_window(vaduz, windows[0], RecordingState())[1]
     # the same window again, 3 s later (a window may not start before the last one's end)
-    later = windows[0].model_copy(update={
-        "window_id": "rec0/0001", "seq": 1, "t_start_s": windows[0].t_start_s + 3.0,
-        "t_end_s": windows[0].t_end_s + 3.0,
-        "frames": [f.model_copy(update={"t_s": f.t_s + 3.0}) for f in windows[0].frames]})
+    next_window = later(windows[0], 3.0).model_copy(update={"window_id": "rec0/0001",
+                                                             "seq": 1})
 
     async def main() -> tuple[object, dict[str, bytes]]:
-        return await stage.ground_records(later, encode_state(state))
+        return await stage.ground_records(next_window, encode_state(state))
 
     _, records = asyncio.run(main())
-    assert records == encode_state(ground_window(vaduz, later, decode_state(
+    assert records == encode_state(ground_window(vaduz, next_window, decode_state(
         encode_state(state)))[1])
 
 
