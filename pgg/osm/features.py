@@ -135,13 +135,13 @@ def display_name(tags: Mapping[str, str], languages: Sequence[str] = ()) -> str 
     return tags.get("name") or tags.get("ref") or None
 
 
-def check_name_languages(languages: Sequence[str], field: str = "name_languages",
-                         ) -> tuple[str, ...]:
+def check_name_languages(languages: Sequence[str]) -> tuple[str, ...]:
     """``languages`` as a tuple, each an OSM ``name:<code>`` suffix (:data:`NAME_LANGUAGE`).
 
     Raises:
-        InvalidInput: ``field``, naming the first code that is not one.
+        InvalidInput: ``name_languages``, naming the first code that is not one.
     """
+    field = "name_languages"
     if isinstance(languages, str):
         raise InvalidInput(field, f"expected a sequence of language codes, got {languages!r}")
     out = tuple(languages)
