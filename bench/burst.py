@@ -5,9 +5,9 @@ remote, as in the multi-process topology) as separate uvicorn processes on loopb
 once per ``--limits`` value of ``PGG_MAX_INFLIGHT``; opens ``--robots`` gRPC streams
 (over 10 channels), lets them all send the bundled sample's first window (~590
 detections, one recording per robot) at once, and reports the gateway's peak RSS
-(psutil, every 0.1 s), the time until every window was answered and what the answers
-were. A stream whose window is refused resends it after a second; streams wait for a
-slot (``services.gateway.inflight``), so none should be.
+(``bench/service.py``'s sampler, every 0.1 s), the time until every window was
+answered and what the answers were. A stream whose window is refused resends it after
+a second; streams wait for a slot (``services.gateway.inflight``), so none should be.
 
 Usage: ``python bench/burst.py [--robots 1000] [--limits 128,0] [--json]`` (0: no limit).
 """
@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -33,6 +31,9 @@ import grpc
 import httpx
 import psutil
 
+# bench/service.py's RSS sampler; this script runs with bench/ on sys.path
+from service import RssSampler
+
 from pgg.demo import SAMPLE
 from pgg.schemas import Window
 from pgg.sim import read_recording
@@ -42,31 +43,6 @@ from services.gateway.pb import grounding_pb2, grounding_pb2_grpc
 
 NO_LIMIT = 10**9
 MB = 1024 * 1024
-
-
-class PeakRss:
-    """Peak RSS (bytes) of one process, sampled in a thread every ``every_s``."""
-
-    def __init__(self, pid: int, every_s: float = 0.1) -> None:
-        self._proc = psutil.Process(pid)
-        self._every_s = every_s
-        self.peak = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            with contextlib.suppress(psutil.Error):
-                self.peak = max(self.peak, self._proc.memory_info().rss)
-            self._stop.wait(self._every_s)
-
-    def __enter__(self) -> PeakRss:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        self._stop.set()
-        self._thread.join()
 
 
 async def _robot(stub: Any, message: Any, gate: asyncio.Event, tally: dict[str, int]) -> None:
@@ -124,10 +100,10 @@ def run_once(limit: int, robots: int, window: Window) -> dict[str, Any]:
                               update={"robot_id": "warm-up"}).model_dump_json()))
         warm.raise_for_status()
         before = psutil.Process(gateway.pid).memory_info().rss
-        with PeakRss(gateway.pid) as rss:
+        with RssSampler([gateway], period_s=0.1) as rss:
             tally, seconds = asyncio.run(_burst(grpc_port, window, robots))
         return {"max_inflight": limit or None, "robots": robots,
-                "rss_before_mb": round(before / MB, 1), "peak_rss_mb": round(rss.peak / MB, 1),
+                "rss_before_mb": round(before / MB, 1), "peak_rss_mb": rss.mb()["gateway"],
                 "seconds": round(seconds, 2), **tally}
     finally:
         for child in reversed(children):
