@@ -22,6 +22,13 @@ step's B windows grounded together by :func:`pgg.grounding.window.ground_windows
 requests): CPU milliseconds per window of the default model, B = 1 being
 :func:`ground_window` itself.
 
+``untracked``: the sample with every ``track_id`` removed (a robot without a tracker
+of its own), so pgg's ByteTrack names the detections first: CPU milliseconds per
+window of :func:`pgg.grounding.window_tracking.track_window` (the labels of a frame
+in one joint ``update_many``) against the baseline, in the same run, of one
+``pgg.tracking.update`` per label and frame (how ``track_window`` tracked before),
+which gives the same ids; and of the default model's whole ``ground_window``.
+
 Usage: ``python bench/window_cost.py [--repeat N] [--windows N] [--batch 1,4,16] [--json]``.
 """
 
@@ -43,10 +50,13 @@ from typing import Any
 from pgg.demo import SAMPLE
 from pgg.grounding import window as win
 from pgg.grounding.config import AssociationConfig
+from pgg.grounding.window_tracking import track_window
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.osm.map import OsmMap
 from pgg.schemas import Window
 from pgg.sim import read_recording
+from pgg.tracking import ByteTrackConfig, TrackerState
+from pgg.tracking import update as bytetrack_update
 
 STAGES = ("projection", "building", "path", "own_path", "persons", "facts", "other")
 MODELS = ("paper", "default")
@@ -136,6 +146,63 @@ def measure_batched(osm_map: OsmMap, windows: list[Window], batch: int, repeat: 
     return 1e3 * best / (len(windows) * batch)
 
 
+def without_ids(window: Window) -> Window:
+    """``window`` with every detection's ``track_id`` removed."""
+    frames = [f.model_copy(update={"detections": [d.model_copy(update={"track_id": None})
+                                                  for d in f.detections]})
+              for f in window.frames]
+    return window.model_copy(update={"frames": frames})
+
+
+def _track_per_label(windows: list[Window], config: ByteTrackConfig) -> int:
+    """The baseline: each label's tracker over each window's frames, one update per
+    label and frame; returns the ids given (to check against ``track_window``)."""
+    trackers: dict[str, TrackerState] = {}
+    given = 0
+    for w in windows:
+        for label in sorted({d.label for f in w.frames for d in f.detections}):
+            state = trackers.get(label, TrackerState.empty())
+            for frame in w.frames:
+                dets = [d for d in frame.detections if d.label == label]
+                if dets:
+                    state, ids = bytetrack_update(state, [d.bbox_xyxy_px for d in dets],
+                                                  [d.score for d in dets], frame.t_s, config)
+                    given += int((ids >= 0).sum())
+            trackers[label] = state
+    return given
+
+
+def _track_joint(windows: list[Window], config: ByteTrackConfig) -> int:
+    trackers: dict[str, TrackerState] = {}
+    given = 0
+    for w in windows:
+        tracked, trackers, _ = track_window(w, trackers, config)
+        given += sum(len(f.detections) for f in tracked.frames)
+    return given
+
+
+def measure_untracked(osm_map: OsmMap, windows: list[Window], repeat: int
+                      ) -> dict[str, float]:
+    """Best-of-``repeat`` CPU ms per id-less window: tracking per label (baseline),
+    tracking jointly (``track_window``) and the default model's ``ground_window``."""
+    bare = [without_ids(w) for w in windows]
+    cfg = win.GroundingConfig()
+    assert cfg.tracking is not None
+    given = {_track_per_label(bare, cfg.tracking), _track_joint(bare, cfg.tracking)}
+    if len(given) != 1:
+        raise SystemExit(f"joint and per-label tracking gave different ids: {given}")
+    out = {}
+    for name, run in (("track_per_label", _track_per_label), ("track_window", _track_joint)):
+        best = float("inf")
+        for _ in range(repeat):
+            t0 = time.process_time()
+            run(bare, cfg.tracking)
+            best = min(best, time.process_time() - t0)
+        out[name] = 1e3 * best / len(bare)
+    out["ground_window"] = 1e3 * min(_replay(osm_map, bare, cfg) for _ in range(repeat)) / len(bare)
+    return out
+
+
 def main() -> None:
     """Parse arguments, measure both models, print JSON and a table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -159,6 +226,8 @@ def main() -> None:
     batches = [int(b) for b in args.batch.split(",") if b.strip()]
     result["batched"] = {str(b): round(measure_batched(osm_map, windows, b, args.repeat), 3)
                          for b in batches}
+    result["untracked"] = {k: round(v, 3) for k, v in
+                           measure_untracked(osm_map, windows, args.repeat).items()}
     print(json.dumps(result))
     if args.json:
         return
@@ -175,6 +244,14 @@ def main() -> None:
         print("|---" * (len(batches) + 1) + "|")
         print("| CPU ms per window | " + " | ".join(f"{result['batched'][str(b)]:.2f}"
                                                for b in batches) + " |")
+    u = result["untracked"]
+    print()
+    print("| without track ids (CPU ms per window) | tracking, one update per label "
+          "and frame (baseline) | tracking, labels of a frame together (track_window) | "
+          "ground_window (default) |")
+    print("|---|---|---|---|")
+    print(f"| sample | {u['track_per_label']:.2f} | {u['track_window']:.2f} | "
+          f"{u['ground_window']:.2f} |")
 
 
 if __name__ == "__main__":

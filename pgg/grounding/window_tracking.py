@@ -20,7 +20,7 @@ from pgg.grounding.recording import (
 )
 from pgg.schemas import Detection, Frame, Window
 from pgg.tracking import ByteTrackConfig, TrackerState
-from pgg.tracking import update as bytetrack_update
+from pgg.tracking import update_many as bytetrack_update_many
 
 
 def untracked_labels(window: Window) -> list[str]:
@@ -51,7 +51,8 @@ def track_window(window: Window, trackers: dict[str, TrackerState],
                  config: ByteTrackConfig | None) -> tuple[Window, dict[str, TrackerState], int]:
     """Give detections without ``track_id`` the ids of pgg's ByteTrack (one per label).
 
-    Each label's tracker folds in the window's frames in time order; a detection
+    Each label's tracker folds in the window's frames in time order (the labels of
+    a frame in one :func:`pgg.tracking.bytetrack.update_many` call); a detection
     gets ``"pgg-<id>"`` of the confirmed track it joined. Detections the tracker
     does not report (a track's first frame before confirmation, low-score
     background) are dropped and counted. Detections that came with ids pass
@@ -70,30 +71,42 @@ def track_window(window: Window, trackers: dict[str, TrackerState],
     if config is None or not labels:
         return window, trackers, 0
     out = dict(trackers)
-    ids: dict[tuple[int, int], str | None] = {}
     for label in labels:
-        state = out.get(label, TrackerState.empty())
-        for f, frame in enumerate(window.frames):
-            rows = [d for d, det in enumerate(frame.detections)
-                    if det.label == label and det.track_id is None]
-            if not rows:
-                continue
-            if state.last_t_s is not None and frame.t_s <= state.last_t_s:
+        out.setdefault(label, TrackerState.empty())
+    ids: dict[tuple[int, int], str | None] = {}
+    for f, frame in enumerate(window.frames):
+        # this frame's id-less detections by label: one joint update of those labels'
+        # trackers (bytetrack.update_many: each label's update, in one pass)
+        rows_of: dict[str, list[int]] = {}
+        for d, det in enumerate(frame.detections):
+            if det.track_id is None:
+                rows_of.setdefault(det.label, []).append(d)
+        step: list[str] = []
+        for label in sorted(rows_of):
+            last = out[label].last_t_s
+            if last is not None and frame.t_s <= last:
                 if f > 0 and frame.t_s == window.frames[f - 1].t_s:
-                    ids.update(dict.fromkeys(((f, d) for d in rows), None))
+                    ids.update(dict.fromkeys(((f, d) for d in rows_of[label]), None))
                     continue  # a second image at the same instant: nothing to track
                 raise InvalidInput(f"frames[{f}].t_s", f"{frame.t_s} s is not after the "
-                                   f"tracker's last frame at {state.last_t_s} s "
+                                   f"tracker's last frame at {last} s "
                                    "(the recording's clock must not go backwards)")
-            boxes = [frame.detections[d].bbox_xyxy_px for d in rows]
-            scores = [frame.detections[d].score for d in rows]
-            try:
-                state, assigned = bytetrack_update(state, boxes, scores, frame.t_s, config)
-            except Conflict as exc:  # defensive: the time check above runs first
-                raise InvalidInput(f"frames[{f}].t_s", exc.message) from exc
-            for d, tid in zip(rows, assigned.tolist(), strict=True):
+            step.append(label)
+        if not step:
+            continue
+        seen = frame.detections
+        try:
+            states, assigned = bytetrack_update_many(
+                [out[label] for label in step],
+                [[seen[d].bbox_xyxy_px for d in rows_of[label]] for label in step],
+                [[seen[d].score for d in rows_of[label]] for label in step],
+                frame.t_s, config)
+        except Conflict as exc:  # defensive: the time check above runs first
+            raise InvalidInput(f"frames[{f}].t_s", exc.message) from exc
+        for label, state, got in zip(step, states, assigned, strict=True):
+            out[label] = state
+            for d, tid in zip(rows_of[label], got.tolist(), strict=True):
                 ids[(f, d)] = f"{TRACK_PREFIX}{tid}" if tid >= 0 else None
-        out[label] = state
     frames: list[Frame] = []
     dropped = 0
     for f, frame in enumerate(window.frames):

@@ -25,7 +25,9 @@ row per track) and each selection or update is a single indexing operation.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -63,10 +65,7 @@ def check_detections(boxes: npt.ArrayLike, scores: npt.ArrayLike
         raise InvalidInput("boxes", f"expected shape (N, 4) as x1, y1, x2, y2, got {b.shape}")
     if s.shape != (len(b),):
         raise InvalidInput("scores", f"expected shape ({len(b)},), got {s.shape}")
-    # a few reductions for valid input (NaN or inf makes the sum non-finite, NaN
-    # fails every comparison); the bad row is looked up only when one fails
-    if len(b) == 0 or (math.isfinite(b.sum()) and (b[:, 2:] > b[:, :2]).all()
-                       and s.min() >= 0.0 and s.max() <= 1.0):
+    if _plainly_valid(b, s):
         return b, s
     bad = ~np.isfinite(b).all(axis=1)
     if bad.any():
@@ -80,6 +79,40 @@ def check_detections(boxes: npt.ArrayLike, scores: npt.ArrayLike
         i = _first_bad(bad)
         raise InvalidInput(f"scores[{i}]", f"must be in [0, 1], got {s[i]!r}")
     return b, s  # the fast check was fooled by a float overflow of the sum
+
+
+def _plainly_valid(b: FloatArray, s: FloatArray) -> bool:
+    """Whether boxes (N, 4) and scores (N,) pass :func:`check_detections` in a few
+    reductions (NaN or inf makes the sum non-finite, NaN fails every comparison);
+    False may still be valid input (a float overflow of the sum)."""
+    return len(b) == 0 or bool(math.isfinite(b.sum()) and (b[:, 2:] > b[:, :2]).all()
+                               and s.min() >= 0.0 and s.max() <= 1.0)
+
+
+def _check_groups(boxes: Sequence[npt.ArrayLike], scores: Sequence[npt.ArrayLike],
+                  ) -> tuple[FloatArray, FloatArray, list[int]]:
+    """:func:`check_detections` of several trackers' detections, concatenated, with
+    each tracker's count: one check of the whole for valid input, else each
+    tracker's to name the bad field (prefixed ``[g].``)."""
+    try:
+        parts = [(np.asarray(b_g, dtype=np.float64), np.asarray(s_g, dtype=np.float64))
+                 for b_g, s_g in zip(boxes, scores, strict=True)]
+    except (TypeError, ValueError):
+        parts = []
+    if parts and all(b_g.ndim == 2 and b_g.shape[1] == 4 and s_g.shape == (len(b_g),)
+                     for b_g, s_g in parts):
+        b = np.concatenate([b_g for b_g, _ in parts])
+        s = np.concatenate([s_g for _, s_g in parts])
+        if _plainly_valid(b, s):
+            return b, s, [len(b_g) for b_g, _ in parts]
+    checked = []
+    for g, (b_g, s_g) in enumerate(zip(boxes, scores, strict=True)):
+        try:
+            checked.append(check_detections(b_g, s_g))
+        except InvalidInput as exc:
+            raise InvalidInput(f"[{g}].{exc.field}", exc.reason) from exc
+    return (np.concatenate([b_g for b_g, _ in checked]),
+            np.concatenate([s_g for _, s_g in checked]), [len(b_g) for b_g, _ in checked])
 
 
 def _frames_elapsed(state: TrackerState, frame_t: float, cfg: ByteTrackConfig) -> int:
@@ -104,9 +137,13 @@ _SCORE = kf.PACKED
 
 
 def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArray | None,
-           cost_limit: float) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+           cost_limit: float, groups: tuple[IntArray, IntArray] | None,
+           ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Assign tracks ``rows`` to detections ``cols`` on ``1 - IoU`` (``1 - IoU * score``
     when ``det_scores`` is given: the reference's ``fuse_score``).
+
+    ``groups``: the group of every track and of every detection (:func:`update_many`);
+    only pairs of one group may match. None: one group.
 
     Returns:
         ``(matched tracks, their detections, unmatched tracks, unmatched detections)``
@@ -117,7 +154,9 @@ def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArr
     sim = iou.take(rows, 0).take(cols, 1)
     if det_scores is not None:
         sim *= det_scores.take(cols)
-    r, c, u_r, u_c = assign(1.0 - sim, cost_limit)
+    allowed = (None if groups is None
+               else groups[0].take(rows)[:, None] == groups[1].take(cols)[None, :])
+    r, c, u_r, u_c = assign(1.0 - sim, cost_limit, allowed)
     return rows.take(r), cols.take(c), rows.take(u_r), cols.take(u_c)
 
 
@@ -144,25 +183,85 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         InvalidInput: bad boxes, scores or frame time (naming the field).
         Conflict: ``frame_t`` is not after the state's last frame time.
     """
+    states, ids = update_many([state], [boxes], [scores], frame_t, config)
+    return states[0], ids[0]
+
+
+def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
+                scores: Sequence[npt.ArrayLike], frame_t: float,
+                config: ByteTrackConfig | None = None,
+                ) -> tuple[list[TrackerState], list[IntArray]]:
+    """:func:`update` of G independent trackers on one frame, in one vectorized pass.
+
+    Tracker g folds in ``boxes[g]`` and ``scores[g]``; its tracks meet only its own
+    detections (each association is one assignment over every tracker's rows and
+    columns, the pairs of two trackers forbidden, which decomposes into the
+    trackers' own assignments), its ids, frame count and buffer are its own.
+    The result is each tracker's :func:`update`, to the bit, wherever each of its
+    assignments has one optimum (a tie between equally good matchings is broken
+    over the joint matrix). pgg tracks a frame's labels this way: one call per
+    frame instead of one per label and frame.
+
+    Returns:
+        ``(new_states, track_ids)``, one each per tracker, as :func:`update` returns.
+
+    Raises:
+        InvalidInput: bad boxes, scores or frame time, naming the field as
+            :func:`update` does, tracker g's prefixed with ``[g]`` when there are
+            several (``[1].boxes[3]``), or fewer box or score arrays than states.
+        Conflict: ``frame_t`` is not after some tracker's last frame time.
+    """
     cfg = config or _DEFAULT
-    b, s = check_detections(boxes, scores)
+    n_groups = len(states)
+    if len(boxes) != n_groups or len(scores) != n_groups:
+        raise InvalidInput("boxes", f"expected {n_groups} box and score arrays, one per "
+                                    f"tracker, got {len(boxes)} and {len(scores)}")
+    if n_groups == 0:
+        return [], []
+    if n_groups == 1:
+        b, s = check_detections(boxes[0], scores[0])
+        n_det_g = [len(b)]
+    else:
+        b, s, n_det_g = _check_groups(boxes, scores)
     t = float(frame_t)
-    steps = _frames_elapsed(state, t, cfg)
-    frame = state.frame + steps
     max_lost = cfg.max_time_lost
-    n_tracks, n_det = len(state.ids), len(b)
+    steps_g = [_frames_elapsed(st, t, cfg) for st in states]
+    frame_g = [st.frame + k for st, k in zip(states, steps_g, strict=True)]
+    n_tracks_g = [len(st.ids) for st in states]
+    if n_groups == 1:
+        (state,) = states
+        x, P, score = state.x, state.P, state.score
+        ids, start, end = state.ids, state.start_frame, state.end_frame
+        tlen, status, active = state.tracklet_len, state.status, state.activated
+        groups = None
+        track_g = det_g = _NONE  # one tracker: no groups to tell apart
+    else:
+        x, P, score = (np.concatenate([st.x for st in states]),
+                       np.concatenate([st.P for st in states]),
+                       np.concatenate([st.score for st in states]))
+        ids, start, end = (np.concatenate([st.ids for st in states]),
+                           np.concatenate([st.start_frame for st in states]),
+                           np.concatenate([st.end_frame for st in states]))
+        tlen, status, active = (np.concatenate([st.tracklet_len for st in states]),
+                                np.concatenate([st.status for st in states]),
+                                np.concatenate([st.activated for st in states]))
+        track_g = np.repeat(np.arange(n_groups), n_tracks_g)
+        det_g = np.repeat(np.arange(n_groups), n_det_g)
+        groups = (track_g, det_g)
+    n_tracks, n_det = len(ids), len(b)
+    # each track's tracker's frame: (K,), or the one tracker's as a number
+    frame: IntArray | int = frame_g[0] if groups is None else np.array(frame_g)[track_g]
 
     # Two tables, one row per track, so that selecting, updating and dropping tracks
     # is one indexing operation each: floats = [packed Kalman row (20), score],
     # ints = [id, start, end, tracklet_len, status, activated]. Fresh arrays: the
-    # input state stays untouched.
+    # input states stay untouched.
     floats = np.empty((n_tracks, kf.PACKED + 1))
-    floats[:, :kf.PACKED] = kf.pack(state.x, state.P)
-    floats[:, _SCORE] = state.score
+    floats[:, :kf.PACKED] = kf.pack(x, P)
+    floats[:, _SCORE] = score
     ints = np.empty((n_tracks, 6), np.int64)
-    ints[:, _ID], ints[:, _START], ints[:, _END] = state.ids, state.start_frame, state.end_frame
-    ints[:, _LEN], ints[:, _STATUS], ints[:, _ACTIVE] = (state.tracklet_len, state.status,
-                                                         state.activated)
+    ints[:, _ID], ints[:, _START], ints[:, _END] = ids, start, end
+    ints[:, _LEN], ints[:, _STATUS], ints[:, _ACTIVE] = tlen, status, active
 
     # a gap of several frames: a track unmatched for longer than the buffer would have
     # been removed on one of the frames in between (the reference removes after step 4)
@@ -176,8 +275,14 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         # the reference predicts only confirmed and lost tracks (unconfirmed: one frame old)
         rows = floats[pool, :kf.PACKED]
         rows[lost[pool], 7] = 0.0  # a lost box keeps its size (the reference zeroes vh)
-        for _ in range(min(steps, max_lost + 1)):  # frames elapsed, 1 when none is skipped
-            rows = kf.predict_packed(rows)
+        # frames elapsed (1 when none is skipped), per tracker
+        ahead = [min(k, max_lost + 1) for k in steps_g]
+        for k in range(max(ahead)):
+            if k < min(ahead):  # every tracker's tracks take this step
+                rows = kf.predict_packed(rows)
+            else:
+                more = (np.array(ahead) > k)[track_g[pool]]
+                rows[more] = kf.predict_packed(rows[more])
         floats[pool, :kf.PACKED] = rows
 
     high = (s > cfg.track_thresh).nonzero()[0]
@@ -187,14 +292,14 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         # one IoU matrix (every track x every detection) serves the three stages
         iou = iou_matrix(kf.xyah_to_xyxy(floats), b)
         # 1. high detections vs confirmed + lost tracks
-        t1, d1, u_pool, high_left = _match(iou, pool, high, fused, cfg.match_thresh)
+        t1, d1, u_pool, high_left = _match(iou, pool, high, fused, cfg.match_thresh, groups)
         # 2. low detections rescue the tracks left: tracked ones, and with
         #    ``rescue_lost`` lost ones too
         rest = u_pool if cfg.rescue_lost else u_pool[tracked[u_pool]]
-        t2, d2, u_rest, _ = _match(iou, rest, low, None, cfg.second_match_thresh)
+        t2, d2, u_rest, _ = _match(iou, rest, low, None, cfg.second_match_thresh, groups)
         # 3. unconfirmed tracks vs the high detections left
         t3, d3, u_unconf, high_left = _match(iou, unconfirmed, high_left, fused,
-                                             cfg.unconfirmed_match_thresh)
+                                             cfg.unconfirmed_match_thresh, groups)
         ti, di = np.concatenate([t1, t2, t3]), np.concatenate([d1, d2, d3])
     else:  # no tracks or no detections: nothing matches
         ti = di = _NONE
@@ -206,7 +311,8 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         matched = ints[ti]
         # a re-activated (lost) track restarts its tracklet length
         matched[:, _LEN] = np.where(tracked[ti], matched[:, _LEN] + 1, 0)
-        matched[:, _END], matched[:, _STATUS], matched[:, _ACTIVE] = frame, TRACKED, 1
+        matched[:, _END] = frame if isinstance(frame, int) else frame[ti]
+        matched[:, _STATUS], matched[:, _ACTIVE] = TRACKED, 1
         ints[ti] = matched
     ints[u_rest[tracked[u_rest]], _STATUS] = LOST
 
@@ -214,27 +320,45 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
     keep[u_unconf] = False
     keep &= ~((ints[:, _STATUS] == LOST) & (frame - ints[:, _END] > max_lost))
 
-    # 4. births
+    # 4. births: each tracker numbers its new tracks on from its own next id
     born = high_left[s[high_left] >= cfg.det_thresh]
     n_born = len(born)
+    next_g = [st.next_id for st in states]
+    born_count = [n_born]
     if n_born:
         new_f = np.empty((n_born, kf.PACKED + 1))
         new_f[:, :kf.PACKED] = kf.initiate_packed(kf.xyxy_to_xyah(b[born]))
         new_f[:, _SCORE] = s[born]
         new_i = np.empty((n_born, 6), np.int64)
-        new_i[:, _ID] = np.arange(state.next_id, state.next_id + n_born)
-        new_i[:, _START:_LEN] = frame
-        new_i[:, _LEN], new_i[:, _STATUS], new_i[:, _ACTIVE] = 0, TRACKED, frame == 1
+        if groups is None:
+            new_i[:, _ID] = np.arange(next_g[0], next_g[0] + n_born)
+            born_frame: IntArray | int = frame
+        else:
+            born_g = det_g[born]
+            counts = np.bincount(born_g, minlength=n_groups)
+            born_count = counts.tolist()
+            first = np.cumsum(counts) - counts  # born is sorted, so grouped by tracker
+            new_i[:, _ID] = np.array(next_g)[born_g] + np.arange(n_born) - first[born_g]
+            born_frame = np.array(frame_g)[born_g]
+            track_g = np.concatenate([track_g, born_g])
+        new_i[:, _START], new_i[:, _END] = born_frame, born_frame
+        new_i[:, _LEN], new_i[:, _STATUS], new_i[:, _ACTIVE] = 0, TRACKED, born_frame == 1
         floats, ints = np.concatenate([floats, new_f]), np.concatenate([ints, new_i])
         keep = np.concatenate([keep, np.ones(n_born, np.bool_)])
+    elif groups is not None:
+        born_count = [0] * n_groups
 
-    # 5. duplicates: a tracked and a lost track on the same object; the younger goes
+    # 5. duplicates: a tracked and a lost track of one tracker on the same object;
+    #    the younger goes
     is_tracked = ints[:, _STATUS] == TRACKED
     live_t = (keep & is_tracked).nonzero()[0]
     live_l = (keep & ~is_tracked).nonzero()[0]
     if len(live_t) and len(live_l):
-        p, q = np.nonzero(iou_matrix(kf.xyah_to_xyxy(floats[live_t]),
-                                     kf.xyah_to_xyxy(floats[live_l])) > cfg.duplicate_iou)
+        same = iou_matrix(kf.xyah_to_xyxy(floats[live_t]),
+                          kf.xyah_to_xyxy(floats[live_l])) > cfg.duplicate_iou
+        if groups is not None:
+            same &= track_g[live_t][:, None] == track_g[live_l][None, :]
+        p, q = np.nonzero(same)
         if len(p):
             p, q = live_t[p], live_l[q]
             older_tracked = ints[p, _START] < ints[q, _START]  # tracked for longer
@@ -250,11 +374,26 @@ def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
         track_ids[det_rows[reported]] = ints[det_track[reported], _ID]
 
     floats, ints = floats[keep], ints[keep]
+    bounds = [0, len(ints)]
+    if groups is not None:
+        track_g = track_g[keep]
+        # each tracker's tracks in their order (its old ones, then its new ones), as
+        # one contiguous block per tracker
+        by_group = np.argsort(track_g, kind="stable")
+        floats, ints = floats[by_group], ints[by_group]
+        bounds = [0, *np.cumsum(np.bincount(track_g, minlength=n_groups)).tolist()]
     x, P = kf.unpack(floats[:, :kf.PACKED])
-    new_state = TrackerState.trusted(
-        ids=ints[:, _ID].copy(), x=x, P=P, status=ints[:, _STATUS].astype(np.uint8),
-        activated=ints[:, _ACTIVE] == 1, start_frame=ints[:, _START].copy(),
-        end_frame=ints[:, _END].copy(), tracklet_len=ints[:, _LEN].copy(),
-        score=floats[:, _SCORE].copy(), frame=frame, next_id=state.next_id + n_born,
-        last_t_s=t)
-    return new_state, track_ids
+    out: list[TrackerState] = []
+    for g in range(n_groups):
+        lo, hi = bounds[g], bounds[g + 1]
+        own = ints[lo:hi]
+        out.append(TrackerState.trusted(
+            ids=own[:, _ID].copy(), x=x[lo:hi], P=P[lo:hi],
+            status=own[:, _STATUS].astype(np.uint8), activated=own[:, _ACTIVE] == 1,
+            start_frame=own[:, _START].copy(), end_frame=own[:, _END].copy(),
+            tracklet_len=own[:, _LEN].copy(), score=floats[lo:hi, _SCORE].copy(),
+            frame=frame_g[g], next_id=next_g[g] + born_count[g], last_t_s=t))
+    if groups is None:
+        return out, [track_ids]
+    det_bounds = [0, *itertools.accumulate(n_det_g)]
+    return out, [track_ids[det_bounds[g]:det_bounds[g + 1]] for g in range(n_groups)]

@@ -28,7 +28,7 @@ from pgg.sim.walk import WalkConfig, walk_windows
 from pgg.stages import LocalGrounding
 from pgg.state import MemoryStore, RecordingKey
 from pgg.state.records import decode_state, encode_state
-from pgg.tracking import ByteTrackConfig
+from pgg.tracking import ByteTrackConfig, TrackerState, update
 
 
 @pytest.fixture(scope="module")
@@ -100,6 +100,39 @@ def test_a_clock_going_backwards_names_the_frame() -> None:
     with pytest.raises(InvalidInput) as err:
         track_window(_person_box_window([4.0], [[1, 1, 50, 90]]), trackers, cfg)
     assert err.value.field == "frames[0].t_s"
+
+
+def test_each_label_is_tracked_as_if_alone(walk: tuple[list[Window], list[Window]]) -> None:
+    """A frame's labels are tracked in one joint update; every detection gets the id
+    that its label's tracker gives it when it sees only that label's detections."""
+    _, stripped = walk
+    cfg = ByteTrackConfig(frame_rate=20.0)
+    trackers: dict[str, TrackerState] = {}
+    alone: dict[str, TrackerState] = {}
+    labels: set[str] = set()
+    for window in stripped:
+        tracked, trackers, _ = track_window(window, trackers, cfg)
+        got = [d.track_id for f in tracked.frames for d in f.detections]
+        want: list[str | None] = []
+        ids: dict[tuple[int, int], int] = {}
+        for label in sorted({d.label for f in window.frames for d in f.detections}):
+            labels.add(label)
+            state = alone.get(label, TrackerState.empty())
+            for k, frame in enumerate(window.frames):
+                rows = [i for i, d in enumerate(frame.detections) if d.label == label]
+                if rows:
+                    state, assigned = update(
+                        state, [frame.detections[i].bbox_xyxy_px for i in rows],
+                        [frame.detections[i].score for i in rows], frame.t_s, cfg)
+                    ids.update(zip(((k, i) for i in rows), assigned.tolist(), strict=True))
+            alone[label] = state
+        for k, frame in enumerate(window.frames):
+            for i in range(len(frame.detections)):
+                if ids[(k, i)] >= 0:
+                    want.append(f"{TRACK_PREFIX}{ids[(k, i)]}")
+        assert got == want
+    assert len(labels) >= 3
+    assert all(trackers[label] == alone[label] for label in labels)
 
 
 def test_untracked_walk_grounds_like_the_tracked_one(
