@@ -86,6 +86,15 @@ class _Decoder:
         return b"".join(parts)
 
 
+def route_path(scope: Scope) -> str:
+    """The request path without the app's ``root_path`` (as Starlette routes it: behind
+    a proxy that mounts the API under a prefix, ``uvicorn --root-path``, the ASGI
+    ``path`` carries the prefix)."""
+    path: str = scope.get("path", "")
+    root: str = scope.get("root_path", "")
+    return path[len(root):] if root and path.startswith(root) else path
+
+
 class BodyLimitMiddleware:
     """Reject bodies over a limit with 413 (via :class:`BodyTooLarge` and its handler), and
     decode ``gzip`` / ``deflate`` bodies (any other coding: 415, ``Accept-Encoding`` says
@@ -100,7 +109,8 @@ class BodyLimitMiddleware:
         app: the wrapped ASGI app.
         limit_bytes: default limit.
         limit_name: the setting named in the error, e.g. ``PGG_MAX_BODY_BYTES``.
-        overrides: exact path -> (limit_bytes, limit_name) for routes with their own limit.
+        overrides: exact route path (without ``root_path``) -> (limit_bytes,
+            limit_name) for routes with their own limit.
     """
 
     def __init__(self, app: ASGIApp, limit_bytes: int, limit_name: str = "PGG_MAX_BODY_BYTES",
@@ -113,7 +123,7 @@ class BodyLimitMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        limit, name = self.overrides.get(scope["path"], self.limit)
+        limit, name = self.overrides.get(route_path(scope), self.limit)
         headers = dict(scope.get("headers", ()))
         declared = headers.get(b"content-length", b"")
         coding = headers.get(b"content-encoding", b"").decode("latin-1").strip().lower()

@@ -26,6 +26,7 @@ from contextlib import asynccontextmanager, contextmanager
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from pgg.errors import InvalidInput, Overloaded
+from services.common.limits import route_path
 
 WINDOWS_ROUTE = ("POST", "/v1/windows")
 
@@ -104,13 +105,6 @@ class InflightLimit:
             yield
         finally:
             self.release()
-
-
-def route_path(scope: Scope) -> str:
-    """The request path without the app's ``root_path`` (as Starlette routes it)."""
-    path: str = scope.get("path", "")
-    root: str = scope.get("root_path", "")
-    return path[len(root):] if root and path.startswith(root) else path
 
 
 class InflightMiddleware:

@@ -6,6 +6,7 @@ import json
 from collections.abc import Callable
 from typing import Any
 
+import httpx
 import pytest
 from fastapi import FastAPI
 from svc_helpers import AppClient
@@ -238,6 +239,25 @@ def test_map_replace_and_bad_uploads(make_client: Make) -> None:
     assert ok.status_code == 200, ok.text
     assert ok.json()["buildings"] == before["buildings"]
     assert ok.json()["loaded_at_unix_s"] >= before["loaded_at_unix_s"]
+
+
+def test_the_map_limit_holds_under_a_root_path(make_client: Make) -> None:
+    """Behind a proxy that mounts the API under a prefix (uvicorn --root-path), a map
+    upload is held to PGG_MAX_MAP_BYTES, not to the smaller window body limit."""
+    size = len(BUNDLED_MAP.read_bytes())
+    api = make_client(create_app(GatewaySettings(max_body_bytes=size // 2,
+                                                 max_map_bytes=size + 10)))
+
+    async def put(content: bytes) -> httpx.Response:
+        transport = httpx.ASGITransport(app=api.app, root_path="/pgg")
+        async with httpx.AsyncClient(transport=transport, base_url="http://t") as client:
+            return await client.put("/pgg/v1/maps", params={"format": "osm.gz"},
+                                    content=content)
+
+    ok = api.run(put(BUNDLED_MAP.read_bytes()))
+    assert ok.status_code == 200, ok.text
+    over = api.run(put(b" " * (size + 11)))
+    assert _problem(over, 413)["limit"] == "PGG_MAX_MAP_BYTES"
 
 
 def test_health_ready_and_metrics(api: AppClient, walk: list[Window]) -> None:
