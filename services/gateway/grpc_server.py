@@ -6,7 +6,9 @@ convert back, and map errors through :data:`pgg.errors.ERROR_TABLE`:
 
 - unary calls end with the table's status code, the details ``"<field>:
   <reason>"`` (the error's message) and trailing metadata ``pgg-error-title``
-  and, for invalid input, ``pgg-error-field``;
+  and, for invalid input, ``pgg-error-field``; a call refused past the in-flight
+  limit also carries ``grpc-retry-pushback-ms`` (the REST ``Retry-After``), which
+  a client's gRPC retry policy honours;
 - ``StreamWindows`` answers every window with a ``StreamResponse`` carrying
   either the result or an ``Error`` with the same code, title, message and
   field, and keeps the stream open. Windows of one stream are grounded one
@@ -27,7 +29,7 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
-from pgg.errors import InvalidInput, PggError
+from pgg.errors import InvalidInput, Overloaded, PggError
 from pgg.pipeline import FinalizeResult, Submitted
 from pgg.schemas import Window
 from pgg.state import RecordingKey
@@ -72,6 +74,10 @@ def _trailers(error: PggError) -> tuple[tuple[str, str], ...]:
     trailers = [("pgg-error-title", error.title)]
     if isinstance(error, InvalidInput):
         trailers.append(("pgg-error-field", error.field))
+    if isinstance(error, Overloaded):
+        # gRPC's retry policy waits this long before its next attempt (gRFC A6);
+        # REST's Retry-After
+        trailers.append(("grpc-retry-pushback-ms", str(1000 * error.retry_after_s)))
     return tuple(trailers)
 
 

@@ -317,6 +317,9 @@ def test_past_the_inflight_limit_unary_calls_are_unavailable_and_streams_wait() 
                         window=_window("w1", 1)))
                 assert err.value.code() == grpc.StatusCode.UNAVAILABLE
                 assert "PGG_MAX_INFLIGHT=1" in (err.value.details() or "")
+                trailers = dict(err.value.trailing_metadata() or ())
+                assert trailers["grpc-retry-pushback-ms"] == "1000"  # REST's Retry-After: 1
+                assert trailers["pgg-error-title"] == "overloaded"
 
                 async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
                     for seq, window_id in ((2, "w2"), (3, "w3")):
@@ -339,5 +342,68 @@ def test_past_the_inflight_limit_unary_calls_are_unavailable_and_streams_wait() 
             await server.stop(None)
         assert pipeline.seen == ["held", "w2", "w3"]  # the refused unary never reached it
         assert limit.current == 0
+
+    asyncio.run(main())
+
+
+def test_a_refused_unary_call_is_retried_by_a_retry_policy_after_the_pushback() -> None:
+    """A client whose channel retries UNAVAILABLE (gRPC's retry policy, backoff 50 ms)
+    waits the refusal's pushback (1 s) instead: the slot, freed 0.3 s after the
+    refusal, is free for the second attempt. Without the pushback the second attempt
+    would come after 50 ms, be refused again and end the call."""
+    import json as _json
+
+    from services.gateway.inflight import InflightLimit
+
+    class Held(FakePipeline):
+        def __init__(self) -> None:
+            super().__init__()
+            self.gate = asyncio.Event()
+            self.holding = False
+
+        async def submit(self, window: Window) -> Submitted:
+            if window.window_id == "held":
+                self.holding = True
+                await self.gate.wait()
+            return await super().submit(window)
+
+    async def main() -> None:
+        pipeline = Held()
+        refusals: list[float] = []
+        loop = asyncio.get_running_loop()
+
+        def refused(_: Exception) -> None:
+            refusals.append(loop.time())
+            if len(refusals) == 1:
+                loop.call_later(0.3, pipeline.gate.set)
+
+        limit = InflightLimit(1, on_refused=refused)
+        port = _free_port()
+        server = await start_grpc_server(pipeline, port, inflight=limit)
+        retry = {"methodConfig": [{
+            "name": [{"service": "pgg.v1.Grounding"}],
+            "retryPolicy": {"maxAttempts": 2, "initialBackoff": "0.05s",
+                            "maxBackoff": "0.05s", "backoffMultiplier": 1,
+                            "retryableStatusCodes": ["UNAVAILABLE"]}}]}
+        options = [("grpc.enable_retries", 1), ("grpc.service_config", _json.dumps(retry))]
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}",
+                                                 options=options) as channel:
+                stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
+                first = asyncio.ensure_future(stub.GroundWindow(
+                    grounding_pb2.GroundWindowRequest(window=_window("held"))))
+                for _ in range(500):  # until "held" holds the only slot (at most 5 s)
+                    if pipeline.holding:
+                        break
+                    await asyncio.sleep(0.01)
+                assert pipeline.holding
+                reply = await stub.GroundWindow(grounding_pb2.GroundWindowRequest(
+                    window=_window("w1", 1)))
+                await first
+        finally:
+            await server.stop(None)
+        assert reply.window_id == "w1"
+        assert len(refusals) == 1  # refused once, then served on the retry
+        assert pipeline.seen == ["held", "w1"]
 
     asyncio.run(main())
