@@ -148,6 +148,39 @@ class EnuFrame:
         result: FloatArray = enu @ self._rotation + self._origin_ecef
         return result
 
+    def from_local_axes(self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike) -> FloatArray:
+        """Rotations (N, 3, 3) taking vectors in the ENU axes at each (lat, lon) into
+        this frame's axes: ``R0 @ R(lat, lon)^T`` (R as in :func:`enu_rotation`).
+
+        A robot's INS reports its attitude in the East-North-Up axes where it
+        stands; they turn against this frame's by about 1.6e-4 rad per km from the
+        origin (the tilt of the vertical, and the meridians' convergence), 0.5 m at
+        50 m range for a robot 50 km from the centre of a large map. Column 2 is
+        the local up in this frame's axes.
+        """
+        lat, lon, _ = check_geodetic(lat_deg, lon_deg, 0.0)
+        la, lo = np.atleast_1d(np.radians(lat)), np.atleast_1d(np.radians(lon))
+        sl, cl, sp, cp = np.sin(lo), np.cos(lo), np.sin(la), np.cos(la)
+        zero = np.zeros_like(la)
+        # R(lat, lon)^T: columns east, north, up in ECEF
+        local_t = np.stack([np.stack([-sl, -sp * cl, cp * cl], axis=-1),
+                            np.stack([cl, -sp * sl, cp * sl], axis=-1),
+                            np.stack([zero, cp, sp], axis=-1)], axis=-2)
+        result: FloatArray = self._rotation @ local_t
+        return result
+
+    def local_rpy(self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike,
+                  world_from_body: npt.ArrayLike) -> FloatArray:
+        """(N, 3) roll, pitch, yaw (rad) in the local ENU axes at each (lat, lon), as
+        an INS reports them, of attitudes ``world_from_body`` (N, 3, 3) in this
+        frame's axes: the inverse of turning a pose's attitude by
+        :meth:`from_local_axes`."""
+        from pgg.geo.rotations import matrix_to_rpy
+
+        axes = self.from_local_axes(lat_deg, lon_deg)
+        return matrix_to_rpy(np.swapaxes(axes, -1, -2) @ np.asarray(world_from_body,
+                                                                     dtype=np.float64))
+
     def vector_from_ecef(self, cov_or_vec: FloatArray) -> FloatArray:
         """Rotate a covariance (..., 3, 3) from ECEF axes into ENU axes."""
         r = self._rotation

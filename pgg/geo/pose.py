@@ -2,9 +2,10 @@
 
 Attitude is ``world_from_body`` with world = ENU at each sample's own position
 and body = REP-103 (see :mod:`pgg.geo.rotations`). Interpolated poses are
-expressed in one :class:`~pgg.geo.frames.EnuFrame`; the tilt between the ENU
-axes at the sample and at the frame origin (about 1e-4 rad per km) is
-neglected, so the frame origin should lie within a few km of the robot.
+expressed in one :class:`~pgg.geo.frames.EnuFrame`: positions and attitudes, the
+latter turned from the ENU axes at the interpolated position into the frame's
+(:meth:`~pgg.geo.frames.EnuFrame.from_local_axes`; about 1.6e-4 rad per km from
+the frame's origin).
 """
 
 from __future__ import annotations
@@ -126,7 +127,8 @@ class PoseTrack:
                     tolerance_s: float = DEFAULT_TIME_TOLERANCE_S) -> PoseSamples:
         """Poses at query times (N,) seconds, in ``frame``.
 
-        Position is linear in ENU, attitude slerp, sigmas linear. Queries up to
+        Position is linear in ENU, attitude slerp (in the local axes, then turned into
+        the frame's), sigmas linear. Queries up to
         ``tolerance_s`` outside ``[t_s[0], t_s[-1]]`` take the end sample.
 
         Raises:
@@ -152,7 +154,9 @@ class PoseTrack:
             frac = (tq - self.t_s[idx]) / (self.t_s[nxt] - self.t_s[idx])
         f = frac[:, None]
         pos = enu[idx] * (1.0 - f) + enu[nxt] * f
-        q = slerp(self.quat_xyzw[idx], self.quat_xyzw[nxt], frac)
+        q_local = slerp(self.quat_xyzw[idx], self.quat_xyzw[nxt], frac)
+        geo = frame.to_geodetic(pos)
+        rot = frame.from_local_axes(geo[:, 0], geo[:, 1]) @ quat_to_matrix(q_local)
         sig_p = self.sigma_pos_m[idx] * (1.0 - frac) + self.sigma_pos_m[nxt] * frac
         sig_y = self.sigma_yaw_rad[idx] * (1.0 - frac) + self.sigma_yaw_rad[nxt] * frac
-        return PoseSamples(pos, quat_to_matrix(q), q, sig_p, sig_y)
+        return PoseSamples(pos, rot, matrix_to_quat(rot), sig_p, sig_y)

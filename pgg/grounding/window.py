@@ -231,11 +231,15 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     camera, mount = camera_rig(window.camera)
     frames = window.frames
     t_f = np.array([f.t_s for f in frames])
-    rot_f = rpy_to_matrix([f.pose.roll_rad for f in frames], [f.pose.pitch_rad for f in frames],
-                          [f.pose.yaw_rad for f in frames])
-    pos_f = osm_map.frame.from_geodetic([f.pose.lat_deg for f in frames],
-                                        [f.pose.lon_deg for f in frames],
-                                        [f.pose.alt_m for f in frames])
+    lat_f, lon_f = [f.pose.lat_deg for f in frames], [f.pose.lon_deg for f in frames]
+    # The attitude is the INS's, in the East-North-Up axes where the robot stands
+    # (level_f); the map frame's axes are turned against them away from its origin.
+    level_f = rpy_to_matrix([f.pose.roll_rad for f in frames],
+                            [f.pose.pitch_rad for f in frames], [f.pose.yaw_rad for f in frames])
+    axes_f = osm_map.frame.from_local_axes(lat_f, lon_f)
+    rot_f = axes_f @ level_f
+    up_f = axes_f[:, :, 2]  # the local vertical, in map axes
+    pos_f = osm_map.frame.from_geodetic(lat_f, lon_f, [f.pose.alt_m for f in frames])
     sig_pos_f = np.array([f.pose.sigma_pos_m for f in frames])
     sig_yaw_f = np.array([f.pose.sigma_yaw_rad for f in frames])
     on_map_f = ~osm_map.outside(pos_f, cfg.off_map_margin_m)
@@ -268,14 +272,16 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
                               sigma_depth_m=(flat.depth_sigma[keep]
                                              if np.isfinite(flat.depth_sigma).any() else None))
         az = bearing_interval(camera, mount, rot_f[fi], bbox)
-        # Heights above the robot's own ground level (ground_height): the pose's
-        # altitude minus the body height. A pose error moves point and ground together.
-        ground_up = pos_f[fi, 2] - cfg.body_height_m
-        cam_up = proj.camera_enu[:, 2] - ground_up
-        heights = np.column_stack([proj.point_enu[:, 2] - ground_up, cam_up])
+        # Heights above the robot's own ground level (ground_height): along the local
+        # vertical, from the body height below the pose. A pose error moves point and
+        # ground together.
+        up = up_f[fi]
+        ground = pos_f[fi] - cfg.body_height_m * up
+        cam_up = np.einsum("ij,ij->i", proj.camera_enu - ground, up)
+        heights = np.column_stack([np.einsum("ij,ij->i", proj.point_enu - ground, up), cam_up])
         is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
         if cfg.association.facade_foot and is_bldg.any():
-            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, rot_f[fi[is_bldg]],
+            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, level_f[fi[is_bldg]],
                                                bbox[is_bldg], flat.depth[keep][is_bldg],
                                                cam_up[is_bldg])
     except InvalidInput as exc:
@@ -373,7 +379,8 @@ def foot_heights(camera: CameraModel, body_from_camera_rot: FloatArray,
     Args:
         camera: the camera model.
         body_from_camera_rot: (3, 3) rotation of the camera mount.
-        world_from_body_rot: (N, 3, 3) ENU-from-body rotations.
+        world_from_body_rot: (N, 3, 3) rotations from body to the local ENU axes
+            (the pose's attitude: up is the local vertical).
         bbox: (N, 4) boxes, pixels.
         depth_m: (N,) optical z (m).
         camera_height_m: (N,) the camera's height above the ground (m).

@@ -23,6 +23,7 @@ import numpy.typing as npt
 from scipy.signal import lfilter
 
 from pgg.errors import InvalidInput
+from pgg.geo.rotations import rpy_to_matrix
 from pgg.osm.features import key_to_id
 from pgg.osm.map import OsmMap
 from pgg.schemas import Detection, Frame, Pose, Window
@@ -106,6 +107,9 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
     measured = xy + pos_err
     geo = osm_map.frame.to_geodetic(np.column_stack([measured, np.zeros(len(t))]))
     yaw_meas = (yaw + yaw_err + np.pi) % (2.0 * np.pi) - np.pi
+    # the body is level in the map frame; the INS reports its attitude in the ENU
+    # axes where it (thinks it) stands
+    rpy_meas = osm_map.frame.local_rpy(geo[:, 0], geo[:, 1], rpy_to_matrix(0.0, 0.0, yaw_meas))
     sigma_pos = max(math.hypot(cfg.gnss_bias_sigma_m, cfg.gnss_white_sigma_m), 0.01)
     sigma_yaw = max(math.radians(cfg.heading_sigma_deg), 1e-4)
 
@@ -135,7 +139,10 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
         frames = [Frame(
             t_s=round(float(t[j]), 3),
             pose=Pose(lat_deg=round(float(geo[j, 0]), 7), lon_deg=round(float(geo[j, 1]), 7),
-                      alt_m=round(float(geo[j, 2]), 2), yaw_rad=round(float(yaw_meas[j]), 5),
+                      alt_m=round(float(geo[j, 2]), 2),
+                      roll_rad=round(float(rpy_meas[j, 0]), 6),
+                      pitch_rad=round(float(rpy_meas[j, 1]), 6),
+                      yaw_rad=round(float(rpy_meas[j, 2]), 5),
                       sigma_pos_m=round(sigma_pos, 3), sigma_yaw_rad=round(sigma_yaw, 5)),
             detections=per_frame[i]) for i, j in enumerate(sl)]
         mid = fpw // 2

@@ -20,6 +20,7 @@ import numpy as np
 import shapely
 
 from pgg.errors import InvalidInput
+from pgg.geo.rotations import rpy_to_matrix
 from pgg.osm.map import OsmMap
 from pgg.schemas import CameraInfo, Detection, Frame, Pose, Window
 
@@ -108,8 +109,11 @@ def walk_windows(osm_map: OsmMap, config: WalkConfig | None = None,
             measured = np.array([here.x, here.y]) + gnss_bias
             lat, lon, alt = osm_map.frame.to_geodetic(
                 [[measured[0], measured[1], 0.0]])[0]
-            pose = Pose(lat_deg=lat, lon_deg=lon, alt_m=alt, yaw_rad=yaw + rng.normal(0, 0.01),
-                        sigma_pos_m=cfg.gnss_sigma_m, sigma_yaw_rad=0.02)
+            # the INS's attitude, in the ENU axes where the robot (thinks it) stands
+            roll, pitch, yaw_local = osm_map.frame.local_rpy(
+                lat, lon, rpy_to_matrix(0.0, 0.0, yaw + rng.normal(0, 0.01)))[0]
+            pose = Pose(lat_deg=lat, lon_deg=lon, alt_m=alt, roll_rad=roll, pitch_rad=pitch,
+                        yaw_rad=yaw_local, sigma_pos_m=cfg.gnss_sigma_m, sigma_yaw_rad=0.02)
             dets = _building_detections(osm_map, cfg, rng, cam, yaw, fx, heights, seen)
             dets += _ground_detections(cfg, rng, fx, line, s, yaw, cam, path_key, t)
             frames.append(Frame(t_s=float(t), pose=pose, detections=dets))

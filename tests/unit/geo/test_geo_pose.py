@@ -29,10 +29,15 @@ def test_interpolation_hand_worked_midpoint() -> None:
     got = track().interpolate(FRAME, [10.5])
     ends = FRAME.from_geodetic(GOOD["lat_deg"][:2], GOOD["lon_deg"][:2], GOOD["alt_m"][:2])
     np.testing.assert_allclose(got.position_enu[0], ends.mean(axis=0), atol=1e-9)
-    # yaw 0 -> 1 rad at zero roll/pitch: halfway is yaw 0.5 rad.
+    # yaw 0 -> 1 rad at zero roll/pitch: halfway is yaw 0.5 rad in the robot's own
+    # ENU axes, turned into the frame's (the robot is 5.6 m north of its origin)
     c, s = np.cos(0.5), np.sin(0.5)
+    at = FRAME.to_geodetic(got.position_enu)
+    np.testing.assert_allclose(got.world_from_body_rot[0],
+                               FRAME.from_local_axes(at[:, 0], at[:, 1])[0]
+                               @ [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-12)
     np.testing.assert_allclose(got.world_from_body_rot[0], [[c, -s, 0], [s, c, 0], [0, 0, 1]],
-                               atol=1e-12)
+                               atol=2e-6)  # 1.6e-4 rad per km
     assert got.sigma_pos_m[0] == pytest.approx(1.5)
     assert got.sigma_yaw_rad[0] == pytest.approx(0.03)
 
@@ -43,14 +48,17 @@ def test_interpolation_matches_scipy_slerp_and_samples() -> None:
     got = tr.interpolate(FRAME, tq)
     key = Rotation.from_euler("ZYX", np.column_stack(
         [GOOD["yaw_rad"], GOOD["pitch_rad"], GOOD["roll_rad"]]))
-    want = Slerp(GOOD["t_s"], key)(tq).as_matrix()
-    np.testing.assert_allclose(got.world_from_body_rot, want, atol=1e-10)
+    # scipy's slerp of the attitudes in the robot's ENU axes, turned into the frame's
+    # (the turn itself is checked against PROJ in test_local_axes.py)
+    at = FRAME.to_geodetic(got.position_enu)
+    turned = FRAME.from_local_axes(at[:, 0], at[:, 1]) @ Slerp(GOOD["t_s"], key)(tq).as_matrix()
+    np.testing.assert_allclose(got.world_from_body_rot, turned, atol=1e-10)
     samples = FRAME.from_geodetic(GOOD["lat_deg"], GOOD["lon_deg"], GOOD["alt_m"])
     np.testing.assert_allclose(got.position_enu[[0, 2, 5]], samples, atol=1e-9)
     np.testing.assert_allclose(got.sigma_pos_m, np.interp(tq, GOOD["t_s"], GOOD["sigma_pos_m"]))
-    np.testing.assert_allclose(got.quat_xyzw, Slerp(GOOD["t_s"], key)(tq).as_quat()
-                               * np.where(Slerp(GOOD["t_s"], key)(tq).as_quat()[:, 3:] < 0,
-                                          -1, 1), atol=1e-10)
+    want = Rotation.from_matrix(turned).as_quat()
+    np.testing.assert_allclose(got.quat_xyzw, want * np.where(want[:, 3:] < 0, -1, 1),
+                               atol=1e-10)
 
 
 @pytest.mark.parametrize(("t", "sample"), [(9.96, 0), (13.04, 2)])
@@ -73,7 +81,8 @@ def test_single_sample_track_and_quaternion_input() -> None:
     one = PoseTrack.from_quaternions([5.0], [LAT0], [LON0], [ALT0], [[0, 0, 0, 2.0]], 1.0, 0.1)
     got = one.interpolate(FRAME, [4.99, 5.0, 5.03])
     np.testing.assert_allclose(got.position_enu, np.zeros((3, 3)), atol=1e-9)
-    np.testing.assert_allclose(got.world_from_body_rot, np.broadcast_to(np.eye(3), (3, 3, 3)))
+    np.testing.assert_allclose(got.world_from_body_rot, np.broadcast_to(np.eye(3), (3, 3, 3)),
+                               atol=1e-12)  # at the frame's origin: no turn
     assert len(one) == 1
 
 
