@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
+from pgg.demo import SAMPLE
 from pgg.errors import InvalidInput, NotFound
-from pgg.osm import BUNDLED_MAP, OsmMap
+from pgg.osm import BUNDLED_MAP, OsmMap, load_map
 from pgg.schemas import parse_window
 from pgg.sim import ScenarioConfig, config_from_json, read_recording, simulate, write_recording
 from pgg.sim.cli import add_simulate_command
@@ -68,3 +69,18 @@ def test_config_overrides() -> None:
     assert cfg.gnss_bias_sigma_m == 2.0 and cfg.person_speed_kmh == (4, 5)
     assert ScenarioConfig.noiseless().fp_per_frame == 0.0
     assert ScenarioConfig().focal_px == pytest.approx(2448 / 2 / 0.7002075, rel=1e-6)
+
+
+def test_the_bundled_sample_is_what_its_readme_command_simulates(tmp_path: Path) -> None:
+    """pgg/data/sample_recording/README.md says how the sample was made; the simulator
+    must still make it, line for line (else: regenerate it with that command)."""
+    assert "--seed 7 --minutes 2" in (SAMPLE / "README.md").read_text(encoding="utf-8")
+    rec = simulate(load_map(BUNDLED_MAP), seed=7, minutes=2.0, recording_id="vaduz-sample")
+    out = write_recording(rec, tmp_path / "sample")
+    for name in ("windows.jsonl", "truth.jsonl"):
+        with gzip.open(SAMPLE / f"{name}.gz", "rt", encoding="utf-8") as fh:
+            bundled = fh.read().splitlines()
+        made = (out / name).read_text(encoding="utf-8").splitlines()
+        assert len(made) == len(bundled) == 40
+        for k, (a, b) in enumerate(zip(made, bundled, strict=True)):
+            assert a == b, f"{name} line {k + 1} differs: regenerate the sample"
