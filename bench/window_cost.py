@@ -154,30 +154,36 @@ def without_ids(window: Window) -> Window:
     return window.model_copy(update={"frames": frames})
 
 
-def _track_per_label(windows: list[Window], config: ByteTrackConfig) -> int:
+def _track_per_label(windows: list[Window], config: ByteTrackConfig) -> list[list[str]]:
     """The baseline: each label's tracker over each window's frames, one update per
-    label and frame; returns the ids given (to check against ``track_window``)."""
+    label and frame; returns each frame's ids, in detection order, of the detections
+    given one (to check against ``track_window``, which drops the others)."""
     trackers: dict[str, TrackerState] = {}
-    given = 0
+    given: list[list[str]] = []
     for w in windows:
+        ids: dict[tuple[int, int], int] = {}
         for label in sorted({d.label for f in w.frames for d in f.detections}):
             state = trackers.get(label, TrackerState.empty())
-            for frame in w.frames:
-                dets = [d for d in frame.detections if d.label == label]
-                if dets:
-                    state, ids = bytetrack_update(state, [d.bbox_xyxy_px for d in dets],
-                                                  [d.score for d in dets], frame.t_s, config)
-                    given += int((ids >= 0).sum())
+            for k, frame in enumerate(w.frames):
+                rows = [i for i, d in enumerate(frame.detections) if d.label == label]
+                if rows:
+                    state, got = bytetrack_update(
+                        state, [frame.detections[i].bbox_xyxy_px for i in rows],
+                        [frame.detections[i].score for i in rows], frame.t_s, config)
+                    ids.update(zip(((k, i) for i in rows), got.tolist(), strict=True))
             trackers[label] = state
+        given.extend([f"pgg-{ids[(k, i)]}" for i in range(len(f.detections)) if ids[(k, i)] >= 0]
+                     for k, f in enumerate(w.frames))
     return given
 
 
-def _track_joint(windows: list[Window], config: ByteTrackConfig) -> int:
+def _track_joint(windows: list[Window], config: ByteTrackConfig) -> list[list[str]]:
+    """``track_window`` over the windows; each frame's ids, in detection order."""
     trackers: dict[str, TrackerState] = {}
-    given = 0
+    given: list[list[str]] = []
     for w in windows:
         tracked, trackers, _ = track_window(w, trackers, config)
-        given += sum(len(f.detections) for f in tracked.frames)
+        given.extend([str(d.track_id) for d in f.detections] for f in tracked.frames)
     return given
 
 
@@ -188,9 +194,8 @@ def measure_untracked(osm_map: OsmMap, windows: list[Window], repeat: int
     bare = [without_ids(w) for w in windows]
     cfg = win.GroundingConfig()
     assert cfg.tracking is not None
-    given = {_track_per_label(bare, cfg.tracking), _track_joint(bare, cfg.tracking)}
-    if len(given) != 1:
-        raise SystemExit(f"joint and per-label tracking gave different ids: {given}")
+    if _track_per_label(bare, cfg.tracking) != _track_joint(bare, cfg.tracking):
+        raise SystemExit("joint and per-label tracking gave different ids")
     out = {}
     for name, run in (("track_per_label", _track_per_label), ("track_window", _track_joint)):
         best = float("inf")

@@ -115,7 +115,8 @@ class CameraInfo(_Model):
 
 
 class Pose(_Model):
-    """Robot body pose: WGS84 position and REP-103 attitude (yaw CCW from East)."""
+    """Robot body pose: WGS84 position and REP-103 attitude (yaw CCW from East), the
+    attitude in the East-North-Up axes where the robot stands (as an INS reports it)."""
 
     lat_deg: float = Field(ge=-90.0, le=90.0, allow_inf_nan=False)
     lon_deg: float = Field(ge=-180.0, le=180.0, allow_inf_nan=False)

@@ -142,8 +142,10 @@ def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArr
     """Assign tracks ``rows`` to detections ``cols`` on ``1 - IoU`` (``1 - IoU * score``
     when ``det_scores`` is given: the reference's ``fuse_score``).
 
-    ``groups``: the group of every track and of every detection (:func:`update_many`);
-    only pairs of one group may match. None: one group.
+    ``groups``: the tracker of every track and of every detection (:func:`update_many`;
+    ``rows`` and ``cols`` ascending, so grouped by tracker): each tracker's tracks and
+    detections are assigned on their own, as its :func:`update` assigns them. None:
+    one tracker.
 
     Returns:
         ``(matched tracks, their detections, unmatched tracks, unmatched detections)``
@@ -154,10 +156,23 @@ def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArr
     sim = iou.take(rows, 0).take(cols, 1)
     if det_scores is not None:
         sim *= det_scores.take(cols)
-    allowed = (None if groups is None
-               else groups[0].take(rows)[:, None] == groups[1].take(cols)[None, :])
-    r, c, u_r, u_c = assign(1.0 - sim, cost_limit, allowed)
-    return rows.take(r), cols.take(c), rows.take(u_r), cols.take(u_c)
+    if groups is None:
+        r, c, u_r, u_c = assign(1.0 - sim, cost_limit)
+        return rows.take(r), cols.take(c), rows.take(u_r), cols.take(u_c)
+    row_g, col_g = groups[0].take(rows), groups[1].take(cols)
+    both = np.intersect1d(row_g, col_g)
+    r_lo, r_hi = np.searchsorted(row_g, both), np.searchsorted(row_g, both, side="right")
+    c_lo, c_hi = np.searchsorted(col_g, both), np.searchsorted(col_g, both, side="right")
+    got_r, got_c = [_NONE], [_NONE]
+    for a, b, c, d in zip(r_lo.tolist(), r_hi.tolist(), c_lo.tolist(), c_hi.tolist(),
+                          strict=True):
+        r, c_, _, _ = assign(1.0 - sim[a:b, c:d], cost_limit)
+        got_r.append(r + a)
+        got_c.append(c_ + c)
+    mr, mc = np.concatenate(got_r), np.concatenate(got_c)
+    free_r, free_c = np.ones(len(rows), np.bool_), np.ones(len(cols), np.bool_)
+    free_r[mr], free_c[mc] = False, False
+    return rows.take(mr), cols.take(mc), rows[free_r], cols[free_c]
 
 
 def update(state: TrackerState, boxes: npt.ArrayLike, scores: npt.ArrayLike,
@@ -194,13 +209,11 @@ def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
     """:func:`update` of G independent trackers on one frame, in one vectorized pass.
 
     Tracker g folds in ``boxes[g]`` and ``scores[g]``; its tracks meet only its own
-    detections (each association is one assignment over every tracker's rows and
-    columns, the pairs of two trackers forbidden, which decomposes into the
-    trackers' own assignments), its ids, frame count and buffer are its own.
-    The result is each tracker's :func:`update`, to the bit, wherever each of its
-    assignments has one optimum (a tie between equally good matchings is broken
-    over the joint matrix). pgg tracks a frame's labels this way: one call per
-    frame instead of one per label and frame.
+    detections (each tracker's block of each association is assigned on its own),
+    its ids, frame count and buffer are its own; everything else (prediction, IoU,
+    Kalman updates, births, duplicates) runs once over all trackers' tracks. The
+    result is each tracker's :func:`update`, to the bit. pgg tracks a frame's labels
+    this way: one call per frame instead of one per label and frame.
 
     Returns:
         ``(new_states, track_ids)``, one each per tracker, as :func:`update` returns.
@@ -226,7 +239,7 @@ def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
     t = float(frame_t)
     max_lost = cfg.max_time_lost
     steps_g = [_frames_elapsed(st, t, cfg) for st in states]
-    frame_g = [st.frame + k for st, k in zip(states, steps_g, strict=True)]
+    frame_g = [int(st.frame) + k for st, k in zip(states, steps_g, strict=True)]
     n_tracks_g = [len(st.ids) for st in states]
     if n_groups == 1:
         (state,) = states
@@ -311,7 +324,7 @@ def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
         matched = ints[ti]
         # a re-activated (lost) track restarts its tracklet length
         matched[:, _LEN] = np.where(tracked[ti], matched[:, _LEN] + 1, 0)
-        matched[:, _END] = frame if isinstance(frame, int) else frame[ti]
+        matched[:, _END] = frame if groups is None else frame[ti]
         matched[:, _STATUS], matched[:, _ACTIVE] = TRACKED, 1
         ints[ti] = matched
     ints[u_rest[tracked[u_rest]], _STATUS] = LOST
@@ -323,7 +336,7 @@ def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
     # 4. births: each tracker numbers its new tracks on from its own next id
     born = high_left[s[high_left] >= cfg.det_thresh]
     n_born = len(born)
-    next_g = [st.next_id for st in states]
+    next_g = [int(st.next_id) for st in states]
     born_count = [n_born]
     if n_born:
         new_f = np.empty((n_born, kf.PACKED + 1))

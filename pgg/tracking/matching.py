@@ -33,13 +33,9 @@ def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
-def assign(cost: FloatArray, cost_limit: float,
-           allowed: npt.NDArray[np.bool_] | None = None,
+def assign(cost: FloatArray, cost_limit: float
            ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """:func:`linear_assignment` as four index arrays, for the tracker's hot path.
-
-    ``allowed`` (M, N): the pairs that may match at all (None: every pair); a
-    forbidden pair gains nothing, as one over the limit, and is never matched.
 
     Returns:
         ``(matched rows, their columns, unmatched rows, unmatched columns)``, int64;
@@ -48,12 +44,8 @@ def assign(cost: FloatArray, cost_limit: float,
     m, n = cost.shape
     gain = cost - cost_limit
     np.minimum(gain, 0.0, out=gain)  # a pair over the limit gains nothing
-    if allowed is not None:
-        gain[~allowed] = 0.0
     rows, cols = linear_sum_assignment(gain)
     ok = cost[rows, cols] <= cost_limit
-    if allowed is not None:
-        ok &= allowed[rows, cols]
     rows, cols = rows[ok], cols[ok]
     used_rows, used_cols = np.zeros(m, np.bool_), np.zeros(n, np.bool_)
     used_rows[rows] = True

@@ -1,9 +1,12 @@
 """Several ByteTrack trackers on one frame in one call (``update_many``): each
 tracker's result is its own ``update``'s, on real MOT15 detections split into
-independent streams that are updated on different frames, plus the bad paths."""
+independent streams that are updated on different frames, at exact cost limits,
+plus the bad paths. (``update`` itself, one tracker, is pinned to motmetrics'
+MOT15 figures in test_mot_tud_campus.py.)"""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +86,41 @@ def test_streams_with_no_detections_on_a_frame_age_their_tracks() -> None:
                                [f[1] for f in frame], k / FPS, cfg)
     assert joint == alone
     assert len(joint[0]) == 0 and len(joint[1]) == 1  # a's track outlived the buffer
+
+
+def test_pairs_at_exactly_the_cost_limit_match_as_with_one_tracker() -> None:
+    """A pair whose cost equals the limit is a match for its tracker alone; another
+    tracker's tracks and detections in the same call must not take it away."""
+    # match_thresh 1.0 (a valid limit): a detection overlapping no track costs 1.0
+    cfg = ByteTrackConfig(match_thresh=1.0)
+    empty = TrackerState.empty()
+    a, _ = update(empty, [[0, 0, 10, 10], [50, 0, 60, 10]], [0.9, 0.9], 0.0, cfg)
+    b, _ = update(empty, [[0, 0, 10, 10]], [0.9], 0.0, cfg)
+    far = [[300.0, 300.0, 310.0, 310.0]]
+    want = [update(a, far, [0.9], 1 / 30, cfg), update(b, far, [0.9], 1 / 30, cfg)]
+    got_states, got_ids = update_many([a, b], [far, far], [[0.9], [0.9]], 1 / 30, cfg)
+    assert [ids.tolist() for ids in got_ids] == [w[1].tolist() for w in want] == [[1], [1]]
+    assert all(g == w[0] for g, w in zip(got_states, want, strict=True))
+    # default limits, integer boxes: the unconfirmed stage's 1 - IoU * 0.97 is 0.7
+    # exactly for tracker a's only pair
+    def unconfirmed(boxes: list[list[float]]) -> TrackerState:
+        state, _ = update(TrackerState.empty(), np.zeros((0, 4)), [], 0.0)
+        return update(state, boxes, [0.9] * len(boxes), 1 / 30)[0]
+
+    a = unconfirmed([[20, 19, 37, 36]])
+    b = unconfirmed([[300, 300, 340, 380], [500, 300, 540, 380]])
+    box_a, box_b = [[4.0, 14.0, 34.0, 34.0]], [[301.0, 301.0, 341.0, 381.0]]
+    want = [update(b, box_b, [0.9], 2 / 30), update(a, box_a, [0.97], 2 / 30)]
+    got_states, got_ids = update_many([b, a], [box_b, box_a], [[0.9], [0.97]], 2 / 30)
+    assert [ids.tolist() for ids in got_ids] == [w[1].tolist() for w in want] == [[1], [1]]
+    assert all(g == w[0] for g, w in zip(got_states, want, strict=True))
+
+
+def test_a_numpy_frame_count_is_a_frame_count() -> None:
+    state, _ = update(TrackerState.empty(), [[0.0, 0.0, 10.0, 10.0]], [0.9], 0.0)
+    state = dataclasses.replace(state, frame=np.int64(state.frame))
+    again, ids = update(state, [[0.0, 0.0, 10.0, 10.0]], [0.9], 1 / 30)
+    assert ids.tolist() == [1] and again.frame == 2
 
 
 def test_a_bad_box_names_its_tracker_and_row() -> None:
