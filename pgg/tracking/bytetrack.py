@@ -324,7 +324,7 @@ def update_many(states: Sequence[TrackerState], boxes: Sequence[npt.ArrayLike],
         matched = ints[ti]
         # a re-activated (lost) track restarts its tracklet length
         matched[:, _LEN] = np.where(tracked[ti], matched[:, _LEN] + 1, 0)
-        matched[:, _END] = frame if groups is None else frame[ti]
+        matched[:, _END] = frame if isinstance(frame, int) else frame[ti]  # int: one tracker
         matched[:, _STATUS], matched[:, _ACTIVE] = TRACKED, 1
         ints[ti] = matched
     ints[u_rest[tracked[u_rest]], _STATUS] = LOST
