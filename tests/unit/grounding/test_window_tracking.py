@@ -4,6 +4,7 @@ windows through the stored records (in memory and through a state store)."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 from collections import Counter
 from typing import Any
 
@@ -113,23 +114,23 @@ def test_each_label_is_tracked_as_if_alone(walk: tuple[list[Window], list[Window
     for window in stripped:
         tracked, trackers, _ = track_window(window, trackers, cfg)
         got = [d.track_id for f in tracked.frames for d in f.detections]
-        want: list[str | None] = []
+        # (frame, detection, its label) in window order; each label's own stream of
+        # frames through its own tracker
+        rows = [(k, i, d.label) for k, f in enumerate(window.frames)
+                for i, d in enumerate(f.detections)]
         ids: dict[tuple[int, int], int] = {}
-        for label in sorted({d.label for f in window.frames for d in f.detections}):
-            labels.add(label)
-            state = alone.get(label, TrackerState.empty())
-            for k, frame in enumerate(window.frames):
-                rows = [i for i, d in enumerate(frame.detections) if d.label == label]
-                if rows:
-                    state, assigned = update(
-                        state, [frame.detections[i].bbox_xyxy_px for i in rows],
-                        [frame.detections[i].score for i in rows], frame.t_s, cfg)
-                    ids.update(zip(((k, i) for i in rows), assigned.tolist(), strict=True))
+        labels.update(label for _, _, label in rows)
+        for label, state in {lab: alone.get(lab, TrackerState.empty())
+                             for _, _, lab in rows}.items():
+            for k, of_frame in itertools.groupby((r for r in rows if r[2] == label),
+                                                 key=lambda r: r[0]):
+                mine = [window.frames[k].detections[i] for _, i, _ in of_frame]
+                state, assigned = update(state, [d.bbox_xyxy_px for d in mine],
+                                         [d.score for d in mine], window.frames[k].t_s, cfg)
+                at = [i for i, d in enumerate(window.frames[k].detections) if d.label == label]
+                ids.update(((k, i), tid) for i, tid in zip(at, assigned.tolist(), strict=True))
             alone[label] = state
-        for k, frame in enumerate(window.frames):
-            for i in range(len(frame.detections)):
-                if ids[(k, i)] >= 0:
-                    want.append(f"{TRACK_PREFIX}{ids[(k, i)]}")
+        want = [f"{TRACK_PREFIX}{ids[(k, i)]}" for k, i, _ in rows if ids[(k, i)] >= 0]
         assert got == want
     assert len(labels) >= 3
     assert all(trackers[label] == alone[label] for label in labels)

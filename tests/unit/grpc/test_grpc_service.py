@@ -55,6 +55,32 @@ class FakePipeline:
                               windows_applied=3, speeds=[], matches=[])
 
 
+class HeldPipeline(FakePipeline):
+    """A FakePipeline whose window "held" waits inside until ``gate`` is set."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.gate = asyncio.Event()
+        self.holding = False
+
+    async def submit(self, window: Window) -> Submitted:
+        if window.window_id == "held":
+            self.holding = True
+            await self.gate.wait()
+        return await super().submit(window)
+
+    async def hold(self, stub: Any) -> asyncio.Future[Any]:
+        """Send window "held" as a unary call and wait until it is inside (<= 5 s)."""
+        call = asyncio.ensure_future(stub.GroundWindow(
+            grounding_pb2.GroundWindowRequest(window=_window("held"))))
+        for _ in range(500):
+            if self.holding:
+                break
+            await asyncio.sleep(0.01)
+        assert self.holding
+        return call
+
+
 def _window(window_id: str, seq: int = 0, lat_deg: float = 47.14) -> window_pb2.Window:
     return window_pb2.Window(
         robot_id="r1", recording_id="rec", window_id=window_id, seq=seq, t_start_s=0.0,
@@ -285,33 +311,15 @@ def test_past_the_inflight_limit_unary_calls_are_unavailable_and_streams_wait() 
     applied would make its retry late (409), the window lost."""
     from services.gateway.inflight import InflightLimit
 
-    class Held(FakePipeline):
-        def __init__(self) -> None:
-            super().__init__()
-            self.gate = asyncio.Event()
-            self.holding = False
-
-        async def submit(self, window: Window) -> Submitted:
-            if window.window_id == "held":
-                self.holding = True
-                await self.gate.wait()
-            return await super().submit(window)
-
     async def main() -> None:
-        pipeline = Held()
+        pipeline = HeldPipeline()
         port = _free_port()
         limit = InflightLimit(1)
         server = await start_grpc_server(pipeline, port, inflight=limit)
         try:
             async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
                 stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
-                first = asyncio.ensure_future(stub.GroundWindow(
-                    grounding_pb2.GroundWindowRequest(window=_window("held"))))
-                for _ in range(500):  # until "held" holds the only slot (at most 5 s)
-                    if pipeline.holding:
-                        break
-                    await asyncio.sleep(0.01)
-                assert pipeline.holding
+                first = await pipeline.hold(stub)
                 with pytest.raises(grpc.aio.AioRpcError) as err:
                     await stub.GroundWindow(grounding_pb2.GroundWindowRequest(
                         window=_window("w1", 1)))
@@ -355,20 +363,8 @@ def test_a_refused_unary_call_is_retried_by_a_retry_policy_after_the_pushback() 
 
     from services.gateway.inflight import InflightLimit
 
-    class Held(FakePipeline):
-        def __init__(self) -> None:
-            super().__init__()
-            self.gate = asyncio.Event()
-            self.holding = False
-
-        async def submit(self, window: Window) -> Submitted:
-            if window.window_id == "held":
-                self.holding = True
-                await self.gate.wait()
-            return await super().submit(window)
-
     async def main() -> None:
-        pipeline = Held()
+        pipeline = HeldPipeline()
         refusals: list[float] = []
         loop = asyncio.get_running_loop()
 
@@ -390,13 +386,7 @@ def test_a_refused_unary_call_is_retried_by_a_retry_policy_after_the_pushback() 
             async with grpc.aio.insecure_channel(f"127.0.0.1:{port}",
                                                  options=options) as channel:
                 stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
-                first = asyncio.ensure_future(stub.GroundWindow(
-                    grounding_pb2.GroundWindowRequest(window=_window("held"))))
-                for _ in range(500):  # until "held" holds the only slot (at most 5 s)
-                    if pipeline.holding:
-                        break
-                    await asyncio.sleep(0.01)
-                assert pipeline.holding
+                first = await pipeline.hold(stub)
                 reply = await stub.GroundWindow(grounding_pb2.GroundWindowRequest(
                     window=_window("w1", 1)))
                 await first
