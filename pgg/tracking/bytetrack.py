@@ -35,7 +35,7 @@ import numpy.typing as npt
 from pgg.errors import Conflict, InvalidInput
 from pgg.tracking import box_kalman as kf
 from pgg.tracking.config import ByteTrackConfig
-from pgg.tracking.matching import assign, iou_matrix
+from pgg.tracking.matching import assign, assign_pairs, iou_matrix
 from pgg.tracking.state import LOST, TRACKED, TrackerState
 
 FloatArray = npt.NDArray[np.float64]
@@ -160,15 +160,17 @@ def _match(iou: FloatArray, rows: IntArray, cols: IntArray, det_scores: FloatArr
         r, c, u_r, u_c = assign(1.0 - sim, cost_limit)
         return rows.take(r), cols.take(c), rows.take(u_r), cols.take(u_c)
     row_g, col_g = groups[0].take(rows), groups[1].take(cols)
-    both = np.intersect1d(row_g, col_g)
-    r_lo, r_hi = np.searchsorted(row_g, both), np.searchsorted(row_g, both, side="right")
-    c_lo, c_hi = np.searchsorted(col_g, both), np.searchsorted(col_g, both, side="right")
+    n_groups = int(max(row_g[-1], col_g[-1])) + 1
+    # each tracker's block: rows r_at[g]:r_at[g + 1], columns c_at[g]:c_at[g + 1]
+    r_at = np.searchsorted(row_g, np.arange(n_groups + 1)).tolist()
+    c_at = np.searchsorted(col_g, np.arange(n_groups + 1)).tolist()
     got_r, got_c = [_NONE], [_NONE]
-    for a, b, c, d in zip(r_lo.tolist(), r_hi.tolist(), c_lo.tolist(), c_hi.tolist(),
-                          strict=True):
-        r, c_, _, _ = assign(1.0 - sim[a:b, c:d], cost_limit)
-        got_r.append(r + a)
-        got_c.append(c_ + c)
+    for g in range(n_groups):
+        a, b, c, d = r_at[g], r_at[g + 1], c_at[g], c_at[g + 1]
+        if a < b and c < d:
+            r, c_ = assign_pairs(1.0 - sim[a:b, c:d], cost_limit)
+            got_r.append(r + a)
+            got_c.append(c_ + c)
     mr, mc = np.concatenate(got_r), np.concatenate(got_c)
     free_r, free_c = np.ones(len(rows), np.bool_), np.ones(len(cols), np.bool_)
     free_r[mr], free_c[mc] = False, False

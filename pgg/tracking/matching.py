@@ -11,6 +11,8 @@ IntArray = npt.NDArray[np.int64]
 
 _NO_MATCHES = np.empty((0, 2), np.int64)
 _NO_MATCHES.flags.writeable = False
+_NO_PAIRS = np.empty(0, np.int64)
+_NO_PAIRS.flags.writeable = False
 
 
 def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -33,6 +35,17 @@ def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
     return out
 
 
+def assign_pairs(cost: FloatArray, cost_limit: float) -> tuple[IntArray, IntArray]:
+    """The matched ``(rows, columns)`` of :func:`assign`, without the unmatched ones."""
+    if cost.min() > cost_limit:  # no pair within the limit: nothing to solve
+        return _NO_PAIRS, _NO_PAIRS
+    gain = cost - cost_limit
+    np.minimum(gain, 0.0, out=gain)  # a pair over the limit gains nothing
+    rows, cols = linear_sum_assignment(gain)
+    ok = cost[rows, cols] <= cost_limit
+    return rows[ok], cols[ok]
+
+
 def assign(cost: FloatArray, cost_limit: float
            ) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """:func:`linear_assignment` as four index arrays, for the tracker's hot path.
@@ -42,11 +55,7 @@ def assign(cost: FloatArray, cost_limit: float
         ``cost`` must have at least one row and one column.
     """
     m, n = cost.shape
-    gain = cost - cost_limit
-    np.minimum(gain, 0.0, out=gain)  # a pair over the limit gains nothing
-    rows, cols = linear_sum_assignment(gain)
-    ok = cost[rows, cols] <= cost_limit
-    rows, cols = rows[ok], cols[ok]
+    rows, cols = assign_pairs(cost, cost_limit)
     used_rows, used_cols = np.zeros(m, np.bool_), np.zeros(n, np.bool_)
     used_rows[rows] = True
     used_cols[cols] = True
