@@ -196,14 +196,14 @@ def measure_untracked(osm_map: OsmMap, windows: list[Window], repeat: int
     assert cfg.tracking is not None
     if _track_per_label(bare, cfg.tracking) != _track_joint(bare, cfg.tracking):
         raise SystemExit("joint and per-label tracking gave different ids")
-    out = {}
-    for name, run in (("track_per_label", _track_per_label), ("track_window", _track_joint)):
-        best = float("inf")
-        for _ in range(repeat):
+    runs = {"track_per_label": _track_per_label, "track_window": _track_joint}
+    best = dict.fromkeys(runs, float("inf"))
+    for _ in range(repeat):  # interleaved: this machine's speed drifts within minutes
+        for name, run in runs.items():
             t0 = time.process_time()
             run(bare, cfg.tracking)
-            best = min(best, time.process_time() - t0)
-        out[name] = 1e3 * best / len(bare)
+            best[name] = min(best[name], time.process_time() - t0)
+    out = {name: 1e3 * b / len(bare) for name, b in best.items()}
     out["ground_window"] = 1e3 * min(_replay(osm_map, bare, cfg) for _ in range(repeat)) / len(bare)
     return out
 

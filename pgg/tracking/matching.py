@@ -11,8 +11,6 @@ IntArray = npt.NDArray[np.int64]
 
 _NO_MATCHES = np.empty((0, 2), np.int64)
 _NO_MATCHES.flags.writeable = False
-_NO_PAIRS = np.empty(0, np.int64)
-_NO_PAIRS.flags.writeable = False
 
 
 def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -37,8 +35,6 @@ def iou_matrix(a: FloatArray, b: FloatArray) -> FloatArray:
 
 def assign_pairs(cost: FloatArray, cost_limit: float) -> tuple[IntArray, IntArray]:
     """The matched ``(rows, columns)`` of :func:`assign`, without the unmatched ones."""
-    if cost.min() > cost_limit:  # no pair within the limit: nothing to solve
-        return _NO_PAIRS, _NO_PAIRS
     gain = cost - cost_limit
     np.minimum(gain, 0.0, out=gain)  # a pair over the limit gains nothing
     rows, cols = linear_sum_assignment(gain)
