@@ -14,6 +14,7 @@ import numpy.typing as npt
 from pyproj import Transformer
 
 from pgg.errors import InvalidInput
+from pgg.geo.rotations import matrix_to_rpy
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -66,15 +67,14 @@ def ecef_to_geodetic(ecef_m: npt.ArrayLike) -> FloatArray:
     return np.column_stack([lat, lon, alt])
 
 
-def enu_rotation(lat0_deg: float, lon0_deg: float) -> FloatArray:
-    """Rotation matrix R (3, 3) with enu = R @ (ecef - ecef_origin)."""
+def enu_rotation(lat0_deg: npt.ArrayLike, lon0_deg: npt.ArrayLike) -> FloatArray:
+    """Rotation matrix R (3, 3) with enu = R @ (ecef - ecef_origin); for arrays of
+    origins (N,), one per origin (N, 3, 3)."""
     lat, lon = np.radians(lat0_deg), np.radians(lon0_deg)
     sl, cl, sp, cp = np.sin(lon), np.cos(lon), np.sin(lat), np.cos(lat)
-    return np.array([
-        [-sl, cl, 0.0],
-        [-sp * cl, -sp * sl, cp],
-        [cp * cl, cp * sl, sp],
-    ])
+    rows = ((-sl, cl, np.zeros_like(sl)), (-sp * cl, -sp * sl, cp), (cp * cl, cp * sl, sp))
+    out: FloatArray = np.stack([np.stack(row, axis=-1) for row in rows], axis=-2)
+    return out
 
 
 @dataclass(frozen=True)
@@ -159,14 +159,8 @@ class EnuFrame:
         the local up in this frame's axes.
         """
         lat, lon, _ = check_geodetic(lat_deg, lon_deg, 0.0)
-        la, lo = np.atleast_1d(np.radians(lat)), np.atleast_1d(np.radians(lon))
-        sl, cl, sp, cp = np.sin(lo), np.cos(lo), np.sin(la), np.cos(la)
-        zero = np.zeros_like(la)
-        # R(lat, lon)^T: columns east, north, up in ECEF
-        local_t = np.stack([np.stack([-sl, -sp * cl, cp * cl], axis=-1),
-                            np.stack([cl, -sp * sl, cp * sl], axis=-1),
-                            np.stack([zero, cp, sp], axis=-1)], axis=-2)
-        result: FloatArray = self._rotation @ local_t
+        local = enu_rotation(np.atleast_1d(lat), np.atleast_1d(lon))  # (N, 3, 3)
+        result: FloatArray = self._rotation @ np.swapaxes(local, -1, -2)
         return result
 
     def local_rpy(self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike,
@@ -175,8 +169,6 @@ class EnuFrame:
         an INS reports them, of attitudes ``world_from_body`` (N, 3, 3) in this
         frame's axes: the inverse of turning a pose's attitude by
         :meth:`from_local_axes`."""
-        from pgg.geo.rotations import matrix_to_rpy
-
         axes = self.from_local_axes(lat_deg, lon_deg)
         return matrix_to_rpy(np.swapaxes(axes, -1, -2) @ np.asarray(world_from_body,
                                                                      dtype=np.float64))
