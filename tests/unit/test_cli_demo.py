@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -48,6 +50,17 @@ def test_map_info_and_clip(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
                  "-o", str(out)]) == 0
     small = load_map(out)
     assert 0 < len(small.buildings) < info["buildings"]
+
+
+def test_python_dash_m_pgg_is_the_pgg_command(tmp_path: Path) -> None:
+    src = DATA / "vaduz_centre.osm.gz"
+    run = subprocess.run([sys.executable, "-m", "pgg", "map", "info", str(src), "--json"],
+                         capture_output=True, text=True, check=False, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert json.loads(run.stdout)["buildings"] == len(load_map(src).buildings)
+    bad = subprocess.run([sys.executable, "-m", "pgg", "no-such-command"],
+                         capture_output=True, text=True, check=False, timeout=120)
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
 
 
 def test_malformed_map_is_a_clean_error(tmp_path: Path,
