@@ -12,7 +12,7 @@ import base64
 import tempfile
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Annotated, Literal, Protocol
 
@@ -24,6 +24,7 @@ from pgg.augment.template import template_description
 from pgg.augment.vlm import VlmClient, VlmSettings
 from pgg.errors import InvalidInput, PggError, UpstreamUnavailable
 from pgg.grounding.feature_geometry import prepare_map
+from pgg.grounding.persons import in_frame
 from pgg.grounding.window import (
     GroundingConfig,
     RecordingState,
@@ -272,7 +273,12 @@ def state_facts(osm_map: OsmMap, state: RecordingState, config: GroundingConfig,
 
     With ``smoothed`` the speeds are RTS-smoothed over the whole history
     (persons with one observation are left out), else the filter's current ones.
+    Person tracks of another map's frame (the map was replaced) are carried over
+    to ``osm_map``'s first (:func:`pgg.grounding.persons.in_frame`).
     """
+    origin = osm_map.frame.origin
+    state = replace(state, persons={name: in_frame(track, origin)
+                                    for name, track in state.persons.items()})
     matches = facts_for(osm_map, {n: n.split(":", 1)[0] for n in state.beliefs}, state.beliefs, {},
                         languages=config.name_languages)
     if smoothed:

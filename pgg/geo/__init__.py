@@ -7,6 +7,7 @@ from pgg.geo.frames import (
     check_geodetic,
     ecef_to_geodetic,
     enu_rotation,
+    frame_change,
     geodetic_to_ecef,
 )
 from pgg.geo.pose import DEFAULT_TIME_TOLERANCE_S, PoseSamples, PoseTrack
@@ -49,6 +50,7 @@ __all__ = [
     "depth_sigma_m",
     "ecef_to_geodetic",
     "enu_rotation",
+    "frame_change",
     "geodetic_to_ecef",
     "matrix_to_quat",
     "matrix_to_rpy",

@@ -77,6 +77,19 @@ def enu_rotation(lat0_deg: npt.ArrayLike, lon0_deg: npt.ArrayLike) -> FloatArray
     return out
 
 
+def frame_change(from_origin: tuple[float, float, float],
+                 to_origin: tuple[float, float, float]) -> tuple[FloatArray, FloatArray]:
+    """``(M (3, 3), t (3,))`` with ``enu_to = M @ enu_from + t`` for every point: the
+    rigid motion from the ENU frame at ``from_origin`` to the one at ``to_origin``
+    (each ``(lat_deg, lon_deg, alt_m)``), as ECEF between the two frames' rotations.
+    """
+    c = geodetic_to_ecef(*zip(from_origin, to_origin, strict=True))
+    r_from, r_to = enu_rotation(from_origin[0], from_origin[1]), enu_rotation(*to_origin[:2])
+    m: FloatArray = r_to @ r_from.T
+    t: FloatArray = r_to @ (c[0] - c[1])
+    return m, t
+
+
 @dataclass(frozen=True)
 class EnuFrame:
     """A local East-North-Up tangent frame anchored at a WGS84 origin.
@@ -110,6 +123,12 @@ class EnuFrame:
     def rotation(self) -> FloatArray:
         """R (3, 3) with enu = R @ (ecef - origin_ecef)."""
         return self._rotation.copy()
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        """``(lat0_deg, lon0_deg, alt0_m)``: what names the frame (equal frames, equal
+        origins)."""
+        return (float(self.lat0_deg), float(self.lon0_deg), float(self.alt0_m))
 
     @property
     def origin_ecef(self) -> FloatArray:

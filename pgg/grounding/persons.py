@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from pgg.geo.frames import frame_change
 from pgg.grounding.fold import Folded, fold, history_sums, pooled_scale
 from pgg.grounding.kalman import (
     KalmanConfig,
@@ -56,6 +57,12 @@ class PersonTrack:
         pseudonym: the person's name in the recording (``Person_01``).
         folded: the sums of the history folded away (None: nothing folded; the
             kept history is the whole track).
+        frame_origin: ``(lat_deg, lon_deg, alt_m)`` of the ENU frame (a map's,
+            :attr:`pgg.geo.EnuFrame.origin`) that the positions, velocities and
+            covariances are in; None: not known (a track this window made, or a
+            record written before frames were kept), taken as the map's. A map
+            replaced under an open recording has another frame:
+            :func:`in_frame` carries the track over.
     """
 
     state: KalmanState
@@ -64,6 +71,7 @@ class PersonTrack:
     r_enu: list[FloatArray] = field(default_factory=list)
     pseudonym: str = ""
     folded: Folded | None = None
+    frame_origin: tuple[float, float, float] | None = None
 
     @property
     def n_observations(self) -> int:
@@ -82,6 +90,48 @@ class PersonTrack:
         if f is None:
             return self.t_s[0], self.z_enu[0], np.asarray(self.r_enu[0])
         return f.first_t_s, f.first_z_enu, np.array(f.first_r_enu).reshape(2, 2)
+
+
+def in_frame(track: PersonTrack, origin: tuple[float, float, float]) -> PersonTrack:
+    """``track`` in the ENU frame at ``origin`` (``(lat_deg, lon_deg, alt_m)``).
+
+    A track already there, or of no known frame (taken as that one), is returned as
+    it is but for its ``frame_origin``. Otherwise every position, velocity and
+    covariance moves by the rigid motion between the two frames
+    (:func:`pgg.geo.frame_change`), restricted to east/north: a person's point is
+    taken on its frame's horizontal plane, which tilts against the other by the
+    angle between the origins' verticals (1.6e-4 rad a kilometre), so a point a few
+    metres off the plane moves by under a millimetre more or less. Speeds and the
+    spread of the history are kept; their frame is the new one.
+    """
+    if track.frame_origin is None or track.frame_origin == origin:
+        return track if track.frame_origin == origin else replace(track, frame_origin=origin)
+    m, t = frame_change(track.frame_origin, origin)
+    a, b = m[:2, :2], t[:2]
+    # the state [e, ve, n, vn]: positions move, velocities turn
+    j = np.zeros((4, 4))
+    j[np.ix_([0, 2], [0, 2])] = a
+    j[np.ix_([1, 3], [1, 3])] = a
+    shift = np.array([b[0], 0.0, b[1], 0.0])
+    state = replace(track.state, x=j @ track.state.x + shift, P=j @ track.state.P @ j.T)
+    z = np.asarray(track.z_enu, dtype=np.float64).reshape(-1, 2) @ a.T + b
+    r = a @ np.asarray(track.r_enu, dtype=np.float64).reshape(-1, 2, 2) @ a.T
+    folded = track.folded
+    if folded is not None:
+        e0, n0 = (a @ np.asarray(folded.first_z_enu) + b).tolist()
+        r0 = (a @ np.asarray(folded.first_r_enu).reshape(2, 2) @ a.T).ravel().tolist()
+        prior_x, prior_p = folded.prior_x, folded.prior_p
+        if folded.n_samples:  # else no prior: all zeros
+            prior_x = tuple((j @ np.asarray(prior_x) + shift).tolist())
+            upper = np.triu_indices(4)
+            p = np.zeros((4, 4))
+            p[upper] = prior_p
+            p = p + np.triu(p, 1).T
+            prior_p = tuple((j @ p @ j.T)[upper].tolist())
+        folded = replace(folded, first_z_enu=(e0, n0), first_r_enu=tuple(r0),
+                         prior_x=prior_x, prior_p=prior_p)
+    return replace(track, state=state, z_enu=[(e, n) for e, n in z.tolist()], r_enu=list(r),
+                   folded=folded, frame_origin=origin)
 
 
 def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
@@ -172,6 +222,7 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
     for name, track_rows in by_track.items():
         track = persons.get(name)
         kept: list[int] = []  # the rows the history keeps
+        accepted: set[int] = set()  # those of them the filter folded in
         if track is None:
             first = track_rows[0]
             if not valid[first]:
@@ -181,6 +232,7 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
                                             cov[first, :2, :2], cfg.kalman),
                                 pseudonym=pseudonyms[name])
             kept.append(first)
+            accepted.add(first)
             track_rows = track_rows[1:]
         state = track.state
         for is_valid, group in groupby(track_rows, key=valid.__getitem__):
@@ -202,15 +254,21 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
             # (a gate that locked onto bled samples early rejects the person's own).
             # A skipped one is a second box of the same track in one frame.
             rejected += len(run.rejected)
-            left_out = set(run.skipped)
+            left_out, out = set(run.skipped), set(run.rejected)
             kept += [i for k, i in enumerate(run_rows) if k not in left_out]
+            accepted.update(i for k, i in enumerate(run_rows)
+                            if k not in left_out and k not in out)
+        last_t_s = track.t_s[-1] if track.t_s else -math.inf
+        # the first row appended (which a later one at its time may stand in for)
+        appended = next((i for i in kept if times[i] > last_t_s), None)
+        kept = _increasing(kept, times, last_t_s, accepted)
         # the input state's lists are copied, never appended to
         persons[name] = PersonTrack(state, track.t_s + [times[i] for i in kept],
                                     track.z_enu + [(e, n) for e, n in point[kept, :2].tolist()],
                                     track.r_enu + [cov[i, :2, :2] for i in kept],
-                                    track.pseudonym, track.folded)
-        if kept:
-            first_kept[name] = kept[0]
+                                    track.pseudonym, track.folded, track.frame_origin)
+        if appended is not None:
+            first_kept[name] = appended
     if failed:
         # tracks are independent, but one by one in time order the error was that
         # of the failed row that came first: its own checks raise it here
@@ -225,6 +283,28 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
     for name in sorted(first_kept, key=lambda n: position[first_kept[n]]):
         touched[name] = "person"
     return list(by_track), {name: times[i] for name, i in first_kept.items()}
+
+
+def _increasing(kept: list[int], times: list[float], last_t_s: float,
+                accepted: set[int]) -> list[int]:
+    """The rows of ``kept`` (in time order) that a history ending at ``last_t_s`` keeps:
+    its times strictly increasing, one observation a time.
+
+    A rejected observation is kept without moving the filter's time, so a second
+    one at its time is not skipped by the filter (a frame both windows were cut at,
+    resent; two boxes of the track in one frame after a rejected first). Of
+    this window's rows at one time the first the filter folded in stands, else the
+    first; a row at the time the history already ends with is left out.
+    """
+    out: list[int] = []
+    for i in kept:
+        if times[i] > last_t_s:
+            out.append(i)
+            last_t_s = times[i]
+        elif (out and times[out[-1]] == times[i] and i in accepted
+              and out[-1] not in accepted):
+            out[-1] = i
+    return out
 
 
 def latest_person_tracks(persons: Mapping[str, PersonTrack], names: Iterable[str],

@@ -39,7 +39,7 @@ from pgg.grounding.exclusion import covisible_pairs, exclude
 from pgg.grounding.facts import EVIDENCE_TOP, distance_bearing, facts_for, finalize
 from pgg.grounding.observations import Observations
 from pgg.grounding.osm_link import associate, own_path_updates
-from pgg.grounding.persons import PersonTrack, update_persons
+from pgg.grounding.persons import PersonTrack, in_frame, update_persons
 from pgg.grounding.recording import (
     GALLERY,
     ROBOT_PATH_TRACK,
@@ -247,8 +247,11 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
     if unconfirmed:
         skipped["unconfirmed_track"] = unconfirmed
+    # person tracks of another map's frame (the map was replaced) come over to this one
+    origin = osm_map.frame.origin
+    persons = {name: in_frame(track, origin) for name, track in state.persons.items()}
     work = _Work(window, state, t_f, rot_f, pos_f, sig_pos_f, on_map_f, flat, skipped,
-                 dict(state.beliefs), dict(state.persons))
+                 dict(state.beliefs), persons)
     if not len(flat.label):
         return work
     _check_boxes(flat, camera)
@@ -347,6 +350,8 @@ def _finish(osm_map: OsmMap, work: _Work, cfg: GroundingConfig,
     n_persons = state.n_persons if gallery is None else gallery.next_index - 1
     for name in touched:
         if name.startswith("person:"):
+            if persons[name].frame_origin is None:  # a track this window made
+                persons[name] = replace(persons[name], frame_origin=osm_map.frame.origin)
             seen_at[name] = persons[name].state.x[[0, 2]].copy()  # [e, ve, n, vn]
     rot_end = work.rot_f[-1]
     yaw_end = float(np.arctan2(rot_end[1, 0], rot_end[0, 0]))

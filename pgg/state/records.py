@@ -7,7 +7,7 @@ two states are equal exactly when their records are byte-equal.
 record name             bytes
 ======================  ===================================================================
 ``"<label>:<track>"``   :meth:`TrackBelief.to_bytes` (building and path tracks)
-``"person:<track>"``    person header ``<BBHI`` (format 2, flags, pseudonym bytes P, T kept
+``"person:<track>"``    person header ``<BBHI`` (format 3, flags, pseudonym bytes P, T kept
                         observations), :meth:`KalmanState.to_bytes` (128 B; it keeps the
                         upper triangle of the covariance, so when the filter's covariance is
                         not bit-exactly symmetric, flag bit 1, its strict lower triangle
@@ -18,14 +18,17 @@ record name             bytes
                         (2) and ``r_enu`` (4, row-major), residual-quartile sum m, the
                         prior: ``t_s``, ``x`` (4) and the upper triangle of ``P`` (10),
                         all zeros while no sample is counted;
-                        :class:`pgg.grounding.fold.Folded`), the pseudonym
+                        :class:`pgg.grounding.fold.Folded`), the origin of the ENU frame
+                        the track is in ``<3d`` (24 B: ``lat_deg``, ``lon_deg``, ``alt_m``; all
+                        NaN: not known; :attr:`PersonTrack.frame_origin`), the pseudonym
                         (UTF-8), then little-endian float64 arrays of the kept history:
                         ``t_s`` (T,), ``z_enu`` (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored
                         as its upper triangle (T, 3) when every matrix is bit-exactly
                         symmetric (flag bit 0), else whole (T, 4): 8 + 128 (+ 48) + 220 +
-                        P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
-                        (64: under 4 KB). Format 1 (still read, as a track with nothing
-                        folded) is the same without the 220 folded bytes.
+                        24 + P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
+                        (64: under 4 KB). Formats 2 and 1 (still read, as a track of no
+                        known frame; format 1 also with nothing folded) are the same
+                        without the origin, and format 1 without the 220 folded bytes.
 ``"_meta"``             ``<B3xqqd``: format 2, ``n_persons``, ``windows_applied``,
                         ``t_last_s`` (NaN: none) (28 B); format 1 (still read, as no
                         ``t_last_s``) is the first 20 B
@@ -71,7 +74,7 @@ class CorruptRecord(PggError):
 
 
 _META_FORMAT = 2
-_PERSON_FORMAT = 2
+_PERSON_FORMAT = 3
 _META = struct.Struct("<B3xqqd")
 _META_V1 = struct.Struct("<B3xqq")
 _PERSON = struct.Struct("<BBHI")
@@ -79,6 +82,8 @@ _PERSON = struct.Struct("<BBHI")
 #: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum,
 #: prior t_s, prior x (4), prior P's upper triangle (10)
 _FOLDED = struct.Struct("<III26d")
+#: the frame origin: lat_deg, lon_deg, alt_m (all NaN: not known)
+_ORIGIN = struct.Struct("<3d")
 #: Bytes of the prior at the end of the folded block.
 _PRIOR_BYTES = 15 * 8
 _KALMAN_BYTES = 128
@@ -109,7 +114,8 @@ def encode_person(track: PersonTrack) -> bytes:
     p_lower = b"" if P[_TRIL].tobytes() == P.T[_TRIL].tobytes() else P[_TRIL].tobytes()
     flags = (_SYMMETRIC if symmetric else 0) | (_P_LOWER if p_lower else 0)
     return b"".join([_PERSON.pack(_PERSON_FORMAT, flags, len(name), n),
-                     track.state.to_bytes(), p_lower, _encode_folded(track.folded), name,
+                     track.state.to_bytes(), p_lower, _encode_folded(track.folded),
+                     _ORIGIN.pack(*(track.frame_origin or (math.nan,) * 3)), name,
                      t.tobytes(), z.tobytes(), np.ascontiguousarray(r_body, "<f8").tobytes()])
 
 
@@ -173,12 +179,34 @@ def _person_layout(data: bytes) -> tuple[int, int, int, int, int, int]:
     fmt, flags, n_name, n = _PERSON.unpack_from(data)
     width = 3 if flags & _SYMMETRIC else 4
     n_lower = 6 if flags & _P_LOWER else 0
-    head = _PERSON.size + _KALMAN_BYTES + 8 * n_lower + (_FOLDED.size if fmt == 2 else 0)
-    if fmt not in (1, _PERSON_FORMAT) or len(data) != head + n_name + 8 * n * (3 + width):
+    head = (_PERSON.size + _KALMAN_BYTES + 8 * n_lower + (_FOLDED.size if fmt >= 2 else 0)
+            + (_ORIGIN.size if fmt >= 3 else 0))
+    if fmt not in (1, 2, _PERSON_FORMAT) or len(data) != head + n_name + 8 * n * (3 + width):
         raise InvalidInput("person", f"format {fmt} with {len(data)} bytes is not a "
-                                     f"version-1 or -{_PERSON_FORMAT} person of {n} "
+                                     f"version-1 to -{_PERSON_FORMAT} person of {n} "
                                      "observations")
     return fmt, n_name, n, width, n_lower, head
+
+
+def _folded_offset(n_lower: int) -> int:
+    """Where a format-2 or -3 person record's folded block starts."""
+    return _PERSON.size + _KALMAN_BYTES + 8 * n_lower
+
+
+def _decode_origin(data: bytes, n_lower: int) -> tuple[float, float, float] | None:
+    """A format-3 person record's frame origin (None: all NaN, not known).
+
+    Raises:
+        InvalidInput: partly NaN, or not a WGS84 position.
+    """
+    values = _ORIGIN.unpack_from(data, _folded_offset(n_lower) + _FOLDED.size)
+    if all(math.isnan(v) for v in values):
+        return None
+    lat, lon, alt = values
+    if not (all(map(math.isfinite, values)) and abs(lat) <= 90.0 and abs(lon) <= 180.0
+            and abs(alt) <= 1.0e5):
+        raise InvalidInput("person", f"frame origin {values} is not a WGS84 position")
+    return lat, lon, alt
 
 
 def decode_person(data: bytes) -> PersonTrack:
@@ -192,7 +220,8 @@ def decode_person(data: bytes) -> PersonTrack:
     state = KalmanState.from_bytes(data[_PERSON.size:_PERSON.size + _KALMAN_BYTES])
     if n_lower:
         state.P[_TRIL] = np.frombuffer(data, "<f8", n_lower, _PERSON.size + _KALMAN_BYTES)
-    folded = _decode_folded(data, head - _FOLDED.size) if fmt == 2 else None
+    folded = _decode_folded(data, _folded_offset(n_lower)) if fmt >= 2 else None
+    origin = _decode_origin(data, n_lower) if fmt >= 3 else None
     pseudonym = data[head:head + n_name].decode()
     off = head + n_name
     t = np.frombuffer(data, "<f8", n, off)
@@ -216,7 +245,8 @@ def decode_person(data: bytes) -> PersonTrack:
         raise InvalidInput("person", "observation times are not strictly increasing")
     return PersonTrack(state=state, t_s=t.tolist(),
                        z_enu=list(zip(z[:, 0].tolist(), z[:, 1].tolist(), strict=True)),
-                       r_enu=list(r), pseudonym=pseudonym, folded=folded)
+                       r_enu=list(r), pseudonym=pseudonym, folded=folded,
+                       frame_origin=origin)
 
 
 def encode_state(state: RecordingState) -> dict[str, bytes]:
@@ -315,12 +345,14 @@ def check_records(records: Mapping[str, bytes]) -> None:
             elif name.startswith(TRACKER_PREFIX):
                 TrackerState.check_bytes(data)
             elif name.startswith(PERSON_PREFIX):
-                fmt, n_name, _, _, _, head = _person_layout(data)
+                fmt, n_name, _, _, n_lower, head = _person_layout(data)
                 if data[_PERSON.size] != 1:
                     raise InvalidInput("kalman_state",
                                        f"expected {_KALMAN_BYTES} bytes of version 1")
-                if fmt == 2:
-                    _decode_folded(data, head - _FOLDED.size)
+                if fmt >= 2:
+                    _decode_folded(data, _folded_offset(n_lower))
+                if fmt >= 3:
+                    _decode_origin(data, n_lower)
                 data[head:head + n_name].decode()
             else:
                 TrackBelief.check_bytes(data)

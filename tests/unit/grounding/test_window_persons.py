@@ -38,6 +38,8 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
     rejected = 0
     own: set[str] = set()
     first_new: dict[str, float] = {}
+    # per track: whether its history's last entry was folded in, and appended here
+    last_in: dict[str, tuple[bool, bool]] = {}
     for i in sorted(rows, key=times.__getitem__):
         name = f"person:{tracks[i]}"
         t = times[i]
@@ -48,6 +50,7 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
                                 list(track.r_enu), track.pseudonym, track.folded)
             persons[name] = track
             own.add(name)
+        folded_in = True
         if track is None:
             track = PersonTrack(kalman_init(t, z, r, cfg.kalman), pseudonym=pseudonyms[name])
             own.add(name)
@@ -61,15 +64,26 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
                                            cfg.kalman.gate_chi2 if gated else None)
             if updated is None:
                 rejected += 1
+                folded_in = False
             else:
                 track = replace(track, state=KalmanState(*updated, t, old.n + 1))
         else:
             track = replace(track, state=kalman_step(track.state, t, z, r, cfg.kalman))
+        persons[name] = track
+        entry = (float(z[0]), float(z[1]))
+        if track.t_s and t <= track.t_s[-1]:
+            # a second observation at the history's last time: it stands in for a
+            # rejected one of this window, else it is left out
+            was_in, here = last_in.get(name, (True, False))
+            if folded_in and not was_in and here:
+                track.z_enu[-1], track.r_enu[-1] = entry, r
+                last_in[name] = (True, True)
+            continue
         first_new.setdefault(name, t)
         track.t_s.append(t)
-        track.z_enu.append((float(z[0]), float(z[1])))
+        track.z_enu.append(entry)
         track.r_enu.append(r)
-        persons[name] = track
+        last_in[name] = (folded_in, True)
         touched[name] = "person"
     skipped["person_outliers"] = rejected
     return sorted(own), first_new

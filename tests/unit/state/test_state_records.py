@@ -35,8 +35,12 @@ FOLDED = Folded(speed_sum_kmh=4321.5, sigma_sum_kmh=-0.0, n_samples=987, n_obs=1
                 quartile_sum_m=123.0625, quartile_weight=1100, prior_t_s=61.2,
                 prior_x=(10.5, -1.25, float(np.nextafter(3.0, 4.0)), -0.0),
                 prior_p=(0.25, 0.0625, 0.01, -0.001, 0.5, 0.002, 0.003, 0.3, 0.07, 0.45))
-#: Bytes of the folded block a format-2 record has after the Kalman state.
+#: Bytes of the folded block a format-2 or -3 record has after the Kalman state.
 FOLD_BYTES = 220
+#: Bytes of the frame origin a format-3 record has after the folded block.
+ORIGIN_BYTES = 24
+#: The bundled Vaduz map's frame origin, as a track grounded there carries it.
+VADUZ = (47.1383493, 9.5233054, 0.0)
 #: Bytes of the prior (t_s, x 4, P's upper triangle 10) at the folded block's end.
 PRIOR_BYTES = 15 * 8
 
@@ -61,6 +65,7 @@ def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> Per
 def _assert_person_equal(a: PersonTrack, b: PersonTrack) -> None:
     assert a.pseudonym == b.pseudonym
     assert a.folded == b.folded
+    assert a.frame_origin == b.frame_origin
     assert a.state.t_s == b.state.t_s and a.state.n == b.state.n
     assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.P, b.state.P)
     assert a.t_s == b.t_s and a.z_enu == b.z_enu
@@ -100,8 +105,12 @@ def test_person_round_trip_and_size(n: int, symmetric: bool) -> None:
     track = _person(n, symmetric, pseudonym="Person_ü7")
     data = encode_person(track)
     width = 3 if symmetric or n == 0 else 4
-    assert len(data) == 8 + 128 + FOLD_BYTES + len("Person_ü7".encode()) + 8 * n * (3 + width)
+    assert len(data) == (8 + 128 + FOLD_BYTES + ORIGIN_BYTES + len("Person_ü7".encode())
+                         + 8 * n * (3 + width))
     _assert_person_equal(track, decode_person(data))
+    track.frame_origin = VADUZ
+    assert len(encode_person(track)) == len(data)
+    _assert_person_equal(track, decode_person(encode_person(track)))
     track.folded = FOLDED
     data = encode_person(track)
     back = decode_person(data)
@@ -140,8 +149,36 @@ def test_format_1_records_still_decode_as_nothing_folded(n: int) -> None:
     _assert_person_equal(track, back)
     check_records({"person:old": data})
     assert decode_state({"person:old": data}).persons["person:old"].t_s == track.t_s
-    # written back, it is format 2
-    assert encode_person(back)[0] == 2 and len(encode_person(back)) == len(data) + FOLD_BYTES
+    # written back, it is format 3
+    assert encode_person(back)[0] == 3
+    assert len(encode_person(back)) == len(data) + FOLD_BYTES + ORIGIN_BYTES
+
+
+def test_format_2_records_still_decode_as_of_no_known_frame() -> None:
+    track = _person(7, pseudonym="Person_02")
+    track.folded = FOLDED
+    track.frame_origin = VADUZ
+    new = encode_person(track)
+    at = 8 + 128 + FOLD_BYTES  # symmetric P: no lower triangle
+    old = b"\x02" + new[1:at] + new[at + ORIGIN_BYTES:]  # the format-2 layout
+    check_records({"person:old": old})
+    back = decode_person(old)
+    assert back.frame_origin is None
+    track.frame_origin = None
+    _assert_person_equal(track, back)
+
+
+@pytest.mark.parametrize("origin", [(math.nan, 9.5, 455.0), (95.0, 9.5, 455.0),
+                                    (47.1, math.inf, 455.0), (47.1, 9.5, 2.0e5)])
+def test_a_record_whose_frame_origin_is_no_position_does_not_decode(
+        origin: tuple[float, float, float]) -> None:
+    track = _person(3)
+    at = 8 + 128 + FOLD_BYTES
+    data = encode_person(track)
+    bad = data[:at] + struct.pack("<3d", *origin) + data[at + ORIGIN_BYTES:]
+    for check in (decode_state, check_records):
+        with pytest.raises(PggError, match="frame origin"):
+            check({"person:p": bad})
 
 
 def _folded_record() -> bytes:
@@ -160,7 +197,7 @@ FOLD_AT = 8 + 128  # symmetric P in _person: no lower triangle
     FOLDED_RECORD + b"\x00",  # padded
     FOLDED_RECORD[:FOLD_AT] + FOLDED_RECORD[FOLD_AT + FOLD_BYTES:],  # folded block missing
     b"\x01" + FOLDED_RECORD[1:],  # format 1 with a folded block: wrong length
-    b"\x03" + FOLDED_RECORD[1:],  # unknown format
+    b"\x04" + FOLDED_RECORD[1:],  # unknown format
     # "nothing folded" (n_obs 0) with sums left in the block
     FOLDED_RECORD[:FOLD_AT] + bytes(4) + FOLDED_RECORD[FOLD_AT + 4:],
     # no sample counted (n_samples 0), yet a prior
@@ -168,7 +205,7 @@ FOLD_AT = 8 + 128  # symmetric P in _person: no lower triangle
     # the prior missing (a 100-byte block, as before the prior)
     FOLDED_RECORD[:FOLD_AT + FOLD_BYTES - PRIOR_BYTES] + FOLDED_RECORD[FOLD_AT + FOLD_BYTES:],
 ])
-def test_bad_format_2_records_raise_pgg_error_naming_the_record(data: bytes) -> None:
+def test_bad_format_3_records_raise_pgg_error_naming_the_record(data: bytes) -> None:
     with pytest.raises(PggError, match="state record 'person:p9' does not decode"):
         decode_state({"person:p9": data})
     with pytest.raises(PggError, match="state record 'person:p9' does not decode") as info:
@@ -216,7 +253,7 @@ def test_sizes_of_a_realistic_track() -> None:
                            persons={"person:p1": _person(60)}, n_persons=1, windows_applied=9)
     records = encode_state(state)
     assert len(records["building:b1"]) == 40 + 16 * 8
-    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + 9 + 48 * 60 == 3245
+    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + ORIGIN_BYTES + 9 + 48 * 60 == 3269
     assert len(records[META]) == 28
     _assert_state_equal(state, decode_state(records))
 
@@ -261,7 +298,7 @@ PERSON = next(n for n in sorted(RECORDS) if n.startswith("person:"))
 BUILDING = next(n for n in sorted(RECORDS) if n.startswith("building:"))
 TRACKER = f"{TRACKER_PREFIX}person"
 # header, Kalman, P's lower triangle, folded block
-PSEUDONYM = 8 + 128 + (48 if RECORDS[PERSON][1] & 2 else 0) + FOLD_BYTES
+PSEUDONYM = 8 + 128 + (48 if RECORDS[PERSON][1] & 2 else 0) + FOLD_BYTES + ORIGIN_BYTES
 
 
 def _with(name: str, edit: int | slice, value: bytes = b"") -> tuple[str, bytes]:
