@@ -32,16 +32,31 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 
-def covisible_pairs(track_index: npt.ArrayLike, frame: npt.ArrayLike) -> IntArray:
+#: Most pairs of simultaneous tracks of one kind a window's exclusion takes (each
+#: frame's k tracks make k (k - 1) / 2, counted per frame before the pairs seen in
+#: several frames are merged). A real window holds a few hundred (tens of facades
+#: or ways a frame); a window of thousands of one-detection tracks would hold
+#: millions, each costing the exclusion's arrays K entries: such a window is
+#: grounded without it (``covisible_pairs`` returns None).
+MAX_COVISIBLE_PAIRS = 250_000
+
+
+def covisible_pairs(track_index: npt.ArrayLike, frame: npt.ArrayLike,
+                    max_pairs: int = MAX_COVISIBLE_PAIRS) -> IntArray | None:
     """Pairs of distinct tracks with an observation in a common frame.
+
+    Memory and time grow with the pairs, not with the square of the tracks: each
+    frame's tracks are paired among themselves and the pairs merged.
 
     Args:
         track_index: (N,) track of each observation (>= 0).
         frame: (N,) frame of each observation (any int64 or float64 label:
             observations with equal labels are simultaneous).
+        max_pairs: most pairs over the frames (each frame's counted on its own).
 
     Returns:
-        int64 (P, 2), each unordered pair once, ``a < b``, sorted.
+        int64 (P, 2), each unordered pair once, ``a < b``, sorted; None when the
+        frames hold more than ``max_pairs`` pairs.
     """
     ti = np.asarray(track_index, dtype=np.int64).reshape(-1)
     fr = np.asarray(frame).reshape(-1)
@@ -51,11 +66,20 @@ def covisible_pairs(track_index: npt.ArrayLike, frame: npt.ArrayLike) -> IntArra
         return np.zeros((0, 2), np.int64)
     _, f_code = np.unique(fr, return_inverse=True)
     n_t = int(ti.max()) + 1
-    seen = np.zeros((n_t, int(f_code.max()) + 1), dtype=np.float64)
-    seen[ti, f_code.reshape(-1)] = 1.0
-    together = seen @ seen.T > 0.0
-    a, b = np.nonzero(np.triu(together, k=1))
-    return np.column_stack([a, b]).astype(np.int64)
+    # each (frame, track) once, grouped by frame, tracks ascending within a frame
+    seen = np.unique(f_code.reshape(-1).astype(np.int64) * n_t + ti)
+    frames, tracks = seen // n_t, seen % n_t
+    starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
+    sizes = np.diff(np.r_[starts, len(seen)])
+    if int((sizes * (sizes - 1) // 2).sum()) > max_pairs:
+        return None
+    # element p of a frame of size k starting at s pairs with s + k - 1 - p later ones
+    end = np.repeat(starts + sizes, sizes)
+    later = end - np.arange(len(seen)) - 1
+    a = np.repeat(np.arange(len(seen)), later)
+    b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
+    codes = np.unique(tracks[a] * n_t + tracks[b])  # a < b within a frame
+    return np.column_stack([codes // n_t, codes % n_t]).astype(np.int64)
 
 
 def exclude(beliefs: Sequence[TrackBelief], pairs: npt.ArrayLike,

@@ -7,11 +7,15 @@ import math
 import numpy as np
 import pytest
 
+from pgg.demo import SAMPLE
 from pgg.errors import InvalidInput
 from pgg.grounding import AssociationConfig, CandidateRows, Observations, TrackBelief
+from pgg.grounding import window as win
 from pgg.grounding.config import IMPROVEMENTS, config_by_name
 from pgg.grounding.exclusion import covisible_pairs, exclude
 from pgg.grounding.likelihood import bleed_observations, height_log_likelihood, log_likelihoods
+from pgg.osm.load import BUNDLED_MAP, load_map
+from pgg.sim import read_recording
 
 A, B = 4 * 11 + 1, 4 * 22 + 1
 #: Gaussian, fixed sigma 10 m, radius 100 m, a null hypothesis and the height term only.
@@ -195,3 +199,49 @@ def test_exclusion_of_three_tracks_multiplies() -> None:
     out = exclude([y, x1, x2], [[0, 1], [0, 2]], split_prob=0.0)
     assert dict(zip(out[0].keys.tolist(), out[0].probabilities(), strict=True)) == pytest.approx(
         {A: 1 / 3, B: 2 / 3})
+
+
+def _pairs_by_brute_force(tracks: list[int], frames: list[int]) -> list[list[int]]:
+    by_frame: dict[int, set[int]] = {}
+    for t, f in zip(tracks, frames, strict=True):
+        by_frame.setdefault(f, set()).add(t)
+    pairs = {(a, b) for members in by_frame.values() for a in members for b in members if a < b}
+    return [list(p) for p in sorted(pairs)]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_covisible_pairs_are_those_of_each_frame(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 300))
+    tracks = rng.integers(0, int(rng.integers(1, 60)), n).tolist()
+    frames = rng.integers(0, int(rng.integers(1, 20)), n).tolist()
+    pairs = covisible_pairs(tracks, np.array(frames) * 0.05)
+    assert pairs is not None and pairs.dtype == np.int64
+    assert pairs.tolist() == _pairs_by_brute_force(tracks, frames)
+
+
+def test_too_many_simultaneous_tracks_are_no_pairs() -> None:
+    # 3 frames of 100 tracks: 3 x 4950 pairs counted per frame (one pair set)
+    tracks, frames = list(range(100)) * 3, [0] * 100 + [1] * 100 + [2] * 100
+    assert len(covisible_pairs(tracks, frames, max_pairs=3 * 4950)) == 4950  # type: ignore[arg-type]
+    assert covisible_pairs(tracks, frames, max_pairs=3 * 4950 - 1) is None
+
+
+def test_a_window_of_thousands_of_one_box_tracks_is_grounded_without_exclusion() -> None:
+    """Each building box its own track (a robot numbering detections, not objects):
+    two frames of 800 make 639,200 pairs, which the dense co-visibility matrix of
+    the tracks (1600 x 1600 here; 60,000 x 60,000, 27 GiB, at the schema's caps)
+    held before. The window is grounded; its tracks are counted as left out."""
+    window = read_recording(SAMPLE).windows[0]
+    frames = list(window.frames)
+    box = next(d for f in frames for d in f.detections if d.label == "building")
+    for f in (0, 1):
+        dets = [box.model_copy(update={"track_id": f"b{f}-{k}"}) for k in range(800)]
+        frames[f] = frames[f].model_copy(update={"detections": dets})
+    crowded = window.model_copy(update={"frames": frames})
+    result, state = win.ground_window(load_map(BUNDLED_MAP), crowded, win.RecordingState())
+    assert result.skipped["building_tracks_without_exclusion"] >= 1600
+    assert sum(name.startswith("building:b") for name in state.beliefs) == 1600
+    # the sample's own window keeps its exclusion
+    plain, _ = win.ground_window(load_map(BUNDLED_MAP), window, win.RecordingState())
+    assert "building_tracks_without_exclusion" not in plain.skipped
