@@ -270,31 +270,35 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     source: Literal["stereo", "given"] = (
         "stereo" if camera.stereo_baseline_m is not None else "given")
     labels = [flat.label[i] for i in keep]
-    try:
-        proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
-                              flat.depth[keep], depth_source=source,
-                              sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
-                              sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
-                              sigma_depth_m=(flat.depth_sigma[keep]
-                                             if np.isfinite(flat.depth_sigma).any() else None))
-        az = bearing_interval(camera, mount, rot_f[fi], bbox)
-        # Heights above the robot's own ground level (ground_height): along the local
-        # vertical, from the body height below the pose. A pose error moves point and
-        # ground together.
-        up = up_f[fi]
-        ground = pos_f[fi] - cfg.body_height_m * up
-        cam_up = np.einsum("ij,ij->i", proj.camera_enu - ground, up)
-        heights = np.column_stack([np.einsum("ij,ij->i", proj.point_enu - ground, up), cam_up])
-        is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
-        if cfg.association.facade_foot and is_bldg.any():
-            heights[is_bldg, 0] = foot_heights(camera, mount.rotation, level_f[fi[is_bldg]],
-                                               bbox[is_bldg], flat.depth[keep][is_bldg],
-                                               cam_up[is_bldg])
-    except InvalidInput as exc:
-        named = _distorted_pixel(window, flat, keep, camera) if exc.field == "pixels" else None
-        if named is None:
-            raise
-        raise named from exc
+    # Extreme but finite inputs (a baseline of 1e-300 m) overflow here to infinities;
+    # _check_projected names the detection.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        try:
+            proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+                                  flat.depth[keep], depth_source=source,
+                                  sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
+                                  sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
+                                  sigma_depth_m=(flat.depth_sigma[keep]
+                                                 if np.isfinite(flat.depth_sigma).any() else None))
+            az = bearing_interval(camera, mount, rot_f[fi], bbox)
+            # Heights above the robot's own ground level (ground_height): along the local
+            # vertical, from the body height below the pose. A pose error moves point and
+            # ground together.
+            up = up_f[fi]
+            ground = pos_f[fi] - cfg.body_height_m * up
+            cam_up = np.einsum("ij,ij->i", proj.camera_enu - ground, up)
+            heights = np.column_stack([np.einsum("ij,ij->i", proj.point_enu - ground, up), cam_up])
+            is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
+            if cfg.association.facade_foot and is_bldg.any():
+                heights[is_bldg, 0] = foot_heights(camera, mount.rotation, level_f[fi[is_bldg]],
+                                                   bbox[is_bldg], flat.depth[keep][is_bldg],
+                                                   cam_up[is_bldg])
+        except InvalidInput as exc:
+            named = _distorted_pixel(window, flat, keep, camera) if exc.field == "pixels" else None
+            if named is None:
+                raise
+            raise named from exc
+    _check_projected(flat, keep, proj.point_enu, proj.cov_enu, proj.camera_enu)
     work.keep, work.labels, work.tracks = keep, labels, [flat.track[i] for i in keep]
     work.t_obs, work.point, work.cov = t_f[fi], proj.point_enu, proj.cov_enu
     work.cam, work.az, work.heights = proj.camera_enu, az, heights
@@ -415,6 +419,33 @@ def _check_boxes(flat: _Flat, camera: CameraModel) -> None:
                   & (flat.bbox[:, 3] > 0) & (flat.bbox[:, 1] < camera.height_px))
         f, j = _wire_index(flat, int(np.flatnonzero(~inside)[0]) if (~inside).any() else 0)
         raise InvalidInput(f"frames[{f}].detections[{j}].bbox_xyxy_px", exc.reason) from exc
+
+
+def _check_projected(flat: _Flat, keep: npt.NDArray[np.int64], point: FloatArray,
+                     cov: FloatArray, cam: FloatArray) -> None:
+    """Every kept detection projected to a finite point, camera and a ground covariance
+    the association can use (symmetric positive definite), else an error naming the
+    first detection that did not.
+
+    Extreme but finite inputs (a focal length or baseline of 1e-9, a box edge at
+    1e300 px) project to infinities or to a covariance that rounding left singular;
+    the association would refuse them naming an array of no request.
+
+    Raises:
+        InvalidInput: at ``frames[i].detections[j]``.
+    """
+    c = cov[:, :2, :2]
+    finite = (np.isfinite(point).all(axis=1) & np.isfinite(cam).all(axis=1)
+              & np.isfinite(c).all(axis=(1, 2)))
+    with np.errstate(invalid="ignore", over="ignore"):
+        det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
+        bad = ~finite | ~(c[:, 0, 0] > 0) | ~(det > 0) | (c[:, 0, 1] != c[:, 1, 0])
+    if bad.any():
+        f, j = _wire_index(flat, int(keep[int(np.flatnonzero(bad)[0])]))
+        raise InvalidInput(f"frames[{f}].detections[{j}]",
+                           "projects to no finite ground position with a usable uncertainty "
+                           "(check camera: fx_px, fy_px, cx_px, cy_px, stereo_baseline_m, "
+                           "body_from_camera; and the detection's bbox_xyxy_px, depth_m)")
 
 
 def _distorted_pixel(window: Window, flat: _Flat, keep: npt.NDArray[np.int64],
