@@ -141,8 +141,9 @@ class BodyLimitMiddleware:
             await self.app(scope, refuse, send)
             return
         decoder = _Decoder(coding, limit, name) if coding in DECODED else None
+        inner = scope
         if decoder is not None:  # the routes see the decoded body, of unknown length
-            scope = dict(scope, headers=[(k, v) for k, v in scope.get("headers", ())
+            inner = dict(scope, headers=[(k, v) for k, v in scope.get("headers", ())
                                          if k not in (b"content-encoding", b"content-length")])
         seen = 0
 
@@ -159,4 +160,8 @@ class BodyLimitMiddleware:
                         body, last=not message.get("more_body", False)))
             return message
 
-        await self.app(scope, counted, send)
+        try:
+            await self.app(inner, counted, send)
+        finally:
+            if "route" in inner:  # the router marks the copy: the metrics outside want it
+                scope["route"] = inner["route"]

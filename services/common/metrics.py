@@ -11,11 +11,16 @@ import time
 from fastapi import FastAPI, Response
 from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram
 from prometheus_client.exposition import generate_latest
+from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0,
                      2.5, 5.0)
 
+
+CLIENT_CLOSED_REQUEST = 499
+"""The status a request is timed under when its client closed the connection before the
+body had arrived (nginx's convention; no response is sent, and it is no server error)."""
 
 #: Buckets of ``pgg_grounding_batch_windows`` (windows grounded together).
 BATCH_BUCKETS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
@@ -48,7 +53,12 @@ class ServiceMetrics:
 
 
 class MetricsMiddleware:
-    """Observe each HTTP request's latency under its route template (pure ASGI)."""
+    """Observe each HTTP request's latency under its route template (pure ASGI).
+
+    A request whose client left mid-upload (starlette's ``ClientDisconnect``) is
+    timed under status :data:`CLIENT_CLOSED_REQUEST` (499), an exception no handler
+    took under 500.
+    """
 
     def __init__(self, app: ASGIApp, metrics: ServiceMetrics) -> None:
         self.app = app
@@ -69,6 +79,9 @@ class MetricsMiddleware:
 
         try:
             await self.app(scope, receive, send_status)
+        except ClientDisconnect:
+            status = CLIENT_CLOSED_REQUEST
+            raise
         finally:
             route = scope.get("route")
             template = getattr(route, "path", None) or "unmatched"

@@ -17,6 +17,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -169,6 +170,11 @@ class UnexpectedErrors:
     app's middleware, rather than by Starlette's outermost ``ServerErrorMiddleware``:
     a middleware added later (the gateway's CORS) then adds its headers to it too.
     An exception after the response has started is re-raised (nothing can be sent).
+
+    A client that closed the connection before its body had arrived (a robot whose
+    link dropped mid-upload: starlette's ``ClientDisconnect``) is no server error:
+    one info line, no traceback, no response (there is no one to send it to), no
+    ``internal-error`` count; the metrics time it under status 499.
     """
 
     def __init__(self, app: ASGIApp) -> None:
@@ -187,6 +193,10 @@ class UnexpectedErrors:
 
         try:
             await self.app(scope, receive, tracked)
+        except ClientDisconnect:
+            _LOG.info("%s %s: the client closed the connection before its request had "
+                      "arrived (counted as status 499)", scope.get("method"),
+                      scope.get("path"))
         except Exception as exc:
             if started:
                 raise
