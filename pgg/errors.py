@@ -30,14 +30,17 @@ class InvalidInput(PggError):
     Args:
         field: dotted path of the offending field, e.g. ``frames[3].pose.lat_deg``.
         reason: what is wrong with it, in words an operator can act on.
+        limit: the setting whose limit the field exceeds (``PGG_MAX_FRAMES``), if any;
+            problem+json's ``limit`` member, gRPC's ``pgg-error-limit``.
     """
 
     title = "invalid input"
 
-    def __init__(self, field: str, reason: str) -> None:
+    def __init__(self, field: str, reason: str, *, limit: str | None = None) -> None:
         super().__init__(f"{field}: {reason}")
         self.field = field
         self.reason = reason
+        self.limit = limit
 
 
 class NotFound(PggError):

@@ -54,6 +54,15 @@ ImageSide = Annotated[int, Field(gt=0, le=20000), BeforeValidator(_integral)]
 #: written with a few decimals round the bounds and the frame times differently.
 FRAME_TIME_SLACK_S = 1.0e-3
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+MAX_FRAMES = 2000
+"""The schema's cap on a window's frames; ``PGG_MAX_FRAMES`` may lower the limit, not
+raise it (a gateway refuses to start with it above)."""
+MAX_DETECTIONS_PER_FRAME = 1000
+"""The schema's cap on a frame's detections; ``PGG_MAX_DETECTIONS_PER_FRAME`` as above."""
+CAPS: dict[str, tuple[int, str]] = {
+    "frames": (MAX_FRAMES, "PGG_MAX_FRAMES"),
+    "detections": (MAX_DETECTIONS_PER_FRAME, "PGG_MAX_DETECTIONS_PER_FRAME")}
+"""List field -> (the schema's cap on its length, the setting that may lower it)."""
 
 
 def _bytes_in(value: Any) -> bytes:
@@ -223,7 +232,8 @@ class Frame(_Model):
 
     t_s: FiniteFloat
     pose: Pose
-    detections: list[Detection] = Field(default_factory=list, max_length=1000)
+    detections: list[Detection] = Field(default_factory=list,
+                                        max_length=MAX_DETECTIONS_PER_FRAME)
     images: FrameImages | None = None
     lidar: LidarScan | None = None
 
@@ -238,7 +248,7 @@ class Window(_Model):
     t_start_s: FiniteFloat
     t_end_s: FiniteFloat
     camera: CameraInfo
-    frames: list[Frame] = Field(min_length=1, max_length=2000)
+    frames: list[Frame] = Field(min_length=1, max_length=MAX_FRAMES)
     description: str | None = Field(default=None, max_length=4000)
 
     @model_validator(mode="after")
@@ -349,6 +359,25 @@ def error_loc(error: Mapping[str, Any]) -> tuple[int | str, ...]:
     return loc + cause.loc if isinstance(cause, FieldError) else loc
 
 
+def error_reason(error: Mapping[str, Any]) -> tuple[str, str | None]:
+    """What one pydantic error says, in words, and the setting it concerns (or None).
+
+    A list over one of the schema's :data:`CAPS` names the setting that bounds it and
+    that it cannot be raised past the cap: ``"2001 frames exceed the window schema's
+    cap of 2000 (PGG_MAX_FRAMES may lower this limit, not raise it)"``.
+    """
+    loc = error_loc(error)
+    ctx = error.get("ctx")
+    name = loc[-1] if loc else None
+    if (error.get("type") == "too_long" and isinstance(name, str) and name in CAPS
+            and isinstance(ctx, Mapping) and ctx.get("max_length") == CAPS[name][0]):
+        cap, setting = CAPS[name]
+        n = ctx.get("actual_length")
+        return (f"{'more' if n is None else n} {name} exceed the window schema's cap of "
+                f"{cap} ({setting} may lower this limit, not raise it)"), setting
+    return str(error.get("msg", "invalid")), None
+
+
 def field_path(loc: tuple[int | str, ...], prefix: str = "") -> str:
     """pydantic ``loc`` -> dotted field path: ``("frames", 2, "t_s")`` -> ``"frames[2].t_s"``,
     below ``prefix`` when given (``"body"`` for the empty location without one)."""
@@ -372,4 +401,5 @@ def parse_window(data: Any) -> Window:
         return Window.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise InvalidInput(field_path(error_loc(first)), first["msg"]) from exc
+        reason, limit = error_reason(first)
+        raise InvalidInput(field_path(error_loc(first)), reason, limit=limit) from exc

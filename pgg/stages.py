@@ -35,7 +35,7 @@ from pgg.grounding.window import (
 from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
 from pgg.perception.stage import ImagePerception
-from pgg.schemas import AugmentationReport, Fact, Window
+from pgg.schemas import MAX_DETECTIONS_PER_FRAME, MAX_FRAMES, AugmentationReport, Fact, Window
 from pgg.state.maps import MapRegistry, map_sha256
 from pgg.state.records import decode_state, encode_state
 
@@ -50,14 +50,24 @@ MAP_FORMATS: dict[str, str] = {
 
 @dataclass(frozen=True)
 class WindowLimits:
-    """Per-window limits a transport enforces after parsing (operator-facing names)."""
+    """Per-window limits a transport enforces after parsing (operator-facing names).
 
-    max_frames: int = 2000
-    max_detections_per_frame: int = 1000
+    ``max_frames`` and ``max_detections_per_frame`` at most the schema's caps
+    (:data:`pgg.schemas.MAX_FRAMES`, :data:`pgg.schemas.MAX_DETECTIONS_PER_FRAME`),
+    which hold above them.
+    """
+
+    max_frames: int = MAX_FRAMES
+    max_detections_per_frame: int = MAX_DETECTIONS_PER_FRAME
     max_image_px: int = 50_000_000
     max_image_bytes: int = 16 * 1024 * 1024
     max_images_per_window: int = 200
     max_lidar_points: int = 500_000
+
+
+def _over(field: str, what: str, setting: str, limit: int) -> InvalidInput:
+    """The error of a window over one limit: ``"<what> the limit <setting>=<limit>"``."""
+    return InvalidInput(field, f"{what} the limit {setting}={limit}", limit=setting)
 
 
 def _check_media(window: Window, limits: WindowLimits) -> None:
@@ -70,18 +80,16 @@ def _check_media(window: Window, limits: WindowLimits) -> None:
                     continue
                 n_images += 1
                 if len(image.data) > limits.max_image_bytes:
-                    raise InvalidInput(f"frames[{i}].images.{cam}",
-                                       f"{len(image.data)} bytes exceed the limit "
-                                       f"PGG_MAX_IMAGE_BYTES={limits.max_image_bytes}")
+                    raise _over(f"frames[{i}].images.{cam}", f"{len(image.data)} bytes exceed",
+                                "PGG_MAX_IMAGE_BYTES", limits.max_image_bytes)
         if frame.lidar is not None:
             n_points = len(frame.lidar.points_xyz_f32) // 12
             if n_points > limits.max_lidar_points:
-                raise InvalidInput(f"frames[{i}].lidar.points_xyz_f32",
-                                   f"{n_points} points exceed the limit "
-                                   f"PGG_MAX_LIDAR_POINTS={limits.max_lidar_points}")
+                raise _over(f"frames[{i}].lidar.points_xyz_f32", f"{n_points} points exceed",
+                            "PGG_MAX_LIDAR_POINTS", limits.max_lidar_points)
     if n_images > limits.max_images_per_window:
-        raise InvalidInput("frames", f"{n_images} images exceed the limit "
-                                     f"PGG_MAX_IMAGES_PER_WINDOW={limits.max_images_per_window}")
+        raise _over("frames", f"{n_images} images exceed", "PGG_MAX_IMAGES_PER_WINDOW",
+                    limits.max_images_per_window)
 
 
 def check_limits(window: Window, limits: WindowLimits) -> None:
@@ -90,21 +98,19 @@ def check_limits(window: Window, limits: WindowLimits) -> None:
     Raises:
         InvalidInput: naming the field (``frames``, ``frames[i].detections``,
             ``camera``, ``frames[i].images.<camera>``, ``frames[i].lidar...``)
-            and the setting that bounds it.
+            and, in its message and ``limit``, the setting that bounds it.
     """
     if len(window.frames) > limits.max_frames:
-        raise InvalidInput("frames", f"{len(window.frames)} frames exceed the limit "
-                                     f"PGG_MAX_FRAMES={limits.max_frames}")
+        raise _over("frames", f"{len(window.frames)} frames exceed", "PGG_MAX_FRAMES",
+                    limits.max_frames)
     for i, frame in enumerate(window.frames):
         if len(frame.detections) > limits.max_detections_per_frame:
-            raise InvalidInput(f"frames[{i}].detections",
-                               f"{len(frame.detections)} detections exceed the limit "
-                               f"PGG_MAX_DETECTIONS_PER_FRAME={limits.max_detections_per_frame}")
+            raise _over(f"frames[{i}].detections", f"{len(frame.detections)} detections exceed",
+                        "PGG_MAX_DETECTIONS_PER_FRAME", limits.max_detections_per_frame)
     px = window.camera.width_px * window.camera.height_px
     if px > limits.max_image_px:
-        raise InvalidInput("camera", f"image of {window.camera.width_px}x"
-                                     f"{window.camera.height_px} = {px} px exceeds the limit "
-                                     f"PGG_MAX_IMAGE_PX={limits.max_image_px}")
+        raise _over("camera", f"image of {window.camera.width_px}x{window.camera.height_px} "
+                              f"= {px} px exceeds", "PGG_MAX_IMAGE_PX", limits.max_image_px)
     _check_media(window, limits)
 
 

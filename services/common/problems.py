@@ -22,7 +22,7 @@ from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from pgg.errors import Overloaded, PggError, mapping_for
-from pgg.schemas import error_loc
+from pgg.schemas import error_loc, error_reason
 from pgg.schemas import field_path as schema_field_path
 from services.common.body import add_body_schemas
 
@@ -109,7 +109,8 @@ async def pgg_error_response(request: Request, exc: Exception) -> JSONResponse:
     headers = ({"Retry-After": str(exc.retry_after_s)} if isinstance(exc, Overloaded)
                else None)
     return problem_response(request, mapping.http_status, exc.title, exc.message,
-                            field=getattr(exc, "field", None), headers=headers)
+                            field=getattr(exc, "field", None),
+                            limit=getattr(exc, "limit", None), headers=headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -124,9 +125,10 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
         return problem_response(request, 422, "invalid input",
                                 f"body: not valid JSON{where} ({reason})", field="body")
     path = field_path(error_loc(first) or ("body",))
+    reason, limit = error_reason(first)
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return problem_response(request, 422, "invalid input", f"{path}: {first['msg']}{more}",
-                            field=path)
+    return problem_response(request, 422, "invalid input", f"{path}: {reason}{more}",
+                            field=path, limit=limit)
 
 
 async def _too_large(request: Request, exc: Exception) -> JSONResponse:

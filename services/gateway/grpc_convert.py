@@ -22,7 +22,15 @@ from pydantic import BaseModel, ValidationError
 
 from pgg.errors import InvalidInput, PggError, mapping_for
 from pgg.pipeline import FinalizeResult
-from pgg.schemas import Fact, GroundedResult, Window, error_loc, field_path, parse_window
+from pgg.schemas import (
+    Fact,
+    GroundedResult,
+    Window,
+    error_loc,
+    error_reason,
+    field_path,
+    parse_window,
+)
 from services.gateway.pb import grounding_pb2, result_pb2, window_pb2
 
 _M = TypeVar("_M", bound=BaseModel)
@@ -43,7 +51,8 @@ def _validate(model: type[_M], data: dict[str, Any], prefix: str) -> _M:
         return model.model_validate(data)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise InvalidInput(field_path(error_loc(first), prefix), first["msg"]) from exc
+        reason, limit = error_reason(first)
+        raise InvalidInput(field_path(error_loc(first), prefix), reason, limit=limit) from exc
 
 
 def message_data(message: Message, *, unset: Any = _OMIT) -> dict[str, Any]:
@@ -159,4 +168,6 @@ def error_to_proto(error: PggError) -> grounding_pb2.Error:
                                   message=error.message)
     if isinstance(error, InvalidInput):
         message.field = error.field
+        if error.limit is not None:
+            message.limit = error.limit
     return message

@@ -6,12 +6,13 @@ convert back, and map errors through :data:`pgg.errors.ERROR_TABLE`:
 
 - unary calls end with the table's status code, the details ``"<field>:
   <reason>"`` (the error's message) and trailing metadata ``pgg-error-title``
-  and, for invalid input, ``pgg-error-field``; a call refused past the in-flight
-  limit also carries ``grpc-retry-pushback-ms`` (the REST ``Retry-After``), which
-  a client's gRPC retry policy honours;
+  and, for invalid input, ``pgg-error-field`` (and ``pgg-error-limit``, the setting
+  a window exceeds where it exceeds one: problem+json's ``limit``); a call refused
+  past the in-flight limit also carries ``grpc-retry-pushback-ms`` (the REST
+  ``Retry-After``), which a client's gRPC retry policy honours;
 - ``StreamWindows`` answers every window with a ``StreamResponse`` carrying
-  either the result or an ``Error`` with the same code, title, message and
-  field, and keeps the stream open. Windows of one stream are grounded one
+  either the result or an ``Error`` with the same code, title, message, field and
+  limit, and keeps the stream open. Windows of one stream are grounded one
   after the other, in the order they arrive, so results come back in order
   and a robot's ``seq`` order is kept.
 
@@ -74,6 +75,8 @@ def _trailers(error: PggError) -> tuple[tuple[str, str], ...]:
     trailers = [("pgg-error-title", error.title)]
     if isinstance(error, InvalidInput):
         trailers.append(("pgg-error-field", error.field))
+        if error.limit is not None:
+            trailers.append(("pgg-error-limit", error.limit))
     if isinstance(error, Overloaded):
         # gRPC's retry policy waits this long before its next attempt (gRFC A6);
         # REST's Retry-After

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import re
 
-from pydantic import Field, field_validator
+from pydantic import Field, ValidationInfo, field_validator
 
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.hog import HogConfig
 from pgg.perception.stage import PerceptionConfig
 from pgg.pipeline import PipelineConfig, WindowLimits
+from pgg.schemas import MAX_DETECTIONS_PER_FRAME, MAX_FRAMES
 from services.common.llm_settings import LlmFields
 from services.common.settings import PersonFields, ServiceSettings
 
@@ -46,7 +47,10 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         grounding_url, perception_url, augmentation_url: a stage service's base URL;
             unset = that stage runs in-process (``PGG_GROUNDING_URL`` ...).
         max_frames, max_detections_per_frame, max_image_px, max_image_bytes,
-            max_images_per_window, max_lidar_points: window limits (422 over them).
+            max_images_per_window, max_lidar_points: window limits (422 over them,
+            naming the setting). ``max_frames`` and ``max_detections_per_frame`` may
+            lower the window schema's caps (2000, 1000: :data:`pgg.schemas.MAX_FRAMES`),
+            not raise them: above a cap the settings fail at start-up.
         model_dir: directory of the ONNX / TorchScript models (``PGG_MODEL_DIR``);
             unset = the weight-free defaults (HOG, SGBM, colour re-ID).
         models: which of them to load from ``model_dir`` (``PGG_MODELS``, comma
@@ -90,8 +94,8 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
     grounding_url: str | None = None
     perception_url: str | None = None
     augmentation_url: str | None = None
-    max_frames: int = Field(default=2000, gt=0)
-    max_detections_per_frame: int = Field(default=1000, gt=0)
+    max_frames: int = Field(default=MAX_FRAMES, gt=0)
+    max_detections_per_frame: int = Field(default=MAX_DETECTIONS_PER_FRAME, gt=0)
     max_image_px: int = Field(default=50_000_000, gt=0)
     max_image_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
     max_images_per_window: int = Field(default=200, gt=0)
@@ -116,6 +120,18 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         return PerceptionConfig(hog=HogConfig(max_width_px=self.hog_max_width_px,
                                               upscale=self.hog_upscale),
                                 body_height_m=self.body_height_m)
+
+    @field_validator("max_frames", "max_detections_per_frame")
+    @classmethod
+    def _within_the_schema(cls, value: int, info: ValidationInfo) -> int:
+        cap, what = {"max_frames": (MAX_FRAMES, "frames per window"),
+                     "max_detections_per_frame": (MAX_DETECTIONS_PER_FRAME,
+                                                  "detections per frame")}[str(info.field_name)]
+        if value > cap:
+            raise ValueError(f"PGG_{str(info.field_name).upper()}={value} is above the window "
+                             f"schema's cap of {cap} {what}, which refuses a longer list "
+                             f"whatever the setting: set at most {cap}")
+        return value
 
     @field_validator("cors_origins")
     @classmethod

@@ -28,7 +28,7 @@ from services.gateway.pb import result_pb2 as pgg_dot_v1_dot_result__pb2
 from services.gateway.pb import window_pb2 as pgg_dot_v1_dot_window__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16pgg/v1/grounding.proto\x12\x06pgg.v1\x1a\x13pgg/v1/result.proto\x1a\x13pgg/v1/window.proto\"5\n\x13GroundWindowRequest\x12\x1e\n\x06window\x18\x01 \x01(\x0b\x32\x0e.pgg.v1.Window\"S\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\r\n\x05title\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\x12\x12\n\x05\x66ield\x18\x04 \x01(\tH\x00\x88\x01\x01\x42\x08\n\x06_field\"\x8b\x01\n\x0eStreamResponse\x12\x11\n\twindow_id\x18\x01 \x01(\t\x12(\n\x06result\x18\x02 \x01(\x0b\x32\x16.pgg.v1.GroundedResultH\x00\x12\x1e\n\x05\x65rror\x18\x03 \x01(\x0b\x32\r.pgg.v1.ErrorH\x00\x12\x11\n\tduplicate\x18\x04 \x01(\x08\x42\t\n\x07payload\"9\n\x0f\x46inalizeRequest\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x14\n\x0crecording_id\x18\x02 \x01(\t\"\x90\x01\n\x10\x46inalizeResponse\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x14\n\x0crecording_id\x18\x02 \x01(\t\x12\x17\n\x0fwindows_applied\x18\x03 \x01(\x03\x12\x1c\n\x06speeds\x18\x04 \x03(\x0b\x32\x0c.pgg.v1.Fact\x12\x1d\n\x07matches\x18\x05 \x03(\x0b\x32\x0c.pgg.v1.Fact2\xd9\x01\n\tGrounding\x12\x43\n\x0cGroundWindow\x12\x1b.pgg.v1.GroundWindowRequest\x1a\x16.pgg.v1.GroundedResult\x12H\n\rStreamWindows\x12\x1b.pgg.v1.GroundWindowRequest\x1a\x16.pgg.v1.StreamResponse(\x01\x30\x01\x12=\n\x08\x46inalize\x12\x17.pgg.v1.FinalizeRequest\x1a\x18.pgg.v1.FinalizeResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16pgg/v1/grounding.proto\x12\x06pgg.v1\x1a\x13pgg/v1/result.proto\x1a\x13pgg/v1/window.proto\"5\n\x13GroundWindowRequest\x12\x1e\n\x06window\x18\x01 \x01(\x0b\x32\x0e.pgg.v1.Window\"q\n\x05\x45rror\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\r\n\x05title\x18\x02 \x01(\t\x12\x0f\n\x07message\x18\x03 \x01(\t\x12\x12\n\x05\x66ield\x18\x04 \x01(\tH\x00\x88\x01\x01\x12\x12\n\x05limit\x18\x05 \x01(\tH\x01\x88\x01\x01\x42\x08\n\x06_fieldB\x08\n\x06_limit\"\x8b\x01\n\x0eStreamResponse\x12\x11\n\twindow_id\x18\x01 \x01(\t\x12(\n\x06result\x18\x02 \x01(\x0b\x32\x16.pgg.v1.GroundedResultH\x00\x12\x1e\n\x05\x65rror\x18\x03 \x01(\x0b\x32\r.pgg.v1.ErrorH\x00\x12\x11\n\tduplicate\x18\x04 \x01(\x08\x42\t\n\x07payload\"9\n\x0f\x46inalizeRequest\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x14\n\x0crecording_id\x18\x02 \x01(\t\"\x90\x01\n\x10\x46inalizeResponse\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x14\n\x0crecording_id\x18\x02 \x01(\t\x12\x17\n\x0fwindows_applied\x18\x03 \x01(\x03\x12\x1c\n\x06speeds\x18\x04 \x03(\x0b\x32\x0c.pgg.v1.Fact\x12\x1d\n\x07matches\x18\x05 \x03(\x0b\x32\x0c.pgg.v1.Fact2\xd9\x01\n\tGrounding\x12\x43\n\x0cGroundWindow\x12\x1b.pgg.v1.GroundWindowRequest\x1a\x16.pgg.v1.GroundedResult\x12H\n\rStreamWindows\x12\x1b.pgg.v1.GroundWindowRequest\x1a\x16.pgg.v1.StreamResponse(\x01\x30\x01\x12=\n\x08\x46inalize\x12\x17.pgg.v1.FinalizeRequest\x1a\x18.pgg.v1.FinalizeResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -38,13 +38,13 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_GROUNDWINDOWREQUEST']._serialized_start=76
   _globals['_GROUNDWINDOWREQUEST']._serialized_end=129
   _globals['_ERROR']._serialized_start=131
-  _globals['_ERROR']._serialized_end=214
-  _globals['_STREAMRESPONSE']._serialized_start=217
-  _globals['_STREAMRESPONSE']._serialized_end=356
-  _globals['_FINALIZEREQUEST']._serialized_start=358
-  _globals['_FINALIZEREQUEST']._serialized_end=415
-  _globals['_FINALIZERESPONSE']._serialized_start=418
-  _globals['_FINALIZERESPONSE']._serialized_end=562
-  _globals['_GROUNDING']._serialized_start=565
-  _globals['_GROUNDING']._serialized_end=782
+  _globals['_ERROR']._serialized_end=244
+  _globals['_STREAMRESPONSE']._serialized_start=247
+  _globals['_STREAMRESPONSE']._serialized_end=386
+  _globals['_FINALIZEREQUEST']._serialized_start=388
+  _globals['_FINALIZEREQUEST']._serialized_end=445
+  _globals['_FINALIZERESPONSE']._serialized_start=448
+  _globals['_FINALIZERESPONSE']._serialized_end=592
+  _globals['_GROUNDING']._serialized_start=595
+  _globals['_GROUNDING']._serialized_end=812
 # @@protoc_insertion_point(module_scope)

@@ -17,16 +17,18 @@ class GroundWindowRequest(_message.Message):
     def __init__(self, window: _Optional[_Union[_window_pb2.Window, _Mapping]] = ...) -> None: ...
 
 class Error(_message.Message):
-    __slots__ = ("code", "title", "message", "field")
+    __slots__ = ("code", "title", "message", "field", "limit")
     CODE_FIELD_NUMBER: _ClassVar[int]
     TITLE_FIELD_NUMBER: _ClassVar[int]
     MESSAGE_FIELD_NUMBER: _ClassVar[int]
     FIELD_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_FIELD_NUMBER: _ClassVar[int]
     code: str
     title: str
     message: str
     field: str
-    def __init__(self, code: _Optional[str] = ..., title: _Optional[str] = ..., message: _Optional[str] = ..., field: _Optional[str] = ...) -> None: ...
+    limit: str
+    def __init__(self, code: _Optional[str] = ..., title: _Optional[str] = ..., message: _Optional[str] = ..., field: _Optional[str] = ..., limit: _Optional[str] = ...) -> None: ...
 
 class StreamResponse(_message.Message):
     __slots__ = ("window_id", "result", "error", "duplicate")

@@ -25,6 +25,8 @@ FAILURES: dict[str, PggError | Exception] = {
     "down": UpstreamUnavailable("state store: connection refused"),
     "bad-geometry": InvalidInput("frames[0].detections[0].bbox_xyxy_px", "outside the image"),
     "crash": RuntimeError("secret internals"),
+    "too-long": InvalidInput("frames", "3 frames exceed the limit PGG_MAX_FRAMES=2",
+                             limit="PGG_MAX_FRAMES"),
 }
 """window_id -> what the fake pipeline raises for it."""
 
@@ -196,6 +198,7 @@ def test_unary_errors_follow_the_table(window_id: str, code: grpc.StatusCode, ti
         trailers = _trailers(err.value)
         assert trailers["pgg-error-title"] == title
         assert trailers.get("pgg-error-field") == field
+        assert "pgg-error-limit" not in trailers  # none of these exceeds a setting
 
     with caplog.at_level(logging.ERROR, logger="services.gateway.grpc_server"):
         _run(test)
@@ -397,3 +400,25 @@ def test_a_refused_unary_call_is_retried_by_a_retry_policy_after_the_pushback() 
         assert pipeline.seen == ["held", "w1"]
 
     asyncio.run(main())
+
+
+def test_a_window_over_a_limit_names_the_setting_unary_and_streamed() -> None:
+    """problem+json's ``limit``: the trailer ``pgg-error-limit``, a stream's ``Error.limit``."""
+    async def test(stub: Stub, _: FakePipeline) -> None:
+        with pytest.raises(grpc.aio.AioRpcError) as err:
+            await stub.GroundWindow(grounding_pb2.GroundWindowRequest(window=_window("too-long")))
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert err.value.details() == "frames: 3 frames exceed the limit PGG_MAX_FRAMES=2"
+        trailers = _trailers(err.value)
+        assert (trailers["pgg-error-field"], trailers["pgg-error-limit"]) == (
+            "frames", "PGG_MAX_FRAMES")
+
+        async def requests() -> AsyncIterator[grounding_pb2.GroundWindowRequest]:
+            yield grounding_pb2.GroundWindowRequest(window=_window("too-long"))
+            yield grounding_pb2.GroundWindowRequest(window=_window("late"))
+
+        replies = [r async for r in stub.StreamWindows(requests())]
+        assert (replies[0].error.field, replies[0].error.limit) == ("frames", "PGG_MAX_FRAMES")
+        assert not replies[1].error.HasField("limit")  # only where a limit was passed
+
+    _run(test)

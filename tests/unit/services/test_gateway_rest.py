@@ -168,7 +168,7 @@ def test_window_limits_are_422_naming_the_limit(make_client: Make, walk: list[Wi
                   *window.frames[1:]]
         window = window.model_copy(update={"frames": frames})
     body = _problem(api.post("/v1/windows", json=_body(window)), 422, field)
-    assert limit in body["detail"]
+    assert limit in body["detail"] and body["limit"] == limit.split("=")[0]
 
 
 @pytest.mark.parametrize("chunked", [False, True])
@@ -320,4 +320,4 @@ def test_image_bytes_over_the_limit_are_422_naming_the_limit(make_client: Make,
     api = make_client(create_app(GatewaySettings(max_image_bytes=100)))
     body = _problem(api.post("/v1/windows", json=_with_left_image(
         walk[0], base64.b64encode(b"x" * 101).decode())), 422, "frames[1].images.left")
-    assert "PGG_MAX_IMAGE_BYTES=100" in body["detail"]
+    assert "PGG_MAX_IMAGE_BYTES=100" in body["detail"] and body["limit"] == "PGG_MAX_IMAGE_BYTES"
