@@ -11,6 +11,7 @@ drives the loop.
 
 from __future__ import annotations
 
+import unicodedata
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
@@ -19,6 +20,7 @@ from pgg.errors import InvalidInput
 
 MAX_ID_CHARS = 128
 _FORBIDDEN = "{}"
+_DOT_SEGMENTS = (".", "..")
 
 
 def _check_id(field: str, value: str) -> None:
@@ -34,8 +36,15 @@ def _check_id(field: str, value: str) -> None:
         raise InvalidInput(field, "must not contain '/': the REST routes "
                                   "/v1/recordings/{robot_id}/{recording_id} could not name "
                                   "the recording (to read, finalize or erase it)")
-    if any(ord(c) < 0x20 or ord(c) == 0x7F for c in value):
-        raise InvalidInput(field, "must not contain control characters")
+    if value in _DOT_SEGMENTS:  # URL clients resolve them away (RFC 3986 5.2.4)
+        raise InvalidInput(field, f"must not be {value!r}: HTTP clients remove it from the "
+                                  "URL path as a dot segment (fetch also %2E), so the REST "
+                                  "routes /v1/recordings/{robot_id}/{recording_id} could not "
+                                  "name the recording (to read, finalize or erase it)")
+    bad_control = sorted({f"U+{ord(c):04X}" for c in value if unicodedata.category(c) == "Cc"})
+    if bad_control:  # C0, DEL and C1 (U+0080-U+009F)
+        raise InvalidInput(field, "must not contain control characters, got "
+                                  + ", ".join(bad_control))
 
 
 def _escape(part: str) -> str:
@@ -50,7 +59,8 @@ class RecordingKey:
 
     Attributes:
         robot_id: non-empty, at most 128 characters, no ``{``, ``}`` (the Redis
-            Cluster hash tag), ``/`` (the REST paths) or control characters.
+            Cluster hash tag), ``/`` (the REST paths) or control characters (Unicode
+            category Cc: C0, DEL, C1), and not ``.`` or ``..`` (a URL's dot segments).
         recording_id: same rules.
 
     Raises:

@@ -1,7 +1,8 @@
 """Gateway REST routes (``/v1``): thin — parse, call the :class:`Pipeline`, return.
 
 Recordings are addressed as ``/v1/recordings/{robot_id}/{recording_id}`` (the
-state store keys them by both ids). Ids used in a URL must not contain ``/``.
+state store keys them by both ids). Ids used in a URL must not contain ``/`` nor be
+``.`` or ``..`` (:class:`pgg.state.RecordingKey` checks them).
 """
 
 from __future__ import annotations

@@ -184,6 +184,25 @@ def test_over_the_frame_limit_is_invalid_argument(vaduz_map: OsmMap,
     _run(vaduz_map, test)
 
 
+@pytest.mark.parametrize(("ids", "field"), [
+    ({"robot_id": ".."}, "robot_id"), ({"recording_id": "."}, "recording_id"),
+    ({"robot_id": "a\x9bb"}, "robot_id")])
+def test_an_id_the_rest_routes_cannot_name_is_invalid_argument(
+        vaduz_map: OsmMap, windows: list[Window], ids: dict[str, str], field: str) -> None:
+    """As over REST: dot segments and C1 control characters name no recording."""
+    window = windows[0].model_copy(update=ids)
+
+    async def test(channel: grpc.aio.Channel) -> None:
+        stub: Any = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
+        with pytest.raises(grpc.aio.AioRpcError) as err:
+            await stub.GroundWindow(_request(window))
+        assert err.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert err.value.details().startswith(f"{field}: must not ")
+        assert dict(err.value.trailing_metadata() or ())["pgg-error-field"] == field
+
+    _run(vaduz_map, test)
+
+
 @pytest.mark.parametrize(("service", "status"), [
     ("", health_pb2.HealthCheckResponse.SERVING),
     (SERVICE_NAME, health_pb2.HealthCheckResponse.SERVING)])

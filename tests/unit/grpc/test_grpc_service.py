@@ -276,7 +276,9 @@ def test_finalize() -> None:
     ("", "rec", grpc.StatusCode.INVALID_ARGUMENT, "robot_id"),
     ("r1", "a{b}", grpc.StatusCode.INVALID_ARGUMENT, "recording_id"),
     ("r1", "crash", grpc.StatusCode.INTERNAL, None),
-], ids=["unknown", "empty-robot", "hash-tag-braces", "crash"])
+    ("..", "rec", grpc.StatusCode.INVALID_ARGUMENT, "robot_id"),
+    ("r1", "a\x85b", grpc.StatusCode.INVALID_ARGUMENT, "recording_id"),
+], ids=["unknown", "empty-robot", "hash-tag-braces", "crash", "dot-segment", "c1-control"])
 def test_finalize_errors(robot_id: str, recording_id: str, code: grpc.StatusCode,
                          field: str | None) -> None:
     async def test(stub: Stub, _: FakePipeline) -> None:

@@ -199,6 +199,24 @@ def test_unknown_recording_is_404(api: AppClient, method: str, path: str) -> Non
 
 def test_bad_recording_id_in_path_is_422(api: AppClient) -> None:
     _problem(api.get("/v1/recordings/r%7Bx/rec/tracks"), 422, "robot_id")
+    _problem(api.get("/v1/recordings/r/a%C2%85b/tracks"), 422, "recording_id")  # C1 NEL
+
+
+@pytest.mark.parametrize(("ids", "field", "reason"), [
+    ({"robot_id": "a\x85b"}, "robot_id", "control characters, got U+0085"),
+    ({"recording_id": "\x9b"}, "recording_id", "control characters, got U+009B"),
+    ({"robot_id": "a\x7fb"}, "robot_id", "control characters, got U+007F"),
+    ({"robot_id": "."}, "robot_id", "dot segment"),
+    ({"recording_id": ".."}, "recording_id", "dot segment"),
+])
+def test_a_window_under_ids_no_route_can_name_is_422(api: AppClient, walk: list[Window],
+                                                     ids: dict[str, str], field: str,
+                                                     reason: str) -> None:
+    """C1 control characters are control characters; "." and ".." are resolved away by
+    URL clients (``DELETE /v1/recordings/../rec`` reaches ``/v1/rec``), so such a
+    recording could never be read or erased."""
+    body = _problem(api.post("/v1/windows", json=_body(walk[0], **ids)), 422, field)
+    assert reason in body["detail"]
 
 
 def test_unknown_route_and_method_are_problems(api: AppClient) -> None:

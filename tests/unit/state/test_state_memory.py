@@ -67,11 +67,24 @@ async def _count(state: RecordingState) -> tuple[bytes, RecordingState]:
     ("r", "run/1", "recording_id"),
     ("r\n1", "rec", "robot_id"),         # control characters
     ("r", "a\x00", "recording_id"),
+    ("a\x7fb", "rec", "robot_id"),        # DEL
+    ("a\x85b", "rec", "robot_id"),        # C1: NEL
+    ("r", "a\x9bb", "recording_id"),     # C1: CSI
+    ("r", "\x80", "recording_id"),
+    (".", "rec", "robot_id"),            # dot segments, resolved away by URL clients
+    ("..", "rec", "robot_id"),
+    ("r", ".", "recording_id"),
+    ("r", "..", "recording_id"),
 ])
 def test_recording_key_rejects_bad_ids(robot: str, recording: str, field: str) -> None:
     with pytest.raises(InvalidInput) as info:
         RecordingKey(robot, recording)
     assert info.value.field == field
+
+
+@pytest.mark.parametrize("good", ["...", ".a", "a.", "a..b", "\xa0nbsp", "\u00a9", "\x7e"])
+def test_recording_key_takes_dots_inside_and_printable_latin1(good: str) -> None:
+    assert RecordingKey(good, good).robot_id == good
 
 
 def test_prefix_is_a_hash_tag_and_ids_with_colons_stay_apart() -> None:
