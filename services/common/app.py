@@ -1,4 +1,4 @@
-"""The skeleton of every pgg FastAPI app: problem+json, body limit, metrics, /healthz."""
+"""The skeleton of every pgg FastAPI app: problem+json, body limit, metrics, HEAD, /healthz."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from typing import Any
 from fastapi import FastAPI
 
 from services.common.gc_tuning import tune_gc
+from services.common.head import HeadAsGet
 from services.common.limits import BodyLimitMiddleware
 from services.common.metrics import ServiceMetrics, install_metrics
 from services.common.problems import (
@@ -41,6 +42,7 @@ def base_app(service: str, title: str, settings: ServiceSettings, *,
     app.state.settings = settings
     app.state.metrics = metrics
     install_problem_handlers(app, metrics.count_error)
+    app.add_middleware(HeadAsGet)  # innermost: the limit and the metrics see HEAD
     app.add_middleware(BodyLimitMiddleware, limit_bytes=settings.max_body_bytes,
                        overrides=body_overrides)
     install_metrics(app, metrics)

@@ -142,11 +142,14 @@ _METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
 
 def _allowed_methods(request: Request) -> str | None:
     """Every method some route serves at the request's path (``Allow`` of a 405: the
-    router names only the first route's, and ``GET`` and ``PUT /v1/maps`` are two)."""
+    router names only the first route's, and ``GET`` and ``PUT /v1/maps`` are two);
+    ``HEAD`` wherever ``GET`` is (:class:`services.common.head.HeadAsGet`)."""
     routes = request.app.router.routes
-    allowed = [m for m in _METHODS if any(
-        route.matches(dict(request.scope, method=m))[0] == Match.FULL for route in routes)]
-    return ", ".join(allowed) or None
+    allowed = {m for m in _METHODS if any(
+        route.matches(dict(request.scope, method=m))[0] == Match.FULL for route in routes)}
+    if "GET" in allowed:
+        allowed.add("HEAD")
+    return ", ".join(m for m in _METHODS if m in allowed) or None
 
 
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:
