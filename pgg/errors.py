@@ -12,10 +12,36 @@ code is stored by name, e.g. ``"INVALID_ARGUMENT"``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 
-class PggError(Exception):
-    """Base of every error pgg raises on purpose."""
+def _rebuilt(cls: type[BaseException], args: tuple[Any, ...],
+             state: dict[str, Any]) -> BaseException:
+    """An exception of ``cls`` with ``args`` and the attributes ``state``, ``__init__``
+    not called (the unpickling half of :class:`PickledByState`)."""
+    error = cls.__new__(cls, *args)
+    error.__dict__.update(state)
+    return error
+
+
+class PickledByState(BaseException):
+    """An exception pickled as its ``args`` and attributes, rebuilt without ``__init__``.
+
+    :class:`BaseException` pickles by calling the class again with ``args``; an
+    ``__init__`` that takes other arguments than the ``args`` it hands up
+    (``InvalidInput(field, reason)`` has ``args == ("field: reason",)``) then fails
+    with ``TypeError``, and a process pool whose worker raised it breaks
+    (``BrokenProcessPool``, the error lost). Mix it in first:
+    ``class E(PickledByState, ValueError)``.
+    """
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return _rebuilt, (type(self), self.args, dict(vars(self)))
+
+
+class PggError(PickledByState, Exception):
+    """Base of every error pgg raises on purpose (picklable with its attributes, so it
+    crosses a process pool: :class:`PickledByState`)."""
 
     title = "pgg error"
 

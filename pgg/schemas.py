@@ -26,7 +26,7 @@ from pydantic import (
     model_validator,
 )
 
-from pgg.errors import InvalidInput
+from pgg.errors import InvalidInput, PickledByState
 
 LABELS: tuple[str, ...] = (
     "building", "path", "person", "car", "bicycle", "bus", "truck", "motorcycle", "scooter",
@@ -334,7 +334,7 @@ class GroundedResult(_Model):
     augmentation: AugmentationReport = Field(default_factory=AugmentationReport)
 
 
-class FieldError(ValueError):
+class FieldError(PickledByState, ValueError):
     """A model validator's error about one field of the model (or deeper).
 
     pydantic locates an error raised by a model validator at the model itself;
