@@ -17,11 +17,12 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.routing import Match
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from pgg.errors import Overloaded, PggError, mapping_for
-from pgg.schemas import error_loc
+from pgg.schemas import error_loc, error_reason
 from pgg.schemas import field_path as schema_field_path
 from services.common.body import add_body_schemas
 
@@ -108,7 +109,8 @@ async def pgg_error_response(request: Request, exc: Exception) -> JSONResponse:
     headers = ({"Retry-After": str(exc.retry_after_s)} if isinstance(exc, Overloaded)
                else None)
     return problem_response(request, mapping.http_status, exc.title, exc.message,
-                            field=getattr(exc, "field", None), headers=headers)
+                            field=getattr(exc, "field", None),
+                            limit=getattr(exc, "limit", None), headers=headers)
 
 
 async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -123,9 +125,10 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
         return problem_response(request, 422, "invalid input",
                                 f"body: not valid JSON{where} ({reason})", field="body")
     path = field_path(error_loc(first) or ("body",))
+    reason, limit = error_reason(first)
     more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-    return problem_response(request, 422, "invalid input", f"{path}: {first['msg']}{more}",
-                            field=path)
+    return problem_response(request, 422, "invalid input", f"{path}: {reason}{more}",
+                            field=path, limit=limit)
 
 
 async def _too_large(request: Request, exc: Exception) -> JSONResponse:
@@ -139,11 +142,14 @@ _METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE")
 
 def _allowed_methods(request: Request) -> str | None:
     """Every method some route serves at the request's path (``Allow`` of a 405: the
-    router names only the first route's, and ``GET`` and ``PUT /v1/maps`` are two)."""
+    router names only the first route's, and ``GET`` and ``PUT /v1/maps`` are two);
+    ``HEAD`` wherever ``GET`` is (:class:`services.common.head.HeadAsGet`)."""
     routes = request.app.router.routes
-    allowed = [m for m in _METHODS if any(
-        route.matches(dict(request.scope, method=m))[0] == Match.FULL for route in routes)]
-    return ", ".join(allowed) or None
+    allowed = {m for m in _METHODS if any(
+        route.matches(dict(request.scope, method=m))[0] == Match.FULL for route in routes)}
+    if "GET" in allowed:
+        allowed.add("HEAD")
+    return ", ".join(m for m in _METHODS if m in allowed) or None
 
 
 async def _http_error(request: Request, exc: Exception) -> JSONResponse:
@@ -169,6 +175,11 @@ class UnexpectedErrors:
     app's middleware, rather than by Starlette's outermost ``ServerErrorMiddleware``:
     a middleware added later (the gateway's CORS) then adds its headers to it too.
     An exception after the response has started is re-raised (nothing can be sent).
+
+    A client that closed the connection before its body had arrived (a robot whose
+    link dropped mid-upload: starlette's ``ClientDisconnect``) is no server error:
+    one info line, no traceback, no response (there is no one to send it to), no
+    ``internal-error`` count; the metrics time it under status 499.
     """
 
     def __init__(self, app: ASGIApp) -> None:
@@ -187,6 +198,10 @@ class UnexpectedErrors:
 
         try:
             await self.app(scope, receive, tracked)
+        except ClientDisconnect:
+            _LOG.info("%s %s: the client closed the connection before its request had "
+                      "arrived (counted as status 499)", scope.get("method"),
+                      scope.get("path"))
         except Exception as exc:
             if started:
                 raise
