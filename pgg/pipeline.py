@@ -269,6 +269,11 @@ class Pipeline:
                 checks[name] = f"{type(exc).__name__}: {exc}"
         return checks
 
+    async def is_ready(self) -> bool:
+        """Whether every check of :meth:`readiness` is ``"ok"`` (what ``/readyz`` and the
+        gRPC health status say)."""
+        return all(v.startswith("ok") for v in (await self.readiness()).values())
+
     async def close(self) -> None:
         await self.perception.close()
         await self.grounding.close()

@@ -73,7 +73,8 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
             if serve_grpc:
                 grpc_server = await start_grpc_server(pipe, cfg.grpc_port, cfg.host,
                                                       max_message_bytes=cfg.max_body_bytes,
-                                                      metrics=metrics, inflight=inflight)
+                                                      metrics=metrics, inflight=inflight,
+                                                      ready=pipe.is_ready)
                 logger.info("gateway: gRPC on %s:%d", cfg.host, cfg.grpc_port)
             yield
         finally:

@@ -16,17 +16,28 @@ convert back, and map errors through :data:`pgg.errors.ERROR_TABLE`:
   after the other, in the order they arrive, so results come back in order
   and a robot's ``seq`` order is kept.
 
+Requests arrive as bytes and are decoded here, not by gRPC: a message that does not
+decode (invalid UTF-8 in a string from a C client, corrupt bytes) is
+``INVALID_ARGUMENT`` (on a stream an ``Error``, the stream going on), and one over the
+gateway's ``max_message_bytes`` (``PGG_MAX_BODY_BYTES``) is ``RESOURCE_EXHAUSTED``
+naming that setting, per message too, up to twice the limit (gRPC's own receive
+limit, past which the call ends). The health service follows the gateway's
+readiness (``ready``) and says ``NOT_SERVING`` once the server stops.
+
 Anything that is not a :class:`pgg.errors.PggError` is logged with its
 traceback and reported as ``INTERNAL`` without its text.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import logging
-from collections.abc import AsyncIterator
-from typing import Any, NoReturn, Protocol
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any, NoReturn, Protocol, TypeVar
 
 import grpc
+from google.protobuf.message import DecodeError, Message
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
@@ -37,7 +48,7 @@ from pgg.state import RecordingKey
 from services.gateway import grpc_convert
 from services.gateway.inflight import InflightLimit
 from services.gateway.metrics import GatewayMetrics
-from services.gateway.pb import grounding_pb2, grounding_pb2_grpc, result_pb2
+from services.gateway.pb import grounding_pb2, result_pb2
 
 logger = logging.getLogger(__name__)
 
@@ -52,6 +63,56 @@ DEFAULT_MAX_MESSAGE_BYTES = 8 * 1024 * 1024
 """Largest message accepted (RESOURCE_EXHAUSTED above it); the REST default body limit."""
 
 _INTERNAL_DETAILS = "internal error while grounding; the gateway log has the traceback"
+
+MAX_QUEUE_S = 600.0
+"""Longest a call may wait in gRPC's own queue for the server to take it (gRPC core's
+``grpc.server_max_unrequested_time_in_server``: 30 s by default, past which it cancels
+the call unseen). A burst of streams behind a busy event loop waits, as a stream
+waits for an in-flight slot, instead of ending ``CANCELLED``."""
+
+HEALTH_CHECK_S = 5.0
+"""How often the health service's status follows the gateway's readiness."""
+
+_M = TypeVar("_M", bound=Message)
+
+
+class MessageTooLarge(InvalidInput):
+    """A request over the gateway's message limit: ``RESOURCE_EXHAUSTED`` (REST's 413)."""
+
+    grpc_code = grpc.StatusCode.RESOURCE_EXHAUSTED
+
+    def __init__(self, size: int, limit: int) -> None:
+        super().__init__("window", f"a message of {size} bytes exceeds PGG_MAX_BODY_BYTES "
+                                   f"({limit} bytes)", limit="PGG_MAX_BODY_BYTES")
+        self.size = size
+        self.max_bytes = limit
+
+    def __reduce__(self) -> Any:
+        return (type(self), (self.size, self.max_bytes))
+
+
+def _decode(data: bytes, message: type[_M], limit: int) -> _M | PggError:
+    """``data`` as ``message``, or the error that says why it is none."""
+    if len(data) > limit:
+        return MessageTooLarge(len(data), limit)
+    try:
+        decoded: _M = message.FromString(data)
+    except DecodeError as exc:
+        return InvalidInput("request", f"the message does not decode as "
+                                       f"{message.DESCRIPTOR.full_name}: {exc}")
+    return decoded
+
+
+def _status(error: PggError) -> grpc.StatusCode:
+    if isinstance(error, MessageTooLarge):
+        return error.grpc_code
+    return grpc_convert.status_code(error)
+
+
+def _error_message(error: PggError) -> grounding_pb2.Error:
+    out = grpc_convert.error_to_proto(error)
+    out.code = _status(error).name
+    return out
 
 
 class GroundingPipeline(Protocol):
@@ -85,7 +146,7 @@ def _trailers(error: PggError) -> tuple[tuple[str, str], ...]:
 
 
 async def _abort(context: grpc.aio.ServicerContext, error: PggError) -> NoReturn:
-    await context.abort(grpc_convert.status_code(error), error.message,
+    await context.abort(_status(error), error.message,
                         trailing_metadata=_trailers(error))
     raise AssertionError("ServicerContext.abort returned")  # it always raises
 
@@ -100,10 +161,12 @@ class GroundingService:
 
     def __init__(self, pipeline: GroundingPipeline,
                  metrics: GatewayMetrics | None = None,
-                 inflight: InflightLimit | None = None) -> None:
+                 inflight: InflightLimit | None = None,
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES) -> None:
         self._pipeline = pipeline
         self._metrics = metrics
         self._inflight = inflight
+        self._limit = max_message_bytes
 
     async def _ground(self, request: grounding_pb2.GroundWindowRequest, *,
                       wait: bool = False) -> tuple[result_pb2.GroundedResult, bool] | PggError:
@@ -145,11 +208,13 @@ class GroundingService:
 
     # The three method names are the proto's rpc names (hence noqa: N802).
     async def GroundWindow(  # noqa: N802
-            self, request: grounding_pb2.GroundWindowRequest,
-            context: grpc.aio.ServicerContext) -> result_pb2.GroundedResult:
+            self, data: bytes, context: grpc.aio.ServicerContext) -> result_pb2.GroundedResult:
         """Unary: one window in, its grounded result out; initial metadata
         ``pgg-duplicate`` says ``true`` for the result stored for a repeated
         ``window_id`` (REST's ``X-PGG-Duplicate``)."""
+        request = _decode(data, grounding_pb2.GroundWindowRequest, self._limit)
+        if isinstance(request, PggError):
+            await _abort(context, request)
         outcome = await self._ground(request)
         if isinstance(outcome, PggError):
             await _abort(context, outcome)
@@ -158,26 +223,33 @@ class GroundingService:
         return result
 
     async def StreamWindows(  # noqa: N802
-            self, requests: AsyncIterator[grounding_pb2.GroundWindowRequest],
+            self, requests: AsyncIterator[bytes],
             context: grpc.aio.ServicerContext) -> AsyncIterator[grounding_pb2.StreamResponse]:
         """Bidirectional: one response per window, in order; errors do not end the stream."""
-        async for request in requests:
+        async for data in requests:
+            request = _decode(data, grounding_pb2.GroundWindowRequest, self._limit)
+            if isinstance(request, PggError):  # no window to name
+                yield grounding_pb2.StreamResponse(error=_error_message(request))
+                continue
             # a stream waits for a slot: refusing this window while the next one is
             # applied would make its retry late
             outcome = await self._ground(request, wait=True)
             window_id = request.window.window_id
             if isinstance(outcome, PggError):
                 yield grounding_pb2.StreamResponse(window_id=window_id,
-                                                   error=grpc_convert.error_to_proto(outcome))
+                                                   error=_error_message(outcome))
             else:
                 result, duplicate = outcome
                 yield grounding_pb2.StreamResponse(window_id=window_id, result=result,
                                                    duplicate=duplicate)
 
     async def Finalize(  # noqa: N802
-            self, request: grounding_pb2.FinalizeRequest,
+            self, data: bytes,
             context: grpc.aio.ServicerContext) -> grounding_pb2.FinalizeResponse:
         """The recording's RTS-smoothed speeds and final OSM matches."""
+        request = _decode(data, grounding_pb2.FinalizeRequest, self._limit)
+        if isinstance(request, PggError):
+            await _abort(context, request)
         outcome: grounding_pb2.FinalizeResponse | PggError
         try:
             key = RecordingKey(request.robot_id, request.recording_id)
@@ -190,6 +262,73 @@ class GroundingService:
             await _abort(context, outcome)
         return outcome
 
+    def add_to(self, server: grpc.aio.Server) -> None:
+        """Serve ``pgg.v1.Grounding`` on ``server`` with the requests as bytes (decoded by
+        the methods), the responses serialized as the generated stubs do."""
+        handlers = {
+            "GroundWindow": grpc.unary_unary_rpc_method_handler(
+                self.GroundWindow,
+                response_serializer=result_pb2.GroundedResult.SerializeToString),
+            "StreamWindows": grpc.stream_stream_rpc_method_handler(
+                self.StreamWindows,
+                response_serializer=grounding_pb2.StreamResponse.SerializeToString),
+            "Finalize": grpc.unary_unary_rpc_method_handler(
+                self.Finalize,
+                response_serializer=grounding_pb2.FinalizeResponse.SerializeToString),
+        }
+        server.add_generic_rpc_handlers(
+            (grpc.method_handlers_generic_handler(SERVICE_NAME, handlers),))
+        server.add_registered_method_handlers(SERVICE_NAME, handlers)
+
+
+class GrpcServer:
+    """A started gRPC server and its health status, which follows ``ready`` every
+    :data:`HEALTH_CHECK_S` (``SERVING`` while it holds, else ``NOT_SERVING``) and turns
+    ``NOT_SERVING`` when :meth:`stop` begins, so that health watchers hear of it."""
+
+    def __init__(self, server: grpc.aio.Server, health_servicer: health.aio.HealthServicer,
+                 ready: Callable[[], Awaitable[bool]] | None, check_s: float) -> None:
+        self.server = server
+        self._health = health_servicer
+        self._ready = ready
+        self._check_s = check_s
+        self._watch: asyncio.Task[None] | None = None
+
+    async def _set(self, serving: bool) -> None:
+        status = (health_pb2.HealthCheckResponse.SERVING if serving
+                  else health_pb2.HealthCheckResponse.NOT_SERVING)
+        for service in ("", SERVICE_NAME):
+            await self._health.set(service, status)
+
+    async def start(self) -> None:
+        await self.server.start()
+        await self._set(True)
+        if self._ready is not None:
+            self._watch = asyncio.create_task(self._follow(self._ready))
+
+    async def _follow(self, ready: Callable[[], Awaitable[bool]]) -> None:
+        serving = True
+        while True:
+            await asyncio.sleep(self._check_s)
+            try:
+                now = await ready()
+            except Exception:  # a probe reports, never raises
+                logger.exception("gRPC health: the readiness check failed")
+                now = False
+            if now != serving:
+                serving = now
+                logger.info("gRPC health: %s", "SERVING" if now else "NOT_SERVING")
+                await self._set(now)
+
+    async def stop(self, grace: float | None) -> None:
+        """Say ``NOT_SERVING``, then stop the server, giving calls ``grace`` s."""
+        if self._watch is not None:
+            self._watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch
+        await self._health.enter_graceful_shutdown()
+        await self.server.stop(grace)
+
 
 def _address(host: str, port: int) -> str:
     return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
@@ -198,7 +337,10 @@ def _address(host: str, port: int) -> str:
 async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = "127.0.0.1", *,
                             max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES,
                             metrics: GatewayMetrics | None = None,
-                            inflight: InflightLimit | None = None) -> grpc.aio.Server:
+                            inflight: InflightLimit | None = None,
+                            ready: Callable[[], Awaitable[bool]] | None = None,
+                            max_queue_s: float = MAX_QUEUE_S,
+                            health_check_s: float = HEALTH_CHECK_S) -> GrpcServer:
     """Start the gRPC server (Grounding, health, reflection) on ``host:port``.
 
     Must be awaited inside the event loop that will serve it. Stop it with
@@ -210,21 +352,26 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
             port fails here instead of silently sharing).
         host: interface to listen on; ``"127.0.0.1"`` keeps it to this machine,
             ``"0.0.0.0"`` opens it to the LAN (no TLS: keep it behind the LAN).
-        max_message_bytes: largest request and response, bytes.
+        max_message_bytes: largest request (refused per message up to twice it,
+            gRPC ending the call above) and response, bytes.
         metrics: the gateway's metrics, counting gRPC windows with the REST ones.
         inflight: the gateway's in-flight window limit, shared with REST; None: none.
+        ready: the gateway's readiness, which the health status follows; None:
+            ``SERVING`` until stopped.
+        max_queue_s: :data:`MAX_QUEUE_S`.
+        health_check_s: :data:`HEALTH_CHECK_S`.
 
     Raises:
         OSError: the address cannot be bound.
     """
     options: list[tuple[str, Any]] = [
         ("grpc.so_reuseport", 0),
-        ("grpc.max_receive_message_length", max_message_bytes),
+        ("grpc.max_receive_message_length", 2 * max_message_bytes),
         ("grpc.max_send_message_length", max_message_bytes),
+        ("grpc.server_max_unrequested_time_in_server", max(1, round(max_queue_s))),
     ]
     server = grpc.aio.server(options=options)
-    grounding_pb2_grpc.add_GroundingServicer_to_server(  # type: ignore[no-untyped-call]
-        GroundingService(pipeline, metrics, inflight), server)
+    GroundingService(pipeline, metrics, inflight, max_message_bytes).add_to(server)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
     reflection.enable_server_reflection(
@@ -234,8 +381,7 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
         server.add_insecure_port(address)
     except RuntimeError as exc:
         raise OSError(f"cannot listen for gRPC on {address}: {exc}") from exc
-    await server.start()
-    for service in ("", SERVICE_NAME):
-        await health_servicer.set(service, health_pb2.HealthCheckResponse.SERVING)
+    out = GrpcServer(server, health_servicer, ready, health_check_s)
+    await out.start()
     logger.info("gRPC %s listening on %s", SERVICE_NAME, address)
-    return server
+    return out

@@ -11,6 +11,7 @@ from typing import Any
 
 import grpc
 import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from pgg.errors import Conflict, InvalidInput, NotFound, PggError, UpstreamUnavailable
 from pgg.pipeline import FinalizeResult, Submitted
@@ -424,3 +425,124 @@ def test_a_window_over_a_limit_names_the_setting_unary_and_streamed() -> None:
         assert not replies[1].error.HasField("limit")  # only where a limit was passed
 
     _run(test)
+
+
+# ------------------------------------------------ messages gRPC does not decode for us
+
+GARBAGE = b"\x0a\x05\xff\xfe\xfd"  # field 1 (window), 5 bytes that are no Window
+
+
+def _raw(channel: grpc.aio.Channel, method: str) -> Any:
+    return channel.unary_unary(f"/pgg.v1.Grounding/{method}")  # bytes in, bytes out
+
+
+def test_a_message_that_does_not_decode_is_invalid_argument_not_unknown() -> None:
+    async def main() -> None:
+        port = _free_port()
+        server = await start_grpc_server(FakePipeline(), port)
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+                for method in ("GroundWindow", "Finalize"):
+                    with pytest.raises(grpc.aio.AioRpcError) as info:
+                        await _raw(channel, method)(GARBAGE)
+                    assert info.value.code() is grpc.StatusCode.INVALID_ARGUMENT, method
+                    assert "does not decode" in (info.value.details() or "")
+                    assert _trailers(info.value)["pgg-error-field"] == "request"
+        finally:
+            await server.stop(None)
+
+    asyncio.run(main())
+
+
+def test_a_stream_answers_an_undecodable_or_oversize_message_and_goes_on() -> None:
+    big = grounding_pb2.GroundWindowRequest(window=_window("big"))
+    big.window.description = "x" * 3000
+    limit = len(big.SerializeToString()) - 1
+    ok = [grounding_pb2.GroundWindowRequest(window=_window(f"w{i}", seq=i)).SerializeToString()
+          for i in range(2)]
+
+    async def main() -> list[Any]:
+        port = _free_port()
+        server = await start_grpc_server(FakePipeline(), port, max_message_bytes=limit)
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+                stream = channel.stream_stream("/pgg.v1.Grounding/StreamWindows",
+                                               response_deserializer=grounding_pb2.
+                                               StreamResponse.FromString)
+                call = stream(iter([ok[0], GARBAGE, big.SerializeToString(), ok[1]]))
+                return [r async for r in call]
+        finally:
+            await server.stop(None)
+
+    replies = asyncio.run(main())
+    assert [r.WhichOneof("payload") for r in replies] == ["result", "error", "error", "result"]
+    assert [r.window_id for r in replies] == ["w0", "", "", "w1"]
+    bad, large = replies[1].error, replies[2].error
+    assert (bad.code, bad.field) == ("INVALID_ARGUMENT", "request")
+    assert (large.code, large.field, large.limit) == ("RESOURCE_EXHAUSTED", "window",
+                                                      "PGG_MAX_BODY_BYTES")
+    assert f"exceeds PGG_MAX_BODY_BYTES ({limit} bytes)" in large.message
+
+
+def test_a_unary_window_over_the_limit_is_resource_exhausted_naming_the_setting() -> None:
+    request = grounding_pb2.GroundWindowRequest(window=_window("big"))
+    request.window.description = "x" * 3000
+
+    async def main() -> grpc.aio.AioRpcError:
+        port = _free_port()
+        server = await start_grpc_server(FakePipeline(), port, max_message_bytes=2000)
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+                stub = grounding_pb2_grpc.GroundingStub(channel)  # type: ignore[no-untyped-call]
+                with pytest.raises(grpc.aio.AioRpcError) as info:
+                    await stub.GroundWindow(request)
+                return info.value
+        finally:
+            await server.stop(None)
+
+    err = asyncio.run(main())
+    assert err.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert _trailers(err)["pgg-error-limit"] == "PGG_MAX_BODY_BYTES"
+
+
+# ------------------------------------------------------------------------- health
+
+def test_health_follows_readiness_and_says_not_serving_on_stop() -> None:
+    ready = {"now": True}
+
+    async def is_ready() -> bool:
+        return ready["now"]
+
+    async def status(stub: Any) -> int:
+        reply = await stub.Check(health_pb2.HealthCheckRequest(service="pgg.v1.Grounding"))
+        return int(reply.status)
+
+    async def until(stub: Any, want: int) -> None:
+        for _ in range(500):
+            if await status(stub) == want:
+                return
+            await asyncio.sleep(0.01)
+        raise AssertionError(f"health never became {want}")
+
+    async def main() -> list[int]:
+        port = _free_port()
+        server = await start_grpc_server(FakePipeline(), port, ready=is_ready,
+                                         health_check_s=0.02)
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+            stub: Any = health_pb2_grpc.HealthStub(channel)
+            serving, not_serving = (health_pb2.HealthCheckResponse.SERVING,
+                                    health_pb2.HealthCheckResponse.NOT_SERVING)
+            assert await status(stub) == serving
+            ready["now"] = False  # e.g. Redis down: /readyz is 503
+            await until(stub, not_serving)
+            ready["now"] = True
+            await until(stub, serving)
+            watch = stub.Watch(health_pb2.HealthCheckRequest(service=""))
+            seen = [int((await watch.read()).status)]
+            stopping = asyncio.ensure_future(server.stop(1.0))
+            seen.append(int((await watch.read()).status))
+            watch.cancel()
+            await stopping
+            return seen
+
+    assert asyncio.run(main()) == [1, 2]  # SERVING, then NOT_SERVING as the server stops
