@@ -6,6 +6,7 @@ import argparse
 import gzip
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -71,16 +72,42 @@ def test_config_overrides() -> None:
     assert ScenarioConfig().focal_px == pytest.approx(2448 / 2 / 0.7002075, rel=1e-6)
 
 
+def _without_depths(window: dict[str, Any]) -> tuple[dict[str, Any], list[float]]:
+    """A window's JSON object with its detections' depths taken out, and the depths."""
+    depths = [d.pop("depth_m") for f in window["frames"] for d in f["detections"]]
+    return window, depths
+
+
 def test_the_bundled_sample_is_what_its_readme_command_simulates(tmp_path: Path) -> None:
     """pgg/data/sample_recording/README.md says how the sample was made; the simulator
-    must still make it, line for line (else: regenerate it with that command)."""
+    must still make it (else: regenerate it with that command).
+
+    Line for line, but for a few facade depths: numpy's transcendental functions
+    differ in the last bit between its AVX-512 and AVX2 code paths, and where a ray
+    meets two facades at one pixel that bit picks the other, so the depth a box
+    reports may differ by metres on another CPU (measured: 6 of 23,755 detections,
+    on an AVX-512 machine, with the sample made on an AVX2 one). A simulator change
+    moves far more than that."""
     assert "--seed 7 --minutes 2" in (SAMPLE / "README.md").read_text(encoding="utf-8")
     rec = simulate(load_map(BUNDLED_MAP), seed=7, minutes=2.0, recording_id="vaduz-sample")
     out = write_recording(rec, tmp_path / "sample")
+    n_depths = n_moved = 0
     for name in ("windows.jsonl", "truth.jsonl"):
         with gzip.open(SAMPLE / f"{name}.gz", "rt", encoding="utf-8") as fh:
             bundled = fh.read().splitlines()
         made = (out / name).read_text(encoding="utf-8").splitlines()
         assert len(made) == len(bundled) == 40
         for k, (a, b) in enumerate(zip(made, bundled, strict=True)):
-            assert a == b, f"{name} line {k + 1} differs: regenerate the sample"
+            if a == b or name != "windows.jsonl":
+                assert a == b, f"{name} line {k + 1} differs: regenerate the sample"
+                n_depths += a.count('"depth_m"')
+                continue
+            (wa, da), (wb, db) = _without_depths(json.loads(a)), _without_depths(json.loads(b))
+            assert wa == wb, f"{name} line {k + 1} differs: regenerate the sample"
+            n_depths += len(da)
+            moved = [(x, y) for x, y in zip(da, db, strict=True) if x != y]
+            n_moved += len(moved)
+            assert all(x is not None and y is not None and abs(x - y) <= 0.1 * y
+                       for x, y in moved), (k, moved)
+    assert n_depths > 20_000
+    assert n_moved <= n_depths // 1000, f"{n_moved} depths differ: regenerate the sample"
