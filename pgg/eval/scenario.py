@@ -49,6 +49,10 @@ KINDS = ("building", "path")
 #: finalized ones are for tracks tracked at least this long.
 ONLINE_MIN_AGE_S = 3.0
 COMPARISONS = ("osm_vs_gt", "osm_vs_detection", "gt_vs_detection")
+#: comparison -> (predicted, reference) :class:`WindowSets` fields
+_CELL_SETS = {"osm_vs_gt": ("predicted", "visible"),
+              "osm_vs_detection": ("predicted_detected", "detected_true"),
+              "gt_vs_detection": ("detected", "visible")}
 
 
 @dataclass
@@ -223,6 +227,25 @@ def _pool(scores: Sequence[RecordingScore], kind: str, attr: str) -> list[set[st
     return out
 
 
+def cell_basis(preds: Sequence[set[str]], refs: Sequence[set[str]]) -> dict[str, int]:
+    """What one Table I cell rests on: ``n_windows``, ``n_reference_windows`` (windows
+    whose reference set holds an object), ``n_reference_objects`` and
+    ``n_predicted_objects`` (distinct ids over all windows).
+
+    A cell without reference objects measures nothing of its kind: its F1 is 1 (two
+    empty sets, :mod:`pgg.eval.metrics`) or 0 (false positives alone), its subset
+    accuracy the share of windows without a false positive; a report says "n/a".
+    """
+    return {"n_windows": len(refs), "n_reference_windows": sum(1 for r in refs if r),
+            "n_reference_objects": len(set().union(*refs)),
+            "n_predicted_objects": len(set().union(*preds))}
+
+
+def has_reference(basis: Mapping[str, int]) -> bool:
+    """Whether a cell of :func:`cell_basis` has any reference object to be scored on."""
+    return basis["n_reference_objects"] > 0
+
+
 def _estimates(preds: list[set[str]], refs: list[set[str]], seed: int,
                n_resamples: int) -> dict[str, Estimate]:
     return {"f1": f1_with_ci(preds, refs, n_resamples=n_resamples, seed=seed),
@@ -233,20 +256,20 @@ def _estimates(preds: list[set[str]], refs: list[set[str]], seed: int,
 def summarize_scores(scores: Sequence[RecordingScore], *, seed: int = 0,
                      n_resamples: int = 2000) -> dict[str, Any]:
     """Pool recordings into Table I cells (F1 and subset accuracy with 95 % CIs),
-    the speed RMSE (km/h, per track and per sample) and the car count MAE."""
+    the speed RMSE (km/h, per track and per sample) and the car count MAE.
+
+    ``table["basis"][category][comparison]`` is each cell's :func:`cell_basis`.
+    """
     if not scores:
         raise InvalidInput("scores", "need at least one recording")
     table: dict[str, Any] = {}
+    basis: dict[str, dict[str, dict[str, int]]] = {}
     for kind in KINDS:
-        table[f"{kind}s"] = {
-            "osm_vs_gt": _estimates(_pool(scores, kind, "predicted"),
-                                    _pool(scores, kind, "visible"), seed, n_resamples),
-            "osm_vs_detection": _estimates(_pool(scores, kind, "predicted_detected"),
-                                           _pool(scores, kind, "detected_true"), seed,
-                                           n_resamples),
-            "gt_vs_detection": _estimates(_pool(scores, kind, "detected"),
-                                          _pool(scores, kind, "visible"), seed, n_resamples),
-        }
+        cells = {cmp: (_pool(scores, kind, pred), _pool(scores, kind, ref))
+                 for cmp, (pred, ref) in _CELL_SETS.items()}
+        table[f"{kind}s"] = {cmp: _estimates(p, r, seed, n_resamples)
+                             for cmp, (p, r) in cells.items()}
+        basis[f"{kind}s"] = {cmp: cell_basis(p, r) for cmp, (p, r) in cells.items()}
         table[f"{kind}s_online_f1"] = f1_with_ci(
             _pool(scores, kind, "online"), _pool(scores, kind, "visible"),
             n_resamples=n_resamples, seed=seed).value
@@ -265,4 +288,5 @@ def summarize_scores(scores: Sequence[RecordingScore], *, seed: int = 0,
     table["n_online_speeds"] = len(online)
     table["car_count_mae"] = count_mae([p for p, _ in cars], [t for _, t in cars])
     table["n_windows"] = len(cars)
+    table["basis"] = basis
     return table

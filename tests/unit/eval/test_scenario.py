@@ -9,7 +9,14 @@ import pytest
 import shapely
 
 from pgg.errors import InvalidInput
-from pgg.eval.scenario import _online_speed_errors, score_recording, summarize_scores
+from pgg.eval.scenario import (
+    COMPARISONS,
+    _online_speed_errors,
+    cell_basis,
+    has_reference,
+    score_recording,
+    summarize_scores,
+)
 from pgg.geo import EnuFrame
 from pgg.grounding.config import AssociationConfig
 from pgg.grounding.kalman import KalmanState
@@ -89,6 +96,36 @@ def test_three_comparisons_by_hand() -> None:
     assert table["buildings"]["gt_vs_detection"]["f1"].value == pytest.approx(4 / 6)
     assert table["car_count_mae"] == pytest.approx(0.5)
     assert table["paths"]["osm_vs_gt"]["f1"].value == pytest.approx(1.0)  # from the poses
+    # what each cell rests on: 2 windows; way/1 and way/2 in view, way/1 detected
+    assert table["basis"]["buildings"] == {
+        "osm_vs_gt": {"n_windows": 2, "n_reference_windows": 2, "n_reference_objects": 2,
+                      "n_predicted_objects": 1},
+        "osm_vs_detection": {"n_windows": 2, "n_reference_windows": 2,
+                             "n_reference_objects": 1, "n_predicted_objects": 1},
+        "gt_vs_detection": {"n_windows": 2, "n_reference_windows": 2,
+                            "n_reference_objects": 2, "n_predicted_objects": 2}}
+
+
+def test_a_recording_with_no_building_in_view_has_no_building_reference() -> None:
+    """Two empty sets score F1 1 by convention: the basis says there was nothing to find
+    (and the ghost is the detector's one predicted object)."""
+    windows = [_window(0, [GHOST])]
+    truth = [_truth(0, {"fp1": {"label": "building", "osm_id": None, "object": None}}, [], 0)]
+    score = score_recording(_map(), windows, truth, GroundingConfig())
+    table = summarize_scores([score], n_resamples=50)
+    assert table["buildings"]["osm_vs_gt"]["f1"].value == 1.0  # by convention
+    basis = table["basis"]["buildings"]
+    assert not any(has_reference(basis[cmp]) for cmp in COMPARISONS)
+    assert basis["gt_vs_detection"]["n_predicted_objects"] == 1
+    assert has_reference(table["basis"]["paths"]["osm_vs_gt"])  # way/3 is in view
+
+
+def test_cell_basis_by_hand() -> None:
+    assert cell_basis([set(), {"a"}, {"a", "x"}], [{"a"}, set(), {"a", "b"}]) == {
+        "n_windows": 3, "n_reference_windows": 2, "n_reference_objects": 2,
+        "n_predicted_objects": 2}
+    assert cell_basis([], []) == {"n_windows": 0, "n_reference_windows": 0,
+                                  "n_reference_objects": 0, "n_predicted_objects": 0}
 
 
 def test_truth_must_line_up() -> None:
