@@ -2,9 +2,10 @@
 
 Ways that share an OSM node share a vertex coordinate, so snapping every way
 vertex to a 1 cm grid joins them into one graph (ENU metres). The robot walks
-the connected component with the most buildings around it: at each vertex it
-picks uniformly among the edges that do not turn it back, and turns back only
-at a dead end.
+the connected component with the most buildings around it (or, where its start
+there would see none, another network where buildings crowd a way): at each
+vertex it picks uniformly among the edges that do not turn it back, and turns
+back only at a dead end.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ IntArray = npt.NDArray[np.int64]
 
 SNAP_M = 0.01
 """Grid that way vertices are snapped to when joining ways, metres."""
+START_NETWORK_MIN_M = 200.0
+"""Shortest network a redrawn start may lie on (:func:`random_route`), metres: a walk of
+minutes on a shorter one would pace it back and forth."""
 
 
 @dataclass(frozen=True)
@@ -143,13 +147,20 @@ class Route:
 
 
 def random_route(osm_map: OsmMap, graph: WayGraph, length_m: float,
-                 rng: np.random.Generator) -> Route:
+                 rng: np.random.Generator, *, start_range_m: float | None = None) -> Route:
     """A random walk of at least ``length_m`` on the component with the most buildings.
 
     Components are scored by the distinct buildings within 40 m of their
     vertices times the square root of their length (at least 20 m). The start
     vertex is drawn with weight growing with the buildings nearby, so
-    routes start where there is something to see.
+    routes start where there is something to see. On a map whose walkable network is
+    mostly far from buildings (a whole country: the network with the most buildings
+    is its mountain paths, with a hut every few kilometres) that draw still lands far
+    from any: with ``start_range_m`` (the camera's building range), a start with no
+    building within it is drawn again among the vertices of every network at least
+    :data:`START_NETWORK_MIN_M` long, weighted by the square of the buildings within
+    40 m (a town's lanes rather than a lone hut), if any has one. A start that sees a
+    building keeps the first draw, and the route its random numbers.
 
     Raises:
         InvalidInput: ``map`` when the largest component is shorter than 20 m.
@@ -173,6 +184,12 @@ def random_route(osm_map: OsmMap, graph: WayGraph, length_m: float,
     counts = near.counts(len(comp))[members]
     weights = (1.0 + counts) / float(np.sum(1.0 + counts))
     current = int(members[rng.choice(len(members), p=weights)])
+    if start_range_m is not None and len(osm_map.candidates(
+            "building", graph.xy[current], start_range_m).obs_index) == 0:
+        crowd = near.counts(len(comp)) * (total[comp] >= START_NETWORK_MIN_M)
+        if crowd.any():
+            crowd_weights = crowd.astype(np.float64) ** 2
+            current = int(rng.choice(len(comp), p=crowd_weights / crowd_weights.sum()))
     previous = -1
     verts, ways = [current], []
     travelled = 0.0

@@ -93,7 +93,7 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
     t = (k // fpw) * cfg.window_s + (k % fpw) * dt
     speed = float(r_route.uniform(*cfg.robot_speed_mps))
     route = random_route(osm_map, graph, speed * float(t[-1]) + 2.0 * cfg.person_range_m,
-                         r_route)
+                         r_route, start_range_m=cfg.building_range_m)
     xy, heading, way = route.at(speed * t)
     yaw = smooth_heading(heading, round(cfg.frame_rate_hz))
     peds = spawn_pedestrians(route, cfg, t, r_people)
