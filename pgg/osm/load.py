@@ -10,7 +10,11 @@ are projected to the map's ENU frame once, in one vectorized call.
 
 from __future__ import annotations
 
+import bz2
+import gzip
 import json
+import math
+import re
 from array import array
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -33,6 +37,12 @@ GEOJSON_SUFFIXES = (".geojson", ".json")
 SKIP_HIGHWAYS = frozenset({"proposed", "abandoned", "razed", "dismantled", "disused", "no"})
 #: polygons below this area (m^2) count as degenerate.
 MIN_AREA_M2 = 1e-3
+#: osmium's coordinate of a location it does not know (a node missing from the file).
+_UNDEFINED_COORDINATE = 2**31 - 1
+#: a ``lat``/``lon`` attribute written with an exponent (``"4.71e1"``, ``"1e400"``).
+_EXPONENT_COORDINATE = re.compile(rb"""\b(lat|lon)\s*=\s*["']([^"'<>]*[eE][^"'<>]*)["']""")
+#: bytes of OSM XML scanned at a time by :func:`_check_exponent_coordinates`.
+_SCAN_CHUNK = 16 * 1024 * 1024
 
 Origin = EnuFrame | tuple[float, float] | None
 
@@ -102,6 +112,10 @@ def _read_osm(path: Path) -> _Pending:
         for nd in way.nodes:
             loc = nd.location
             if not loc.valid():
+                if loc.x != _UNDEFINED_COORDINATE or loc.y != _UNDEFINED_COORDINATE:
+                    raise InvalidInput("map", f"node {nd.ref} (of way {way.id}) lies outside "
+                                       f"WGS84: lat {loc.y / 1e7}, lon {loc.x / 1e7} (|lat| "
+                                       "<= 90, |lon| <= 180)")
                 complete = False
                 break
             lon.append(loc.lon)
@@ -222,13 +236,54 @@ def _finish(frame: EnuFrame, found: Mapping[FeatureKind, tuple[list[int], list[A
                   source=source)
 
 
+def _open_xml(path: Path) -> Any:
+    name = path.name.lower()
+    if name.endswith(".gz"):
+        return gzip.open(path, "rb")
+    if name.endswith(".bz2"):
+        return bz2.open(path, "rb")
+    return path.open("rb")
+
+
+def _check_exponent_coordinates(path: Path) -> None:
+    """Reject OSM XML whose ``lat``/``lon`` written with an exponent is no WGS84 degree.
+
+    libosmium parses such a coordinate itself, and one whose exponent overflows its
+    integer arithmetic (``lat="1e400"``) comes out as 0 instead of an error, a node on
+    the equator. Only called when a node the map uses lies at exactly 0.
+
+    Raises:
+        InvalidInput: ``map``, naming the coordinate.
+    """
+    tail = b""
+    with _open_xml(path) as f:
+        while chunk := f.read(_SCAN_CHUNK):
+            text = tail + chunk
+            for m in _EXPONENT_COORDINATE.finditer(text):
+                axis, raw = m.group(1).decode(), m.group(2).decode("ascii", "replace")
+                limit = 90.0 if axis == "lat" else 180.0
+                try:
+                    value = float(raw)
+                except ValueError:
+                    value = math.nan
+                if not (math.isfinite(value) and abs(value) <= limit):
+                    raise InvalidInput("map", f"coordinate {axis}={raw!r} is not a WGS84 "
+                                       f"degree value (|{axis}| <= {limit:g})")
+            tail = text[-256:]
+
+
 def _load_osm(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
     try:
         pending = _read_osm(path)
-    except (RuntimeError, OSError, ValueError) as exc:
+    except (RuntimeError, OSError, ValueError, osmium.InvalidLocationError) as exc:
         raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
     lon = np.frombuffer(pending.lon, dtype=np.float64)
     lat = np.frombuffer(pending.lat, dtype=np.float64)
+    if not path.name.lower().endswith(".pbf") and (np.any(lon == 0.0) or np.any(lat == 0.0)):
+        try:
+            _check_exponent_coordinates(path)
+        except (OSError, EOFError, ValueError) as exc:  # gzip / bz2 errors
+            raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
     frame = _frame_for(origin, bbox, lon, lat)
     xy = frame.from_geodetic(lat, lon, 0.0)[:, :2] if len(lon) else np.zeros((0, 2))
     stats = pending.stats
@@ -244,19 +299,66 @@ def _geojson_key(feature: Mapping[str, Any], props: Mapping[str, Any], i: int) -
     return osm_key("way", -(i + 1))  # no OSM id: a negative, file-local one
 
 
+_JSON_TYPES = {dict: "object", list: "array", str: "string", int: "number", float: "number",
+               bool: "boolean", type(None): "null"}
+
+
+def _geojson_features(doc: Any, name: str) -> list[Mapping[str, Any]]:
+    """The Feature objects of a parsed GeoJSON document.
+
+    Raises:
+        InvalidInput: ``map``, when the document is not a FeatureCollection or Feature
+            object, or a feature is no object.
+    """
+    def what(value: Any) -> str:
+        return _JSON_TYPES.get(type(value), type(value).__name__)
+
+    if not isinstance(doc, dict) or doc.get("type") not in ("FeatureCollection", "Feature"):
+        got = f"an object of type {doc.get('type')!r}" if isinstance(doc, dict) \
+            else f"a JSON {what(doc)}"
+        raise InvalidInput("map", f"GeoJSON file {name}: expected a FeatureCollection or a "
+                           f"Feature object at the top level, got {got}")
+    if doc["type"] == "Feature":
+        return [doc]
+    items = doc.get("features")
+    if not isinstance(items, list):
+        raise InvalidInput("map", f"GeoJSON file {name}: 'features' must be an array, got "
+                           f"{'nothing' if items is None else 'a JSON ' + what(items)}")
+    for i, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise InvalidInput("map", f"GeoJSON file {name}: features[{i}] must be a Feature "
+                               f"object, got a JSON {what(item)}")
+    return items
+
+
+def _check_lonlat(lonlat: np.ndarray, feature: np.ndarray, name: str) -> None:
+    """Reject GeoJSON coordinates that are no WGS84 degrees (non-finite or out of range)."""
+    bad = ~np.isfinite(lonlat).all(axis=1)
+    bad |= np.abs(lonlat[:, 0]) > 180.0
+    bad |= np.abs(lonlat[:, 1]) > 90.0
+    if np.any(bad):
+        k = int(np.flatnonzero(bad)[0])
+        raise InvalidInput("map", f"GeoJSON file {name}: features[{int(feature[k])}] has the "
+                           f"coordinate [{lonlat[k, 0]}, {lonlat[k, 1]}], not a WGS84 "
+                           "[lon, lat] in degrees (|lon| <= 180, |lat| <= 90)")
+
+
 def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        items: Sequence[Any] = doc["features"] if doc.get("type") == "FeatureCollection" \
-            else [doc]
-        geoms = [shapely.geometry.shape(f["geometry"]) if f.get("geometry") else None
-                 for f in items]
+        items = _geojson_features(json.loads(path.read_text(encoding="utf-8")), path.name)
+        with np.errstate(invalid="ignore"):  # NaN coordinates: _check_lonlat names them
+            geoms = [shapely.geometry.shape(f["geometry"]) if f.get("geometry") else None
+                     for f in items]
+    except RecursionError as exc:
+        raise InvalidInput("map", f"cannot read GeoJSON file {path.name}: nested too "
+                           "deeply") from exc
     except (OSError, ValueError, KeyError, TypeError, AttributeError,
             shapely.errors.GEOSException) as exc:
         raise InvalidInput("map", f"cannot read GeoJSON file {path.name}: {exc}") from exc
     stats = {k: 0 for k in STAT_KEYS}
     geo_arr = np.array([g if g is not None else shapely.Point() for g in geoms], dtype=object)
-    lonlat = shapely.get_coordinates(geo_arr)
+    lonlat, feature = shapely.get_coordinates(geo_arr, return_index=True)
+    _check_lonlat(lonlat, feature, path.name)
     frame = _frame_for(origin, bbox, lonlat[:, 0], lonlat[:, 1])
     if len(lonlat):
         enu = frame.from_geodetic(lonlat[:, 1], lonlat[:, 0], 0.0)[:, :2]
@@ -302,7 +404,10 @@ def load_map(path: str | Path, *, origin: Origin = None,
 
     Raises:
         InvalidInput: field ``map`` for an unreadable, malformed or unsupported
-            file, or one with no buildings and no paths; ``bbox`` for a bad box.
+            file, or one with no buildings and no paths; a coordinate that is no
+            WGS84 degree value (malformed text, non-finite, |lat| > 90, |lon| > 180)
+            makes the whole file invalid rather than being skipped (OSM XML: checked
+            on the nodes of the ways the map uses); ``bbox`` for a bad box.
     """
     p = Path(path)
     box = validate_bbox(bbox) if bbox is not None else None

@@ -220,3 +220,81 @@ def test_bundled_map_constant_loads() -> None:
     from pgg.osm import BUNDLED_MAP
 
     assert "Rathaus Vaduz" in load_map(BUNDLED_MAP).buildings.names
+
+
+def _triangle_xml(lat: str = "47.14", lon: str = "9.52") -> str:
+    """A one-building map whose first node has the coordinate text given."""
+    return ("<?xml version='1.0'?><osm version=\"0.6\">"
+            f'<node id="1" lat="{lat}" lon="{lon}"/>' + _node(2, 1, 0) + _node(3, 1, 1)
+            + _way(100, [1, 2, 3, 1], {"building": "yes"}) + "</osm>")
+
+
+@pytest.mark.parametrize(("lat", "lon", "reason"), [
+    ("abc", "9.52", "wrong format for coordinate"),       # osmium's own parse errors
+    ("nan", "9.52", "wrong format for coordinate"),
+    ("+47.1", "9.52", "wrong format for coordinate"),
+    ("1e10", "9.52", "wrong format for coordinate"),
+    ("91", "9.52", "outside WGS84: lat 91.0"),            # parsed, out of range
+    ("-90.5", "9.52", "outside WGS84: lat -90.5"),
+    ("47.14", "180.1", "lon 180.1"),
+    ("1e400", "9.52", "lat='1e400' is not a WGS84 degree"),  # libosmium reads 0
+    ("47.14", "-2e300", "lon='-2e300' is not a WGS84 degree"),
+])
+@pytest.mark.parametrize("suffix", [".osm", ".osm.gz"])
+def test_a_bad_coordinate_is_invalid_input(tmp_path: Path, lat: str, lon: str, reason: str,
+                                           suffix: str) -> None:
+    path = tmp_path / f"bad{suffix}"
+    data = _triangle_xml(lat, lon).encode()
+    path.write_bytes(gzip.compress(data) if suffix.endswith(".gz") else data)
+    with pytest.raises(InvalidInput, match="map: ") as info:
+        load_map(path)
+    assert info.value.field == "map"
+    assert reason in info.value.reason
+
+
+@pytest.mark.parametrize(("lat", "lon"), [("47.14e0", "9.52"), ("0", "9.52"),
+                                          ("0.0000001", "0"), ("4714E-2", "0.0")])
+def test_coordinates_with_exponents_or_at_zero_load(tmp_path: Path, lat: str, lon: str) -> None:
+    """In-range coordinates load, whatever their notation (also exactly 0, which makes the
+    loader look for overflowing exponents)."""
+    path = tmp_path / "ok.osm"
+    path.write_text(_triangle_xml(lat, lon), encoding="utf-8")
+    m = load_map(path, origin=(47.14, 9.52))
+    assert m.buildings.ids == ["way/100"]
+    want_lat, want_lon = float(lat), float(lon)
+    x0, y0 = m.frame.from_geodetic(np.array([want_lat]), np.array([want_lon]), 0.0)[0, :2]
+    assert shapely.get_coordinates(m.buildings.geoms[0])[0] == pytest.approx([x0, y0], abs=0.01)
+
+
+def _geojson_triangle(coords: str) -> str:
+    return ('{"type": "Feature", "properties": {"building": "yes"}, "geometry": '
+            f'{{"type": "Polygon", "coordinates": [{coords}]}}}}')
+
+
+@pytest.mark.parametrize(("content", "reason"), [
+    ("[" * 100_000 + "]" * 100_000, "nested too deeply"),
+    (_geojson_triangle("[" * 5000 + "]" * 5000), "nested too deeply"),
+    ("[]", "expected a FeatureCollection or a Feature object at the top level, got a JSON "
+           "array"),
+    ('"x"', "got a JSON string"),
+    ('{"type": "Polygon", "coordinates": []}', "got an object of type 'Polygon'"),
+    ('{"type": "FeatureCollection", "features": {}}', "'features' must be an array"),
+    ('{"type": "FeatureCollection", "features": [[1, 2]]}',
+     "features[0] must be a Feature object, got a JSON array"),
+    (_geojson_triangle("[[9.52, 47.14], [9.53, 47.14], [9.53, 1e400], [9.52, 47.14]]"),
+     "[9.53, inf], not a WGS84"),
+    (_geojson_triangle("[[9.52, 47.14], [9.53, 47.14], [9.53, NaN], [9.52, 47.14]]"),
+     "not a WGS84"),
+    (_geojson_triangle("[[9.52, 91.0], [9.53, 47.14], [9.53, 47.15], [9.52, 91.0]]"),
+     "[9.52, 91.0], not a WGS84"),
+    (_geojson_triangle("[[189.52, 47.1], [9.53, 47.14], [9.53, 47.15], [189.52, 47.1]]"),
+     "[189.52, 47.1], not a WGS84"),
+])
+def test_a_bad_geojson_document_is_invalid_input(tmp_path: Path, content: str,
+                                                 reason: str) -> None:
+    path = tmp_path / "bad.geojson"
+    path.write_text(content, encoding="utf-8")
+    with pytest.raises(InvalidInput) as info:
+        load_map(path)
+    assert info.value.field == "map"
+    assert reason in info.value.reason, info.value.reason

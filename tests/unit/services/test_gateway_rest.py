@@ -241,6 +241,28 @@ def test_map_replace_and_bad_uploads(make_client: Make) -> None:
     assert ok.json()["loaded_at_unix_s"] >= before["loaded_at_unix_s"]
 
 
+_BAD_COORDINATE = (b'<osm version="0.6"><node id="1" lat="abc" lon="9.5"/>'
+                   b'<node id="2" lat="47.1" lon="9.5001"/><node id="3" lat="47.1001" '
+                   b'lon="9.5001"/><way id="1"><nd ref="1"/><nd ref="2"/><nd ref="3"/>'
+                   b'<nd ref="1"/><tag k="building" v="yes"/></way></osm>')
+
+
+@pytest.mark.parametrize(("fmt", "content", "reason"), [
+    ("osm", _BAD_COORDINATE, "wrong format for coordinate: 'abc'"),
+    ("osm", _BAD_COORDINATE.replace(b'"abc"', b'"1e400"'), "lat='1e400'"),
+    ("geojson", b"[" * 100_000 + b"]" * 100_000, "nested too deeply"),
+    ("geojson", b"[]", "expected a FeatureCollection or a Feature object"),
+])
+def test_a_malformed_map_upload_is_422_at_map(api: AppClient, fmt: str, content: bytes,
+                                              reason: str) -> None:
+    """Not a 500: a malformed coordinate or JSON document is the uploader's error."""
+    before = api.get("/v1/maps").json()
+    body = _problem(api.request("PUT", "/v1/maps", params={"format": fmt}, content=content),
+                    422, "map")
+    assert reason in body["detail"]
+    assert api.get("/v1/maps").json() == before
+
+
 def test_the_map_limit_holds_under_a_root_path(make_client: Make) -> None:
     """Behind a proxy that mounts the API under a prefix (uvicorn --root-path), a map
     upload is held to PGG_MAX_MAP_BYTES, not to the smaller window body limit."""
