@@ -83,12 +83,17 @@ def _is_path(tags: _Tags) -> bool:
 def _read_osm(path: Path) -> _Pending:
     pending = _Pending()
     members: set[int] = set()
+    seen: set[int] = set()  # ids of the relations (then ways) read, to skip repeated copies
     for rel in osmium.FileProcessor(str(path), osmium.osm.RELATION):
         if not isinstance(rel, osmium.osm.Relation):
             continue
         tags = dict(rel.tags)
         if tags.get("type") != "multipolygon" or not _is_building(tags):
             continue
+        if rel.id in seen:
+            pending.bump("skipped_duplicate")
+            continue
+        seen.add(rel.id)
         ways = [(m.ref, m.role) for m in rel.members if m.type == "w"]
         if not ways:
             pending.bump("skipped_empty_relation")
@@ -99,6 +104,7 @@ def _read_osm(path: Path) -> _Pending:
                  .with_locations()
                  .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY)))
     lon, lat = pending.lon, pending.lat
+    seen = set()
     for way in processor:
         if not isinstance(way, osmium.osm.Way):
             continue
@@ -107,6 +113,10 @@ def _read_osm(path: Path) -> _Pending:
         path_way = not building and "highway" in wtags and _is_path(wtags)
         if not (building or path_way or way.id in members):
             continue
+        if way.id in seen:
+            pending.bump("skipped_duplicate")
+            continue
+        seen.add(way.id)
         start = len(lon)
         complete = True
         for nd in way.nodes:
@@ -293,7 +303,11 @@ def _load_osm(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
 def _geojson_key(feature: Mapping[str, Any], props: Mapping[str, Any], i: int) -> int:
     raw = feature.get("id", props.get("@id", props.get("id")))
     if isinstance(raw, str) and "/" in raw:
-        return id_to_key(raw)
+        try:
+            return id_to_key(raw)
+        except InvalidInput as exc:
+            raise InvalidInput("map", f"features[{i}] has the id {raw!r}, not an OSM element "
+                               "id such as 'way/123'") from exc
     if isinstance(raw, int):
         return osm_key("way", raw)
     return osm_key("way", -(i + 1))  # no OSM id: a negative, file-local one
@@ -318,9 +332,7 @@ def _geojson_features(doc: Any, name: str) -> list[Mapping[str, Any]]:
             else f"a JSON {what(doc)}"
         raise InvalidInput("map", f"GeoJSON file {name}: expected a FeatureCollection or a "
                            f"Feature object at the top level, got {got}")
-    if doc["type"] == "Feature":
-        return [doc]
-    items = doc.get("features")
+    items = [doc] if doc["type"] == "Feature" else doc.get("features")
     if not isinstance(items, list):
         raise InvalidInput("map", f"GeoJSON file {name}: 'features' must be an array, got "
                            f"{'nothing' if items is None else 'a JSON ' + what(items)}")
@@ -328,6 +340,10 @@ def _geojson_features(doc: Any, name: str) -> list[Mapping[str, Any]]:
         if not isinstance(item, dict):
             raise InvalidInput("map", f"GeoJSON file {name}: features[{i}] must be a Feature "
                                f"object, got a JSON {what(item)}")
+        for member in ("properties", "geometry"):
+            if not isinstance(item.get(member), dict | None):
+                raise InvalidInput("map", f"GeoJSON file {name}: features[{i}].{member} must "
+                                   f"be an object or null, got a JSON {what(item[member])}")
     return items
 
 
@@ -365,25 +381,31 @@ def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
         geo_arr = shapely.set_coordinates(geo_arr.copy(), enu)
     found: dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]] = {
         "building": ([], [], []), "path": ([], [], [])}
+    seen: set[int] = set()
     for i, (feature, geom) in enumerate(zip(items, geo_arr, strict=True)):
         props = feature.get("properties") or {}
         tags = {str(k): str(v) for k, v in props.items()
                 if isinstance(v, str | int | float) and not isinstance(v, bool)}
         type_id = int(shapely.get_type_id(geom))
+        kind: FeatureKind
         if _is_building(tags) and type_id in (3, 6):
-            geom = _repair(geom, stats)
-            kind: FeatureKind = "building"
+            kind = "building"
         elif _is_path(tags) and type_id in (1, 3, 5, 6):
-            if type_id in (3, 6):
-                geom = _repair(geom, stats)
-            elif shapely.length(geom) <= 0.0:
-                stats["skipped_degenerate"] += 1
-                geom = None
             kind = "path"
         else:
             continue
+        key = _geojson_key(feature, props, i)
+        if key in seen:
+            stats["skipped_duplicate"] += 1
+            continue
+        seen.add(key)
+        if type_id in (3, 6):
+            geom = _repair(geom, stats)
+        elif shapely.length(geom) <= 0.0:
+            stats["skipped_degenerate"] += 1
+            geom = None
         if geom is not None:
-            found[kind][0].append(_geojson_key(feature, props, i))
+            found[kind][0].append(key)
             found[kind][1].append(geom)
             found[kind][2].append(tags)
     return _finish(frame, found, stats, bbox, path)

@@ -21,9 +21,12 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-#: every counter :attr:`OsmMap.stats` carries (0 when nothing happened).
+#: every counter :attr:`OsmMap.stats` carries (0 when nothing happened);
+#: ``skipped_duplicate`` counts the repeated copies of a building or path element
+#: (way or relation) that a file holds more than once (the first copy is kept).
 STAT_KEYS = ("repaired_self_intersection", "skipped_missing_nodes", "skipped_unclosed",
-             "skipped_empty_relation", "skipped_missing_members", "skipped_degenerate")
+             "skipped_empty_relation", "skipped_missing_members", "skipped_degenerate",
+             "skipped_duplicate")
 
 
 @dataclass(frozen=True)

@@ -281,6 +281,11 @@ def _geojson_triangle(coords: str) -> str:
     ('{"type": "FeatureCollection", "features": {}}', "'features' must be an array"),
     ('{"type": "FeatureCollection", "features": [[1, 2]]}',
      "features[0] must be a Feature object, got a JSON array"),
+    ('{"type": "Feature", "properties": [1], "geometry": null}',
+     "features[0].properties must be an object or null, got a JSON array"),
+    (_geojson_triangle("[[9.52, 47.14], [9.53, 47.14], [9.53, 47.15], [9.52, 47.14]]")
+     .replace('"type": "Feature",', '"type": "Feature", "id": "shop/7",'),
+     "features[0] has the id 'shop/7', not an OSM element id"),
     (_geojson_triangle("[[9.52, 47.14], [9.53, 47.14], [9.53, 1e400], [9.52, 47.14]]"),
      "[9.53, inf], not a WGS84"),
     (_geojson_triangle("[[9.52, 47.14], [9.53, 47.14], [9.53, NaN], [9.52, 47.14]]"),
@@ -298,3 +303,61 @@ def test_a_bad_geojson_document_is_invalid_input(tmp_path: Path, content: str,
         load_map(path)
     assert info.value.field == "map"
     assert reason in info.value.reason, info.value.reason
+
+
+def test_a_repeated_element_is_kept_once_and_counted(tmp_path: Path) -> None:
+    """The same way or relation written twice (as after concatenating two extracts) is
+    one feature, not two; the first copy is kept."""
+    body = BROKEN_XML.removesuffix("</osm>")
+    repeated = (_way(100, [1, 2, 3, 4, 1], {"building": "yes", "name": "Second copy"})
+                + _way(106, [1, 5, 9], {"highway": "footway"}) + _relation(202, [(105, "outer")])
+                + _way(105, [12, 13, 14], {}))
+    path = tmp_path / "repeated.osm"
+    path.write_text(body + repeated + "</osm>", encoding="utf-8")
+    m = load_map(path)
+    assert m.buildings.ids == ["way/100", "way/103"]
+    assert m.buildings.names[0] == "Good"
+    assert m.paths.ids == ["way/106", "way/107"]
+    assert m.paths.surface[0] == "sand"
+    assert m.stats["skipped_duplicate"] == 4
+    assert m.stats["skipped_unclosed"] == 2  # relation 202 counted once, as before
+
+
+def test_a_concatenated_extract_loads_as_the_extract(tmp_path: Path) -> None:
+    root = ET.fromstring(gzip.decompress((DATA / "vaduz_centre.osm.gz").read_bytes()))
+    elements = list(root)
+    root.extend(ET.fromstring(ET.tostring(e)) for e in elements)  # every element twice
+    path = tmp_path / "twice.osm"
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    once, twice = load_map(DATA / "vaduz_centre.osm.gz"), load_map(path)
+    assert twice.buildings.ids == once.buildings.ids
+    assert twice.paths.ids == once.paths.ids
+    # independent count of the elements the loader reads: building and path ways, the
+    # ways of building multipolygons, and those relations
+    rels = [r for r in elements if r.tag == "relation"
+            and {t.get("k"): t.get("v") for t in r.iter("tag")}.get("type") == "multipolygon"
+            and {t.get("k"): t.get("v") for t in r.iter("tag")}.get("building", "no") != "no"]
+    members = {m.get("ref") for r in rels for m in r.iter("member") if m.get("type") == "way"}
+    used_ways = 0
+    for w in (e for e in elements if e.tag == "way"):
+        tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
+        used_ways += (tags.get("building", "no") != "no" or w.get("id") in members
+                      or tags.get("highway", "no") not in SKIP_HIGHWAYS)
+    assert twice.stats["skipped_duplicate"] == used_ways + len(rels)
+    assert once.stats["skipped_duplicate"] == 0
+    assert {**twice.stats, "skipped_duplicate": 0} == once.stats
+
+
+def test_a_repeated_geojson_feature_is_kept_once(tmp_path: Path) -> None:
+    import json
+
+    doc = json.loads((DATA / "tiny.geojson").read_text(encoding="utf-8"))
+    n = len(doc["features"]) - 1  # its bench (a node) is neither building nor path
+    doc["features"] = doc["features"] + doc["features"]
+    path = tmp_path / "twice.geojson"
+    path.write_text(json.dumps(doc), encoding="utf-8")
+    once, twice = load_map(DATA / "tiny.geojson"), load_map(path)
+    assert twice.buildings.ids == once.buildings.ids
+    assert twice.paths.ids == once.paths.ids
+    assert twice.stats["skipped_duplicate"] == n
+    assert twice.stats["repaired_self_intersection"] == 1
