@@ -1,11 +1,18 @@
 """Read OSM XML / PBF (pyosmium) and GeoJSON files into an :class:`OsmMap`.
 
 OSM files are read in two passes: relations first (to learn which ways are
-members of building multipolygons), then nodes and ways with node locations
-cached by osmium. Ways and multipolygons are assembled here rather than by
-osmium's area handler, so that every repair or skip is counted in
-:attr:`OsmMap.stats` instead of being dropped silently. All node coordinates
-are projected to the map's ENU frame once, in one vectorized call.
+members of the relations pgg reads), then nodes and ways with node locations
+cached by osmium. Relations read: ``type=multipolygon`` buildings; path areas
+(a usable ``highway``, such as a pedestrian plaza; a multipolygon is an area by
+itself, where a closed way needs ``area=yes``) when asked for, else counted as
+skipped (:func:`load_map`); and ``type=building`` relations,
+whose ``outline`` way is the footprint (with the relation's tags) unless that way
+is tagged a building itself and so is one already; their ``part`` members add
+nothing. A way or relation written more than once is read once (the first copy).
+Ways and multipolygons are assembled here rather than by osmium's area handler,
+so that every repair or skip is counted in :attr:`OsmMap.stats` instead of being
+dropped silently. All node coordinates are projected to the map's ENU frame
+once, in one vectorized call.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import shapely
 from pgg.errors import InvalidInput
 from pgg.geo.frames import EnuFrame
 from pgg.osm.bbox import BBox, bbox_centre, bbox_polygon_enu, lon_centre, validate_bbox
-from pgg.osm.features import FeatureKind, FeatureSet, id_to_key, osm_key
+from pgg.osm.features import FeatureKind, FeatureSet, decode_key, id_to_key, osm_key
 from pgg.osm.map import STAT_KEYS, OsmMap
 
 OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.gz", ".osm.bz2")
@@ -61,9 +68,11 @@ class _Pending:
     ways: list[tuple[FeatureKind, int, dict[str, str], int, int, bool]] = field(
         default_factory=list)
     spans: dict[int, tuple[int, int] | None] = field(default_factory=dict)
-    # (key, tags, [(way_id, role)])
-    relations: list[tuple[int, dict[str, str], list[tuple[int, str]]]] = field(
-        default_factory=list)
+    # (kind, key, tags, [(way_id, role)], outline): outline for a type=building relation
+    relations: list[tuple[FeatureKind, int, dict[str, str], list[tuple[int, str]], bool]] = \
+        field(default_factory=list)
+    # member ways that are buildings themselves (a type=building relation's outline)
+    member_buildings: set[int] = field(default_factory=set)
 
     def bump(self, name: str) -> None:
         self.stats[name] = self.stats.get(name, 0) + 1
@@ -80,31 +89,67 @@ def _is_path(tags: _Tags) -> bool:
     return "highway" in tags and tags["highway"] not in SKIP_HIGHWAYS
 
 
-def _read_osm(path: Path) -> _Pending:
-    pending = _Pending()
+def _relation_kind(tags: Mapping[str, str]) -> FeatureKind | None:
+    """What a relation is on the map: a building (``type=multipolygon`` with a
+    ``building`` tag, or ``type=building``), a path area (``type=multipolygon`` with a
+    usable ``highway``, such as a pedestrian plaza), or nothing pgg reads (None)."""
+    rtype = tags.get("type")
+    if rtype == "building" or (rtype == "multipolygon" and _is_building(tags)):
+        return "building"
+    if rtype == "multipolygon" and _is_path(tags):
+        return "path"
+    return None
+
+
+def _read_relations(path: Path, pending: _Pending, path_areas: bool) -> set[int]:
+    """The building (and with ``path_areas`` the path-area) relations into ``pending``;
+    returns their member ways."""
     members: set[int] = set()
-    seen: set[int] = set()  # ids of the relations (then ways) read, to skip repeated copies
+    seen: set[int] = set()
+    unresolved: list[set[int]] = []  # outline relations of type=building relations
     for rel in osmium.FileProcessor(str(path), osmium.osm.RELATION):
         if not isinstance(rel, osmium.osm.Relation):
             continue
         tags = dict(rel.tags)
-        if tags.get("type") != "multipolygon" or not _is_building(tags):
+        kind = _relation_kind(tags)
+        if kind is None:
             continue
         if rel.id in seen:
             pending.bump("skipped_duplicate")
             continue
         seen.add(rel.id)
-        ways = [(m.ref, m.role) for m in rel.members if m.type == "w"]
+        if kind == "path" and not path_areas:
+            pending.bump("skipped_path_area_relation")
+            continue
+        outline = tags["type"] == "building"
+        if outline:  # the building's geometry is its outline member; parts add nothing
+            ways = [(m.ref, "outer") for m in rel.members if m.type == "w" and m.role == "outline"]
+            if not ways:
+                unresolved.append({m.ref for m in rel.members
+                                   if m.type == "r" and m.role == "outline"})
+                continue
+        else:
+            ways = [(m.ref, m.role) for m in rel.members if m.type == "w"]
         if not ways:
             pending.bump("skipped_empty_relation")
             continue
         members.update(w for w, _ in ways)
-        pending.relations.append((osm_key("relation", rel.id), tags, ways))
+        pending.relations.append((kind, osm_key("relation", rel.id), tags, ways, outline))
+    buildings = {decode_key(key)[1] for kind, key, *_ in pending.relations if kind == "building"}
+    # an outline that is a building multipolygon is a building itself; any other is skipped
+    pending.stats["skipped_empty_relation"] += sum(1 for refs in unresolved
+                                                   if not refs & buildings)
+    return members
+
+
+def _read_osm(path: Path, path_areas: bool) -> _Pending:
+    pending = _Pending()
+    members = _read_relations(path, pending, path_areas)
+    seen: set[int] = set()  # ids of the ways read, to skip repeated copies
     processor = (osmium.FileProcessor(str(path), osmium.osm.NODE | osmium.osm.WAY)
                  .with_locations()
                  .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY)))
     lon, lat = pending.lon, pending.lat
-    seen = set()
     for way in processor:
         if not isinstance(way, osmium.osm.Way):
             continue
@@ -134,6 +179,8 @@ def _read_osm(path: Path) -> _Pending:
             del lon[start:], lat[start:]
         if way.id in members:
             pending.spans[way.id] = (start, len(lon)) if complete else None
+            if building:
+                pending.member_buildings.add(way.id)
         if not (building or path_way):
             continue
         if not complete:
@@ -192,7 +239,9 @@ def _assemble(pending: _Pending, xy: np.ndarray, stats: dict[str, int],
             out[kind][0].append(key)
             out[kind][1].append(geom)
             out[kind][2].append(tags)
-    for key, tags, members in pending.relations:
+    for kind, key, tags, members, outline in pending.relations:
+        if outline and any(w in pending.member_buildings for w, _ in members):
+            continue  # a type=building relation whose outline way is the building already
         spans = [(pending.spans.get(w), role) for w, role in members]
         if any(span is None for span, _ in spans):
             stats["skipped_missing_members"] += 1
@@ -213,9 +262,9 @@ def _assemble(pending: _Pending, xy: np.ndarray, stats: dict[str, int],
         inner = _polygonal(shapely.polygonize(lines["inner"])) if lines["inner"] else None
         geom = _repair(outer if inner is None else shapely.difference(outer, inner), stats)
         if geom is not None:
-            out["building"][0].append(key)
-            out["building"][1].append(geom)
-            out["building"][2].append(tags)
+            out[kind][0].append(key)
+            out[kind][1].append(geom)
+            out[kind][2].append(tags)
     return out
 
 
@@ -282,9 +331,9 @@ def _check_exponent_coordinates(path: Path) -> None:
             tail = text[-256:]
 
 
-def _load_osm(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
+def _load_osm(path: Path, origin: Origin, bbox: BBox | None, path_areas: bool) -> OsmMap:
     try:
-        pending = _read_osm(path)
+        pending = _read_osm(path, path_areas)
     except (RuntimeError, OSError, ValueError, osmium.InvalidLocationError) as exc:
         raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
     lon = np.frombuffer(pending.lon, dtype=np.float64)
@@ -412,7 +461,7 @@ def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
 
 
 def load_map(path: str | Path, *, origin: Origin = None,
-             bbox: Sequence[float] | None = None) -> OsmMap:
+             bbox: Sequence[float] | None = None, path_area_relations: bool = False) -> OsmMap:
     """Load buildings and paths from an OSM or GeoJSON file.
 
     Args:
@@ -423,6 +472,13 @@ def load_map(path: str | Path, *, origin: Origin = None,
             of ``bbox`` if given, else of the data's bounding box.
         bbox: keep only features intersecting ``(min_lon, min_lat, max_lon,
             max_lat)`` degrees.
+        path_area_relations: read path-area multipolygon relations (pedestrian
+            plazas: ``type=multipolygon`` with a ``highway``) as path areas. Off by
+            default, where each is counted as ``skipped_path_area_relation``: on the
+            bundled Vaduz map (two plazas) they change the simulator's recordings and
+            the accuracy benchmark (Vaduz path association F1 0.97 -> 0.85 with
+            ``bench/accuracy.py --quick``), which wants a look at how areas and the
+            ways across them share the truth before they are read by default.
 
     Raises:
         InvalidInput: field ``map`` for an unreadable, malformed or unsupported
@@ -439,6 +495,6 @@ def load_map(path: str | Path, *, origin: Origin = None,
     if name.endswith(GEOJSON_SUFFIXES):
         return _load_geojson(p, origin, box)
     if name.endswith(OSM_SUFFIXES):
-        return _load_osm(p, origin, box)
+        return _load_osm(p, origin, box, path_area_relations)
     raise InvalidInput("map", f"unsupported file type {p.name!r}; expected one of "
                        f"{', '.join(OSM_SUFFIXES + GEOJSON_SUFFIXES)}")

@@ -23,10 +23,12 @@ BoolArray = npt.NDArray[np.bool_]
 
 #: every counter :attr:`OsmMap.stats` carries (0 when nothing happened);
 #: ``skipped_duplicate`` counts the repeated copies of a building or path element
-#: (way or relation) that a file holds more than once (the first copy is kept).
+#: (way or relation) that a file holds more than once (the first copy is kept);
+#: ``skipped_path_area_relation`` the path-area multipolygons (pedestrian plazas)
+#: not read (:func:`pgg.osm.load_map`'s ``path_area_relations``).
 STAT_KEYS = ("repaired_self_intersection", "skipped_missing_nodes", "skipped_unclosed",
              "skipped_empty_relation", "skipped_missing_members", "skipped_degenerate",
-             "skipped_duplicate")
+             "skipped_duplicate", "skipped_path_area_relation")
 
 
 @dataclass(frozen=True)

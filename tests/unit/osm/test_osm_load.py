@@ -22,7 +22,7 @@ def _etree_counts(path: Path) -> dict[str, int]:
     """Count buildings/paths in an OSM XML file with xml.etree (independent of osmium)."""
     root = ET.fromstring(gzip.decompress(path.read_bytes()))
     nodes = {n.get("id") for n in root.iter("node")}
-    buildings = named = paths = 0
+    buildings = named = paths = path_areas = 0
     for way in root.iter("way"):
         tags = {t.get("k"): t.get("v") for t in way.iter("tag")}
         refs = [nd.get("ref") for nd in way.iter("nd")]
@@ -39,7 +39,9 @@ def _etree_counts(path: Path) -> dict[str, int]:
         if tags.get("type") == "multipolygon" and tags.get("building", "no") != "no":
             buildings += 1
             named += "name" in tags
-    return {"buildings": buildings, "named": named, "paths": paths}
+        elif tags.get("type") == "multipolygon" and tags.get("highway", "no") not in SKIP_HIGHWAYS:
+            path_areas += 1  # a pedestrian plaza: counted, not read by default
+    return {"buildings": buildings, "named": named, "paths": paths, "path_areas": path_areas}
 
 
 @pytest.mark.parametrize("name", ["vaduz_centre.osm.gz", "krems_centre.osm.gz"])
@@ -49,7 +51,8 @@ def test_xml_counts_match_independent_parse(name: str) -> None:
     assert len(m.buildings) == expected["buildings"]
     assert sum(1 for t in m.buildings.tags if "name" in t) == expected["named"]
     assert len(m.paths) == expected["paths"]
-    assert all(v == 0 for v in m.stats.values())
+    assert m.stats["skipped_path_area_relation"] == expected["path_areas"]
+    assert all(v == 0 for k, v in m.stats.items() if k != "skipped_path_area_relation")
 
 
 def test_vaduz_extract_content() -> None:
@@ -333,17 +336,20 @@ def test_a_concatenated_extract_loads_as_the_extract(tmp_path: Path) -> None:
     assert twice.buildings.ids == once.buildings.ids
     assert twice.paths.ids == once.paths.ids
     # independent count of the elements the loader reads: building and path ways, the
-    # ways of building multipolygons, and those relations
-    rels = [r for r in elements if r.tag == "relation"
-            and {t.get("k"): t.get("v") for t in r.iter("tag")}.get("type") == "multipolygon"
-            and {t.get("k"): t.get("v") for t in r.iter("tag")}.get("building", "no") != "no"]
+    # ways of building multipolygons, and the building and path-area multipolygons
+    mps = [(r, {t.get("k"): t.get("v") for t in r.iter("tag")}) for r in elements
+           if r.tag == "relation"]
+    mps = [(r, tags) for r, tags in mps if tags.get("type") == "multipolygon"]
+    rels = [r for r, tags in mps if tags.get("building", "no") != "no"]
+    plazas = [r for r, tags in mps if tags.get("building", "no") == "no"
+              and tags.get("highway", "no") not in SKIP_HIGHWAYS]
     members = {m.get("ref") for r in rels for m in r.iter("member") if m.get("type") == "way"}
     used_ways = 0
     for w in (e for e in elements if e.tag == "way"):
         tags = {t.get("k"): t.get("v") for t in w.iter("tag")}
         used_ways += (tags.get("building", "no") != "no" or w.get("id") in members
                       or tags.get("highway", "no") not in SKIP_HIGHWAYS)
-    assert twice.stats["skipped_duplicate"] == used_ways + len(rels)
+    assert twice.stats["skipped_duplicate"] == used_ways + len(rels) + len(plazas)
     assert once.stats["skipped_duplicate"] == 0
     assert {**twice.stats, "skipped_duplicate": 0} == once.stats
 
@@ -361,3 +367,105 @@ def test_a_repeated_geojson_feature_is_kept_once(tmp_path: Path) -> None:
     assert twice.paths.ids == once.paths.ids
     assert twice.stats["skipped_duplicate"] == n
     assert twice.stats["repaired_self_intersection"] == 1
+
+
+def _rel(i: int, members: list[tuple[str, int, str]], tags: dict[str, str]) -> str:
+    mem = "".join(f'<member type="{t}" ref="{r}" role="{role}"/>' for t, r, role in members)
+    tg = "".join(f'<tag k="{k}" v="{v}"/>' for k, v in tags.items())
+    return f'<relation id="{i}">{mem}{tg}</relation>'
+
+
+_GRID = "".join(_node(10 * y + x + 1, x, y) for y in range(6) for x in range(6))
+
+
+def _n(x: int, y: int) -> int:
+    """Id of the grid node at (x, y) (1e-4 degrees apart, from 47.14 N 9.52 E)."""
+    return 10 * y + x + 1
+
+
+RELATIONS_XML = "".join([
+    "<?xml version='1.0'?><osm version=\"0.6\">", _GRID,
+    # a plaza as a closed area=yes way, and the same plaza as a multipolygon of two
+    # outer ways with a building as its hole
+    _way(300, [_n(0, 0), _n(3, 0), _n(3, 3), _n(0, 3), _n(0, 0)],
+         {"highway": "pedestrian", "area": "yes"}),
+    _way(301, [_n(0, 0), _n(3, 0), _n(3, 3)], {}),
+    _way(302, [_n(3, 3), _n(0, 3), _n(0, 0)], {}),
+    _way(303, [_n(1, 1), _n(2, 1), _n(2, 2), _n(1, 2), _n(1, 1)], {"building": "yes"}),
+    _rel(400, [("way", 301, "outer"), ("way", 302, "outer"), ("way", 303, "inner")],
+         {"type": "multipolygon", "highway": "pedestrian", "name": "Platz"}),
+    # type=building: an untagged outline way carries the relation's building
+    _way(310, [_n(4, 0), _n(5, 0), _n(5, 1), _n(4, 1), _n(4, 0)], {}),
+    _way(311, [_n(4, 0), _n(5, 0), _n(5, 1), _n(4, 0)], {"building:part": "yes"}),
+    _rel(410, [("way", 310, "outline"), ("way", 311, "part")],
+         {"type": "building", "building": "school", "name": "Schule"}),
+    # type=building whose outline is a building way itself: no second building
+    _way(320, [_n(4, 2), _n(5, 2), _n(5, 3), _n(4, 3), _n(4, 2)], {"building": "yes"}),
+    _rel(420, [("way", 320, "outline")], {"type": "building", "name": "Twice?"}),
+    # ... whose outline is a building multipolygon: that one is the building
+    _way(330, [_n(4, 4), _n(5, 4), _n(5, 5), _n(4, 5), _n(4, 4)], {}),
+    _rel(430, [("way", 330, "outer")], {"type": "multipolygon", "building": "yes"}),
+    _rel(431, [("relation", 430, "outline")], {"type": "building"}),
+    # skipped and counted: an outline missing from the file, an untagged outline
+    # multipolygon, no outline at all
+    _rel(440, [("way", 999, "outline")], {"type": "building"}),
+    _rel(441, [("relation", 998, "outline")], {"type": "building"}),
+    _rel(442, [("way", 311, "part")], {"type": "building"}),
+    "</osm>",
+])
+
+
+@pytest.fixture(scope="module")
+def relations_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("osm") / "relations.osm"
+    path.write_text(RELATIONS_XML, encoding="utf-8")
+    return path
+
+
+@pytest.fixture(scope="module")
+def relations_map(relations_file: Path) -> OsmMap:
+    return load_map(relations_file)
+
+
+def test_a_multipolygon_plaza_is_counted_by_default(relations_map: OsmMap) -> None:
+    assert relations_map.paths.ids == ["way/300"]
+    assert relations_map.stats["skipped_path_area_relation"] == 1
+
+
+def test_a_multipolygon_plaza_is_a_path_area_when_asked_for(relations_file: Path) -> None:
+    m = load_map(relations_file, path_area_relations=True)
+    assert m.stats["skipped_path_area_relation"] == 0
+    assert m.paths.ids == ["way/300", "relation/400"]
+    assert list(m.paths.is_area) == [True, True]
+    assert m.paths.names[1] == "Platz" and m.paths.usage[1] == "pedestrian"
+    way, rel = m.paths.geoms
+    hole = m.buildings.geoms[m.buildings.ids.index("way/303")]
+    # the relation is the closed way's polygon with the building cut out
+    assert shapely.equals(rel, shapely.difference(way, hole))
+    assert rel.area == pytest.approx(way.area - hole.area, rel=1e-9)
+    assert len(rel.interiors) == 1
+
+
+def test_type_building_relations_use_their_outline(relations_map: OsmMap) -> None:
+    m = relations_map
+    assert sorted(m.buildings.ids) == sorted(["way/303", "way/320", "relation/410",
+                                              "relation/430"])
+    school = m.buildings.ids.index("relation/410")
+    assert m.buildings.names[school] == "Schule" and m.buildings.usage[school] == "school"
+    outline = shapely.Polygon(shapely.get_coordinates(m.buildings.geoms[school]))
+    assert m.buildings.geoms[school].area == pytest.approx(outline.area)
+    assert m.stats["skipped_missing_members"] == 1  # relation 440
+    assert m.stats["skipped_empty_relation"] == 2  # 441, 442
+
+
+def test_the_bundled_map_counts_its_pedestrian_plazas() -> None:
+    """Peter-Kaiser-Platz (relation 6295483) is a multipolygon around the government
+    building: counted by default, and a walkable area without the building in it when
+    read."""
+    assert load_map(DATA / "vaduz_centre.osm.gz").stats["skipped_path_area_relation"] == 2
+    m = load_map(DATA / "vaduz_centre.osm.gz", path_area_relations=True)
+    i = m.paths.ids.index("relation/6295483")
+    assert m.paths.names[i] == "Peter-Kaiser-Platz" and m.paths.is_area[i]
+    assert "relation/6300002" in m.paths.ids
+    government = m.buildings.geoms[m.buildings.ids.index("way/240862251")]
+    assert m.paths.geoms[i].intersection(government).area < 1e-6 * government.area
