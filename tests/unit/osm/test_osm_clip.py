@@ -35,7 +35,9 @@ def test_clip_round_trip(tmp_path: Path, src: str, out_name: str) -> None:
     by_key = dict(zip(full.buildings.keys, full.buildings.geoms, strict=True))
     for key, geom in zip(sub.buildings.keys, sub.buildings.geoms, strict=True):
         assert geom.area == pytest.approx(by_key[key].area, rel=1e-9)
-    assert all(v == 0 for v in sub.stats.values())
+    # nothing skipped but the path-area multipolygons (pedestrian plazas), as in the source
+    assert sub.stats["skipped_path_area_relation"] <= full.stats["skipped_path_area_relation"]
+    assert all(v == 0 for k, v in sub.stats.items() if k != "skipped_path_area_relation")
 
 
 @pytest.mark.parametrize("bbox", [
