@@ -1,30 +1,20 @@
 """Read OSM XML / PBF (pyosmium) and GeoJSON files into an :class:`OsmMap`.
 
-OSM files are read in two passes: relations first (to learn which ways are
-members of the relations pgg reads), then nodes and ways with node locations
-cached by osmium. Relations read: ``type=multipolygon`` buildings; path areas
-(a usable ``highway``, such as a pedestrian plaza; a multipolygon is an area by
-itself, where a closed way needs ``area=yes``) when asked for, else counted as
-skipped (:func:`load_map`); and ``type=building`` relations,
-whose ``outline`` way is the footprint (with the relation's tags) unless that way
-is tagged a building itself and so is one already; their ``part`` members add
-nothing. A way or relation written more than once is read once (the first copy).
-Ways and multipolygons are assembled here rather than by osmium's area handler,
-so that every repair or skip is counted in :attr:`OsmMap.stats` instead of being
-dropped silently. All node coordinates are projected to the map's ENU frame
-once, in one vectorized call.
+OSM files are read by :func:`pgg.osm.reader.read_osm` (which elements are read,
+which are skipped, the checks on coordinates); ways and multipolygons are
+assembled here rather than by osmium's area handler, so that every repair or skip
+is counted in :attr:`OsmMap.stats` instead of being dropped silently. All node
+coordinates are projected to the map's ENU frame once, in one vectorized call.
+
+:func:`read_map_parts` is the loading without the map's spatial indexes
+(:class:`MapParts`), which :mod:`pgg.osm.isolated` runs in a child process.
 """
 
 from __future__ import annotations
 
-import bz2
-import gzip
 import json
-import math
-import re
-from array import array
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,166 +25,27 @@ import shapely
 from pgg.errors import InvalidInput
 from pgg.geo.frames import EnuFrame
 from pgg.osm.bbox import BBox, bbox_centre, bbox_polygon_enu, lon_centre, validate_bbox
-from pgg.osm.features import FeatureKind, FeatureSet, decode_key, id_to_key, osm_key
+from pgg.osm.features import FeatureKind, FeatureSet, id_to_key, osm_key
 from pgg.osm.map import STAT_KEYS, OsmMap
+from pgg.osm.reader import (
+    STREAM_ERRORS,
+    Pending,
+    check_exponent_coordinates,
+    check_inflated_size,
+    is_building,
+    is_path,
+    read_osm,
+)
 
 OSM_SUFFIXES = (".osm.pbf", ".pbf", ".osm", ".osm.gz", ".osm.bz2")
 GEOJSON_SUFFIXES = (".geojson", ".json")
-#: highway values that are not (yet / any more) usable ways.
-SKIP_HIGHWAYS = frozenset({"proposed", "abandoned", "razed", "dismantled", "disused", "no"})
 #: polygons below this area (m^2) count as degenerate.
 MIN_AREA_M2 = 1e-3
-#: osmium's coordinate of a location it does not know (a node missing from the file).
-_UNDEFINED_COORDINATE = 2**31 - 1
-#: a ``lat``/``lon`` attribute written with an exponent (``"4.71e1"``, ``"1e400"``).
-_EXPONENT_COORDINATE = re.compile(rb"""\b(lat|lon)\s*=\s*["']([^"'<>]*[eE][^"'<>]*)["']""")
-#: bytes of OSM XML scanned at a time by :func:`_check_exponent_coordinates`.
-_SCAN_CHUNK = 16 * 1024 * 1024
 
 Origin = EnuFrame | tuple[float, float] | None
 
 #: the package's bundled default map: Vaduz centre (© OpenStreetMap contributors, ODbL 1.0).
 BUNDLED_MAP = Path(__file__).resolve().parents[1] / "data" / "vaduz_centre.osm.gz"
-
-
-@dataclass
-class _Pending:
-    """Features collected in lon/lat before projection."""
-
-    stats: dict[str, int] = field(default_factory=lambda: {k: 0 for k in STAT_KEYS})
-    lon: array[float] = field(default_factory=lambda: array("d"))
-    lat: array[float] = field(default_factory=lambda: array("d"))
-    # (kind, key, tags, start, end, as_area) for ways; coords lon[start:end]
-    ways: list[tuple[FeatureKind, int, dict[str, str], int, int, bool]] = field(
-        default_factory=list)
-    spans: dict[int, tuple[int, int] | None] = field(default_factory=dict)
-    # (kind, key, tags, [(way_id, role)], outline): outline for a type=building relation
-    relations: list[tuple[FeatureKind, int, dict[str, str], list[tuple[int, str]], bool]] = \
-        field(default_factory=list)
-    # member ways that are buildings themselves (a type=building relation's outline)
-    member_buildings: set[int] = field(default_factory=set)
-
-    def bump(self, name: str) -> None:
-        self.stats[name] = self.stats.get(name, 0) + 1
-
-
-_Tags = Mapping[str, str] | osmium.osm.TagList
-
-
-def _is_building(tags: _Tags) -> bool:
-    return tags.get("building", "no") != "no"
-
-
-def _is_path(tags: _Tags) -> bool:
-    return "highway" in tags and tags["highway"] not in SKIP_HIGHWAYS
-
-
-def _relation_kind(tags: Mapping[str, str]) -> FeatureKind | None:
-    """What a relation is on the map: a building (``type=multipolygon`` with a
-    ``building`` tag, or ``type=building``), a path area (``type=multipolygon`` with a
-    usable ``highway``, such as a pedestrian plaza), or nothing pgg reads (None)."""
-    rtype = tags.get("type")
-    if rtype == "building" or (rtype == "multipolygon" and _is_building(tags)):
-        return "building"
-    if rtype == "multipolygon" and _is_path(tags):
-        return "path"
-    return None
-
-
-def _read_relations(path: Path, pending: _Pending, path_areas: bool) -> set[int]:
-    """The building (and with ``path_areas`` the path-area) relations into ``pending``;
-    returns their member ways."""
-    members: set[int] = set()
-    seen: set[int] = set()
-    unresolved: list[set[int]] = []  # outline relations of type=building relations
-    for rel in osmium.FileProcessor(str(path), osmium.osm.RELATION):
-        if not isinstance(rel, osmium.osm.Relation):
-            continue
-        tags = dict(rel.tags)
-        kind = _relation_kind(tags)
-        if kind is None:
-            continue
-        if rel.id in seen:
-            pending.bump("skipped_duplicate")
-            continue
-        seen.add(rel.id)
-        if kind == "path" and not path_areas:
-            pending.bump("skipped_path_area_relation")
-            continue
-        outline = tags["type"] == "building"
-        if outline:  # the building's geometry is its outline member; parts add nothing
-            ways = [(m.ref, "outer") for m in rel.members if m.type == "w" and m.role == "outline"]
-            if not ways:
-                unresolved.append({m.ref for m in rel.members
-                                   if m.type == "r" and m.role == "outline"})
-                continue
-        else:
-            ways = [(m.ref, m.role) for m in rel.members if m.type == "w"]
-        if not ways:
-            pending.bump("skipped_empty_relation")
-            continue
-        members.update(w for w, _ in ways)
-        pending.relations.append((kind, osm_key("relation", rel.id), tags, ways, outline))
-    buildings = {decode_key(key)[1] for kind, key, *_ in pending.relations if kind == "building"}
-    # an outline that is a building multipolygon is a building itself; any other is skipped
-    pending.stats["skipped_empty_relation"] += sum(1 for refs in unresolved
-                                                   if not refs & buildings)
-    return members
-
-
-def _read_osm(path: Path, path_areas: bool) -> _Pending:
-    pending = _Pending()
-    members = _read_relations(path, pending, path_areas)
-    seen: set[int] = set()  # ids of the ways read, to skip repeated copies
-    processor = (osmium.FileProcessor(str(path), osmium.osm.NODE | osmium.osm.WAY)
-                 .with_locations()
-                 .with_filter(osmium.filter.EntityFilter(osmium.osm.WAY)))
-    lon, lat = pending.lon, pending.lat
-    for way in processor:
-        if not isinstance(way, osmium.osm.Way):
-            continue
-        wtags = way.tags
-        building = "building" in wtags and _is_building(wtags)
-        path_way = not building and "highway" in wtags and _is_path(wtags)
-        if not (building or path_way or way.id in members):
-            continue
-        if way.id in seen:
-            pending.bump("skipped_duplicate")
-            continue
-        seen.add(way.id)
-        start = len(lon)
-        complete = True
-        for nd in way.nodes:
-            loc = nd.location
-            if not loc.valid():
-                if loc.x != _UNDEFINED_COORDINATE or loc.y != _UNDEFINED_COORDINATE:
-                    raise InvalidInput("map", f"node {nd.ref} (of way {way.id}) lies outside "
-                                       f"WGS84: lat {loc.y / 1e7}, lon {loc.x / 1e7} (|lat| "
-                                       "<= 90, |lon| <= 180)")
-                complete = False
-                break
-            lon.append(loc.lon)
-            lat.append(loc.lat)
-        if not complete:
-            del lon[start:], lat[start:]
-        if way.id in members:
-            pending.spans[way.id] = (start, len(lon)) if complete else None
-            if building:
-                pending.member_buildings.add(way.id)
-        if not (building or path_way):
-            continue
-        if not complete:
-            pending.bump("skipped_missing_nodes")
-            continue
-        tags = dict(wtags)
-        closed = len(way.nodes) >= 2 and way.nodes[0].ref == way.nodes[-1].ref
-        if building and not closed:
-            pending.bump("skipped_unclosed")
-            continue
-        as_area = building or (closed and tags.get("area") == "yes")
-        pending.ways.append(("building" if building else "path", osm_key("way", way.id), tags,
-                             start, len(lon), as_area))
-    return pending
 
 
 def _polygonal(geom: Any) -> Any:
@@ -219,7 +70,7 @@ def _repair(geom: Any, stats: dict[str, int]) -> Any:
     return geom
 
 
-def _assemble(pending: _Pending, xy: np.ndarray, stats: dict[str, int],
+def _assemble(pending: Pending, xy: np.ndarray, stats: dict[str, int],
               ) -> dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]]:
     out: dict[FeatureKind, tuple[list[int], list[Any], list[dict[str, str]]]] = {
         "building": ([], [], []), "path": ([], [], [])}
@@ -282,66 +133,49 @@ def _frame_for(origin: Origin, bbox: BBox | None, lon: np.ndarray, lat: np.ndarr
     return EnuFrame((float(lat.min()) + float(lat.max())) / 2.0, lon_centre(lon))
 
 
+@dataclass(frozen=True)
+class MapParts:
+    """A loaded map before its spatial indexes are built: :class:`OsmMap`'s fields."""
+
+    frame: EnuFrame
+    buildings: FeatureSet
+    paths: FeatureSet
+    stats: dict[str, int]
+    source: Path | None
+
+    def to_map(self) -> OsmMap:
+        """The map, its spatial indexes built now."""
+        return OsmMap(frame=self.frame, buildings=self.buildings, paths=self.paths,
+                      stats=self.stats, source=self.source)
+
+
 def _finish(frame: EnuFrame, found: Mapping[FeatureKind, tuple[list[int], list[Any],
                                                                  list[dict[str, str]]]],
-            stats: dict[str, int], bbox: BBox | None, source: Path) -> OsmMap:
+            stats: dict[str, int], bbox: BBox | None, source: Path) -> MapParts:
     sets = {kind: FeatureSet.from_tags(kind, *found[kind]) for kind in ("building", "path")}
     if bbox is not None:
         box = bbox_polygon_enu(frame, bbox)
         sets = {k: s.subset(shapely.intersects(s.geoms, box)) for k, s in sets.items()}
     if len(sets["building"]) == 0 and len(sets["path"]) == 0:
         raise InvalidInput("map", "contains no buildings or paths")
-    return OsmMap(frame=frame, buildings=sets["building"], paths=sets["path"], stats=stats,
-                  source=source)
+    return MapParts(frame=frame, buildings=sets["building"], paths=sets["path"], stats=stats,
+                    source=source)
 
 
-def _open_xml(path: Path) -> Any:
-    name = path.name.lower()
-    if name.endswith(".gz"):
-        return gzip.open(path, "rb")
-    if name.endswith(".bz2"):
-        return bz2.open(path, "rb")
-    return path.open("rb")
-
-
-def _check_exponent_coordinates(path: Path) -> None:
-    """Reject OSM XML whose ``lat``/``lon`` written with an exponent is no WGS84 degree.
-
-    libosmium parses such a coordinate itself, and one whose exponent overflows its
-    integer arithmetic (``lat="1e400"``) comes out as 0 instead of an error, a node on
-    the equator. Only called when a node the map uses lies at exactly 0.
-
-    Raises:
-        InvalidInput: ``map``, naming the coordinate.
-    """
-    tail = b""
-    with _open_xml(path) as f:
-        while chunk := f.read(_SCAN_CHUNK):
-            text = tail + chunk
-            for m in _EXPONENT_COORDINATE.finditer(text):
-                axis, raw = m.group(1).decode(), m.group(2).decode("ascii", "replace")
-                limit = 90.0 if axis == "lat" else 180.0
-                try:
-                    value = float(raw)
-                except ValueError:
-                    value = math.nan
-                if not (math.isfinite(value) and abs(value) <= limit):
-                    raise InvalidInput("map", f"coordinate {axis}={raw!r} is not a WGS84 "
-                                       f"degree value (|{axis}| <= {limit:g})")
-            tail = text[-256:]
-
-
-def _load_osm(path: Path, origin: Origin, bbox: BBox | None, path_areas: bool) -> OsmMap:
+def _load_osm(path: Path, origin: Origin, bbox: BBox | None, path_areas: bool,
+              max_inflated_bytes: int | None) -> MapParts:
     try:
-        pending = _read_osm(path, path_areas)
-    except (RuntimeError, OSError, ValueError, osmium.InvalidLocationError) as exc:
+        if max_inflated_bytes is not None:
+            check_inflated_size(path, max_inflated_bytes)
+        pending = read_osm(path, path_areas)
+    except (RuntimeError, *STREAM_ERRORS, osmium.InvalidLocationError) as exc:
         raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
     lon = np.frombuffer(pending.lon, dtype=np.float64)
     lat = np.frombuffer(pending.lat, dtype=np.float64)
     if not path.name.lower().endswith(".pbf") and (np.any(lon == 0.0) or np.any(lat == 0.0)):
         try:
-            _check_exponent_coordinates(path)
-        except (OSError, EOFError, ValueError) as exc:  # gzip / bz2 errors
+            check_exponent_coordinates(path)
+        except STREAM_ERRORS as exc:
             raise InvalidInput("map", f"cannot read OSM file {path.name}: {exc}") from exc
     frame = _frame_for(origin, bbox, lon, lat)
     xy = frame.from_geodetic(lat, lon, 0.0)[:, :2] if len(lon) else np.zeros((0, 2))
@@ -408,7 +242,7 @@ def _check_lonlat(lonlat: np.ndarray, feature: np.ndarray, name: str) -> None:
                            "[lon, lat] in degrees (|lon| <= 180, |lat| <= 90)")
 
 
-def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
+def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> MapParts:
     try:
         items = _geojson_features(json.loads(path.read_text(encoding="utf-8")), path.name)
         with np.errstate(invalid="ignore"):  # NaN coordinates: _check_lonlat names them
@@ -437,9 +271,9 @@ def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
                 if isinstance(v, str | int | float) and not isinstance(v, bool)}
         type_id = int(shapely.get_type_id(geom))
         kind: FeatureKind
-        if _is_building(tags) and type_id in (3, 6):
+        if is_building(tags) and type_id in (3, 6):
             kind = "building"
-        elif _is_path(tags) and type_id in (1, 3, 5, 6):
+        elif is_path(tags) and type_id in (1, 3, 5, 6):
             kind = "path"
         else:
             continue
@@ -461,7 +295,8 @@ def _load_geojson(path: Path, origin: Origin, bbox: BBox | None) -> OsmMap:
 
 
 def load_map(path: str | Path, *, origin: Origin = None,
-             bbox: Sequence[float] | None = None, path_area_relations: bool = False) -> OsmMap:
+             bbox: Sequence[float] | None = None, path_area_relations: bool = False,
+             max_inflated_bytes: int | None = None) -> OsmMap:
     """Load buildings and paths from an OSM or GeoJSON file.
 
     Args:
@@ -479,6 +314,10 @@ def load_map(path: str | Path, *, origin: Origin = None,
             the accuracy benchmark (Vaduz path association F1 0.97 -> 0.85 with
             ``bench/accuracy.py --quick``), which wants a look at how areas and the
             ways across them share the truth before they are read by default.
+        max_inflated_bytes: refuse a ``.osm.gz``/``.osm.bz2`` file that inflates to
+            more OSM XML than this (bytes; None: no limit). A gzip file may inflate
+            a thousandfold (2 MB of whitespace to 2 GiB); counted in a first pass that
+            keeps nothing.
 
     Raises:
         InvalidInput: field ``map`` for an unreadable, malformed or unsupported
@@ -487,6 +326,15 @@ def load_map(path: str | Path, *, origin: Origin = None,
             makes the whole file invalid rather than being skipped (OSM XML: checked
             on the nodes of the ways the map uses); ``bbox`` for a bad box.
     """
+    return read_map_parts(path, origin=origin, bbox=bbox,
+                          path_area_relations=path_area_relations,
+                          max_inflated_bytes=max_inflated_bytes).to_map()
+
+
+def read_map_parts(path: str | Path, *, origin: Origin = None,
+                   bbox: Sequence[float] | None = None, path_area_relations: bool = False,
+                   max_inflated_bytes: int | None = None) -> MapParts:
+    """:func:`load_map` up to the spatial indexes (the same arguments and errors)."""
     p = Path(path)
     box = validate_bbox(bbox) if bbox is not None else None
     name = p.name.lower()
@@ -495,6 +343,6 @@ def load_map(path: str | Path, *, origin: Origin = None,
     if name.endswith(GEOJSON_SUFFIXES):
         return _load_geojson(p, origin, box)
     if name.endswith(OSM_SUFFIXES):
-        return _load_osm(p, origin, box, path_area_relations)
+        return _load_osm(p, origin, box, path_area_relations, max_inflated_bytes)
     raise InvalidInput("map", f"unsupported file type {p.name!r}; expected one of "
                        f"{', '.join(OSM_SUFFIXES + GEOJSON_SUFFIXES)}")

@@ -469,3 +469,32 @@ def test_the_bundled_map_counts_its_pedestrian_plazas() -> None:
     assert "relation/6300002" in m.paths.ids
     government = m.buildings.geoms[m.buildings.ids.index("way/240862251")]
     assert m.paths.geoms[i].intersection(government).area < 1e-6 * government.area
+
+
+@pytest.mark.parametrize("suffix", [".osm.gz", ".osm.bz2"])
+def test_a_file_that_inflates_past_the_limit_is_invalid_input(tmp_path: Path,
+                                                              suffix: str) -> None:
+    """A small compressed file may hold a huge XML document (whitespace compresses a
+    thousandfold); it is refused once the inflated bytes pass the limit."""
+    import bz2
+
+    xml = _triangle_xml().replace("</osm>", " " * 4_000_000 + "</osm>").encode()
+    packed = gzip.compress(xml) if suffix == ".osm.gz" else bz2.compress(xml)
+    assert len(packed) < len(xml) // 100
+    path = tmp_path / f"bomb{suffix}"
+    path.write_bytes(packed)
+    with pytest.raises(InvalidInput) as info:
+        load_map(path, max_inflated_bytes=len(xml) - 1)
+    assert info.value.field == "map"
+    assert (f"inflates to more than {len(xml) - 1} bytes of OSM XML (the limit "
+            "PGG_MAX_MAP_DECOMPRESSED_BYTES)") in info.value.reason
+    assert load_map(path, max_inflated_bytes=len(xml)).buildings.ids == ["way/100"]
+    assert load_map(path).buildings.ids == ["way/100"]  # no limit
+
+
+def test_a_corrupt_gzip_stream_is_invalid_input(tmp_path: Path) -> None:
+    path = tmp_path / "cut.osm.gz"
+    path.write_bytes(gzip.compress(_triangle_xml().encode())[:-12])
+    with pytest.raises(InvalidInput) as info:
+        load_map(path, max_inflated_bytes=10**6)
+    assert info.value.field == "map" and "cannot read OSM file cut.osm.gz" in info.value.reason
