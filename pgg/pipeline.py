@@ -33,6 +33,7 @@ from pgg.grounding.window import (
     touched_tracks,
     tracker_tracks,
 )
+from pgg.osm.isolated import MapLoadLimits
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.models import MODEL_NAMES, ModelSet
 from pgg.perception.stage import PerceptionConfig
@@ -303,6 +304,7 @@ class PipelineConfig:
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     model_names: tuple[str, ...] = MODEL_NAMES  # loaded from model_dir
+    map_limits: MapLoadLimits = field(default_factory=MapLoadLimits)  # a replacement map's load
 
 
 def build_pipeline(cfg: PipelineConfig) -> Pipeline:
@@ -321,7 +323,8 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
     t = cfg.stage_timeout_s
     grounding: GroundingStage = (
         RemoteGrounding(cfg.grounding_url, cfg.model, timeout_s=t) if cfg.grounding_url
-        else LocalGrounding.from_path(cfg.map_path, config, max_batch=cfg.max_batch, maps=maps))
+        else LocalGrounding.from_path(cfg.map_path, config, max_batch=cfg.max_batch, maps=maps,
+                                      map_limits=cfg.map_limits))
     perception: PerceptionStage = (
         RemotePerception(cfg.perception_url, timeout_s=t) if cfg.perception_url
         else LocalPerception(cfg.perception,

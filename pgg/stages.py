@@ -32,6 +32,7 @@ from pgg.grounding.window import (
     finalize,
     ground_windows,
 )
+from pgg.osm.isolated import MapLoadLimits, load_map_isolated
 from pgg.osm.load import load_map
 from pgg.osm.map import OsmMap
 from pgg.perception.stage import ImagePerception
@@ -354,6 +355,11 @@ class LocalGrounding:
     A call that names a map (``map_sha256``) other than the one held makes the
     stage follow the registry's current map first (:meth:`use_map`).
 
+    A replacement map (:meth:`replace_map`, :meth:`use_map`) is parsed in a child
+    process (:func:`pgg.osm.isolated.load_map_isolated`, bounded by ``map_limits``)
+    and indexed in a thread, so the event loop serves windows on the old map
+    meanwhile; parsing holds the GIL, indexing mostly does not.
+
     Args:
         osm_map: the map.
         config: the stage's grounding config (a call may override it).
@@ -362,16 +368,19 @@ class LocalGrounding:
         map_sha256: SHA-256 of ``osm_map``'s file (:func:`pgg.state.maps.map_sha256`);
             None: unknown.
         maps: the fleet's map registry; None: this stage holds its own map only.
+        map_limits: time, memory and inflation bounds of loading a replacement map.
     """
 
     def __init__(self, osm_map: OsmMap, config: GroundingConfig | None = None, *,
                  max_batch: int = 32, on_batch: Callable[[int], None] | None = None,
-                 map_sha256: str | None = None, maps: MapRegistry | None = None) -> None:
+                 map_sha256: str | None = None, maps: MapRegistry | None = None,
+                 map_limits: MapLoadLimits | None = None) -> None:
         if not (isinstance(max_batch, int) and max_batch >= 1):
             raise InvalidInput("max_batch", f"must be an int >= 1, got {max_batch!r}")
         self._map = osm_map
         self._sha = map_sha256
         self._maps = maps
+        self._map_limits = map_limits or MapLoadLimits()
         self._config = config or GroundingConfig()
         prepare_map(osm_map, self._config.association)
         self._loaded_at = time.time()
@@ -385,14 +394,16 @@ class LocalGrounding:
     @classmethod
     def from_path(cls, path: str | Path, config: GroundingConfig | None = None, *,
                   max_batch: int = 32, on_batch: Callable[[int], None] | None = None,
-                  maps: MapRegistry | None = None) -> LocalGrounding:
+                  maps: MapRegistry | None = None,
+                  map_limits: MapLoadLimits | None = None) -> LocalGrounding:
         """The stage on the map file at ``path``, named by its SHA-256.
 
         Raises:
             InvalidInput: an unreadable map.
         """
         return cls(load_map(path), config, max_batch=max_batch, on_batch=on_batch,
-                   map_sha256=map_sha256(Path(path).read_bytes()), maps=maps)
+                   map_sha256=map_sha256(Path(path).read_bytes()), maps=maps,
+                   map_limits=map_limits)
 
     @property
     def osm_map(self) -> OsmMap:
@@ -497,7 +508,8 @@ class LocalGrounding:
                                           "registry (expired or never stored)")
             try:
                 new_map = await asyncio.to_thread(_load_bytes, file.data,
-                                                  MAP_FORMATS[file.format], self._config)
+                                                  MAP_FORMATS[file.format], self._config,
+                                                  self._map_limits)
             except InvalidInput as exc:
                 raise PggError(f"the fleet's map {current[:12]} does not load: {exc}") from exc
             self._map, self._loaded_at, self._sha = new_map, time.time(), current
@@ -520,14 +532,17 @@ class LocalGrounding:
         to the fleet once a stage has accepted it.
 
         Raises:
-            InvalidInput: ``format`` unknown, or ``map`` unreadable / empty.
+            InvalidInput: ``format`` unknown, or ``map`` unreadable / empty / over a
+                limit of ``map_limits``.
+            PggError: the loader process failed for a reason not the file's.
         """
         suffix = MAP_FORMATS.get(fmt)
         if suffix is None:
             raise InvalidInput("format", f"unknown map format {fmt!r}; valid: "
                                          f"{', '.join(MAP_FORMATS)}")
         async with self._swap:
-            new_map = await asyncio.to_thread(_load_bytes, data, suffix, self._config)
+            new_map = await asyncio.to_thread(_load_bytes, data, suffix, self._config,
+                                              self._map_limits)
             self._map, self._loaded_at, self._sha = new_map, time.time(), map_sha256(data)
             self._source = f"PUT /v1/maps ({fmt})"  # not the temporary file it was read from
         return await self.map_info()
@@ -549,12 +564,13 @@ class _Queued:
     future: asyncio.Future[tuple[WindowResult, RecordingState]]
 
 
-def _load_bytes(data: bytes, suffix: str, config: GroundingConfig) -> OsmMap:
+def _load_bytes(data: bytes, suffix: str, config: GroundingConfig,
+                limits: MapLoadLimits) -> OsmMap:
     """The map in ``data`` (a ``suffix`` file), prepared for ``config`` (in a thread: the
-    event loop serves the windows meanwhile, on the old map)."""
+    event loop serves the windows meanwhile, on the old map); parsed in a child process."""
     with tempfile.TemporaryDirectory(prefix="pgg-map-") as tmp:
         path = Path(tmp) / f"upload{suffix}"
         path.write_bytes(data)
-        osm_map = load_map(path)
+        osm_map = load_map_isolated(path, limits)
     prepare_map(osm_map, config.association)
     return osm_map

@@ -12,6 +12,7 @@ from pgg.grounding.config import AssociationConfig
 from pgg.grounding.persons import MIN_PERSON_HISTORY
 from pgg.grounding.window import GroundingConfig
 from pgg.osm.features import check_name_languages
+from pgg.osm.isolated import MapLoadLimits
 
 
 class ServiceSettings(BaseSettings):
@@ -89,6 +90,32 @@ class PersonFields(BaseModel):
         return GroundingConfig(association=association, person_history_max=self.history_limit,
                                person_window_speed=self.person_window_speed,
                                name_languages=self.language_list)
+
+
+class MapLoadFields(BaseModel):
+    """Mixin fields of the stages that load maps (the grounding service, an embedded
+    gateway): the bounds of loading a replacement map (``PUT /v1/maps``, the fleet's
+    map) in its child process; see :class:`pgg.osm.isolated.MapLoadLimits`.
+
+    Attributes:
+        map_load_timeout_s: the loader is killed after this long (s;
+            ``PGG_MAP_LOAD_TIMEOUT_S``); 422 at ``map``.
+        map_load_max_memory_bytes: the loader's data limit (``RLIMIT_DATA``;
+            ``PGG_MAP_LOAD_MAX_MEMORY_BYTES``, 0: none); 422 at ``map`` past it.
+        max_map_decompressed_bytes: the most OSM XML an ``osm.gz``/``osm.bz2`` upload
+            may inflate to (``PGG_MAX_MAP_DECOMPRESSED_BYTES``; the upload itself is
+            bounded by ``PGG_MAX_MAP_BYTES``); 422 at ``map`` past it.
+    """
+
+    map_load_timeout_s: float = Field(default=300.0, gt=0)
+    map_load_max_memory_bytes: int = Field(default=4 * 1024**3, ge=0)
+    max_map_decompressed_bytes: int = Field(default=1024**3, gt=0)
+
+    def map_load_limits(self) -> MapLoadLimits:
+        """The limits :class:`pgg.stages.LocalGrounding` takes."""
+        return MapLoadLimits(timeout_s=self.map_load_timeout_s,
+                             max_memory_bytes=self.map_load_max_memory_bytes,
+                             max_inflated_bytes=self.max_map_decompressed_bytes)
 
 
 def split_languages(value: str) -> tuple[str, ...]:

@@ -121,7 +121,11 @@ async def put_map(request: Request, pipeline: PipelineDep,
     """Upload a ``.osm``/``.osm.gz``/``.pbf``/``.geojson`` file as the body.
 
     It is validated with :func:`pgg.osm.load_map` and swapped in only if it loads;
-    body size is bounded by ``PGG_MAX_MAP_BYTES``. With a remote grounding stage
+    body size is bounded by ``PGG_MAX_MAP_BYTES``, the OSM XML a gzip/bz2 file
+    inflates to by ``PGG_MAX_MAP_DECOMPRESSED_BYTES``. The file is parsed in a child
+    process (windows are served on the old map meanwhile), bounded by
+    ``PGG_MAP_LOAD_TIMEOUT_S`` and ``PGG_MAP_LOAD_MAX_MEMORY_BYTES``; over a limit,
+    or a file the loader crashes on, is 422 at ``map``. With a remote grounding stage
     the upload is forwarded to it; with Redis the map is then published as the
     fleet's, and every grounding replica follows it within ``PGG_MAP_CHECK_S``
     (:mod:`pgg.state.maps`).

@@ -11,7 +11,7 @@ from pgg.perception.hog import HogConfig
 from pgg.perception.stage import PerceptionConfig
 from pgg.pipeline import PipelineConfig, WindowLimits
 from services.common.llm_settings import LlmFields
-from services.common.settings import PersonFields, ServiceSettings
+from services.common.settings import MapLoadFields, PersonFields, ServiceSettings
 
 _ORIGIN = re.compile(r"(https?)://(\[[0-9a-f:.]+\]|[^\s/:?#\[\]*]+)(?::(\d{1,5}))?")
 """A browser's ``Origin``: scheme, host (an IPv6 one bracketed; no wildcard) and an
@@ -33,7 +33,7 @@ def _split(origins: str) -> list[str]:
     return [_normal(o.strip()) for o in origins.split(",") if o.strip()]
 
 
-class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
+class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
     """Everything the gateway reads from its environment.
 
     Attributes:
@@ -57,6 +57,10 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
         body_height_m: height of the robot's body origin above the ground, for
             the ground-plane depth of boxes without any depth.
         max_map_bytes: largest ``PUT /v1/maps`` upload (413 over it).
+        map_load_timeout_s, map_load_max_memory_bytes, max_map_decompressed_bytes: the
+            bounds of loading a replacement map in the in-process grounding
+            (``PGG_MAP_LOAD_TIMEOUT_S``, ...), see
+            :class:`services.common.settings.MapLoadFields`.
         cors_origins: browser origins allowed to call the API (``PGG_CORS_ORIGINS``,
             comma-separated, e.g. ``http://ops.lan:3000``; ``*``: any; empty: none,
             no CORS headers). See :func:`cors_origin_list`.
@@ -150,4 +154,5 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields):
             map_check_s=self.map_check_s,
             max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
             person_history_max=self.history_limit,
-            person_window_speed=self.person_window_speed, name_languages=self.language_list)
+            person_window_speed=self.person_window_speed, name_languages=self.language_list,
+            map_limits=self.map_load_limits())

@@ -77,7 +77,8 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         maps = registry_from_url(cfg.redis_url)
         app.state.stage = LocalGrounding.from_path(cfg.map, max_batch=cfg.max_batch,
-                                                   on_batch=batch_windows.observe, maps=maps)
+                                                   on_batch=batch_windows.observe, maps=maps,
+                                                   map_limits=cfg.map_load_limits())
         try:
             yield
         finally:

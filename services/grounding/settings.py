@@ -5,10 +5,10 @@ from __future__ import annotations
 from pydantic import Field
 
 from pgg.osm.load import BUNDLED_MAP
-from services.common.settings import PersonFields, ServiceSettings
+from services.common.settings import MapLoadFields, PersonFields, ServiceSettings
 
 
-class GroundingSettings(ServiceSettings, PersonFields):
+class GroundingSettings(ServiceSettings, PersonFields, MapLoadFields):
     """Attributes:
         map: OSM extract loaded at start-up (``PGG_MAP``).
         redis_url: the fleet's map registry (``PGG_REDIS_URL``, the gateway's Redis):
@@ -16,6 +16,9 @@ class GroundingSettings(ServiceSettings, PersonFields):
             replica (:mod:`pgg.state.maps`). Unset: this replica keeps its start-up
             map, and a window naming another map is 503.
         max_map_bytes: largest ``PUT /v1/maps`` upload (``PGG_MAX_MAP_BYTES``).
+        map_load_timeout_s, map_load_max_memory_bytes, max_map_decompressed_bytes: the
+            bounds of loading a replacement map (``PGG_MAP_LOAD_TIMEOUT_S``, ...), see
+            :class:`services.common.settings.MapLoadFields`.
         max_batch: most concurrent windows grounded together (``PGG_MAX_BATCH``;
             1: one at a time; see :class:`pgg.stages.LocalGrounding`).
         person_history_max, person_window_speed, name_languages: see
