@@ -369,12 +369,16 @@ class LocalGrounding:
             None: unknown.
         maps: the fleet's map registry; None: this stage holds its own map only.
         map_limits: time, memory and inflation bounds of loading a replacement map.
+        on_map_swap: called in a worker thread once a replacement map is in and the
+            old one dropped (a service hands the freed heap back to the OS:
+            :func:`services.common.gc_tuning.after_map_swap`); an attribute, settable.
     """
 
     def __init__(self, osm_map: OsmMap, config: GroundingConfig | None = None, *,
                  max_batch: int = 32, on_batch: Callable[[int], None] | None = None,
                  map_sha256: str | None = None, maps: MapRegistry | None = None,
-                 map_limits: MapLoadLimits | None = None) -> None:
+                 map_limits: MapLoadLimits | None = None,
+                 on_map_swap: Callable[[], None] | None = None) -> None:
         if not (isinstance(max_batch, int) and max_batch >= 1):
             raise InvalidInput("max_batch", f"must be an int >= 1, got {max_batch!r}")
         self._map = osm_map
@@ -388,6 +392,7 @@ class LocalGrounding:
         self._swap = asyncio.Lock()
         self._max_batch = max_batch
         self.on_batch = on_batch
+        self.on_map_swap = on_map_swap
         self._queue: list[_Queued] = []
         self._flushing = False
 
@@ -514,6 +519,8 @@ class LocalGrounding:
                 raise PggError(f"the fleet's map {current[:12]} does not load: {exc}") from exc
             self._map, self._loaded_at, self._sha = new_map, time.time(), current
             self._source = "map registry"
+            del new_map
+        await self._swapped()
 
     async def map_info(self, *, map_sha256: str | None = None) -> MapInfo:
         """The map held (after following the fleet's ``map_sha256``, see :meth:`use_map`)."""
@@ -545,7 +552,14 @@ class LocalGrounding:
                                               self._map_limits)
             self._map, self._loaded_at, self._sha = new_map, time.time(), map_sha256(data)
             self._source = f"PUT /v1/maps ({fmt})"  # not the temporary file it was read from
+            del new_map
+        await self._swapped()
         return await self.map_info()
+
+    async def _swapped(self) -> None:
+        """After a swap, with the old map gone (nothing else holds it): the hook."""
+        if self.on_map_swap is not None:
+            await asyncio.to_thread(self.on_map_swap)
 
     async def health(self) -> None:
         return None

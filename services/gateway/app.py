@@ -24,6 +24,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from pgg.pipeline import Pipeline, build_pipeline
 from pgg.stages import LocalGrounding
 from services.common.app import base_app
+from services.common.gc_tuning import after_map_swap
 from services.gateway.grpc_server import start_grpc_server
 from services.gateway.inflight import InflightLimit, InflightMiddleware
 from services.gateway.metrics import GatewayMetrics, TimedStore
@@ -67,6 +68,7 @@ def create_app(settings: GatewaySettings | None = None, *, pipeline: Pipeline | 
         pipe.store = TimedStore(pipe.store, metrics.store_seconds)
         if isinstance(pipe.grounding, LocalGrounding):
             pipe.grounding.on_batch = metrics.batch_windows.observe
+            pipe.grounding.on_map_swap = after_map_swap
         app.state.pipeline = pipe
         grpc_server = None
         try:

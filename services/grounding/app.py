@@ -35,6 +35,7 @@ from pgg.state.maps import registry_from_url
 from pgg.state.records import CorruptRecord, decode_state
 from services.common.app import base_app
 from services.common.body import json_body, json_body_openapi, json_response
+from services.common.gc_tuning import after_map_swap
 from services.common.metrics import ServiceMetrics, batch_histogram
 from services.common.problems import problem_responses
 from services.grounding.settings import GroundingSettings
@@ -79,6 +80,7 @@ def create_app(settings: GroundingSettings | None = None) -> FastAPI:
         app.state.stage = LocalGrounding.from_path(cfg.map, max_batch=cfg.max_batch,
                                                    on_batch=batch_windows.observe, maps=maps,
                                                    map_limits=cfg.map_load_limits())
+        app.state.stage.on_map_swap = after_map_swap
         try:
             yield
         finally:

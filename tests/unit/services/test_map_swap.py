@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import gzip
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -13,9 +14,11 @@ import pytest
 from fastapi import FastAPI
 from svc_helpers import AppClient
 
+from pgg.errors import InvalidInput
 from pgg.osm.isolated import MapLoadLimits
 from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.stages import LocalGrounding
+from services.common.gc_tuning import after_map_swap
 from services.gateway.app import create_app
 from services.gateway.settings import GatewaySettings
 from services.grounding.app import create_app as grounding_app
@@ -37,6 +40,18 @@ def test_a_replacement_map_is_parsed_in_another_process(monkeypatch: pytest.Monk
         load_map(BUNDLED_MAP)  # the patch holds here
     info = asyncio.run(stage.replace_map(gzip.decompress(BUNDLED_MAP.read_bytes()), "osm"))
     assert info.buildings == len(vaduz.buildings) and info.source == "PUT /v1/maps (osm)"
+
+
+def test_the_swap_hook_runs_once_the_old_map_is_gone() -> None:
+    stage = LocalGrounding(load_map(BUNDLED_MAP))
+    old = weakref.ref(stage.osm_map)
+    calls: list[tuple[bool, int]] = []
+    stage.on_map_swap = lambda: calls.append((old() is None, len(stage.osm_map.buildings)))
+    with pytest.raises(InvalidInput):
+        asyncio.run(stage.replace_map(b"<osm><broken", "osm"))
+    assert calls == []  # nothing was swapped
+    asyncio.run(stage.replace_map(BUNDLED_MAP.read_bytes(), "osm.gz"))
+    assert calls == [(True, 310)]
 
 
 def test_the_limits_reach_the_loader(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -70,3 +85,5 @@ def test_an_upload_that_inflates_past_the_limit_is_422(make_client: Make,
     body = resp.json()
     assert body["field"] == "map" and "PGG_MAX_MAP_DECOMPRESSED_BYTES" in body["detail"]
     assert api.get("/v1/maps").json() == before
+    stage = (app.state.pipeline.grounding if service == "gateway" else app.state.stage)
+    assert stage.on_map_swap is after_map_swap  # the service releases the heap after a swap
