@@ -78,8 +78,11 @@ class MapLoadLimits:
     def __post_init__(self) -> None:
         if not self.timeout_s > 0:
             raise InvalidInput("timeout_s", f"must be > 0, got {self.timeout_s}")
-        if self.max_memory_bytes < 0 or self.max_inflated_bytes <= 0:
-            raise InvalidInput("max_memory_bytes", "must be >= 0 (and max_inflated_bytes > 0)")
+        if self.max_memory_bytes < 0:
+            raise InvalidInput("max_memory_bytes", f"must be >= 0, got {self.max_memory_bytes}")
+        if self.max_inflated_bytes <= 0:
+            raise InvalidInput("max_inflated_bytes",
+                               f"must be > 0, got {self.max_inflated_bytes}")
 
 
 def _pack_set(features: FeatureSet) -> dict[str, Any]:

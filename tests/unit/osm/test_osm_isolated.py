@@ -129,5 +129,6 @@ def test_the_reader_must_be_importable_by_the_child() -> None:
 @pytest.mark.parametrize("bad", [{"timeout_s": 0.0}, {"max_memory_bytes": -1},
                                  {"max_inflated_bytes": 0}])
 def test_limits_are_checked(bad: dict[str, Any]) -> None:
-    with pytest.raises(InvalidInput):
+    with pytest.raises(InvalidInput) as info:
         MapLoadLimits(**bad)
+    assert info.value.field in bad
