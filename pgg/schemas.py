@@ -16,6 +16,7 @@ from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -54,6 +55,24 @@ ImageSide = Annotated[int, Field(gt=0, le=20000), BeforeValidator(_integral)]
 #: written with a few decimals round the bounds and the frame times differently.
 FRAME_TIME_SLACK_S = 1.0e-3
 Probability = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+#: Largest clock reading (s) a window may carry, either sign: 1e11 s is the year 5138
+#: in Unix time, and a clock in milli-, micro- or nanoseconds reads 1e12 or more, where
+#: a float64 no longer tells 20 Hz frames apart (its step at 1.7e18 is 256 s).
+MAX_CLOCK_S = 1.0e11
+
+
+def _seconds(value: float) -> float:
+    if not -MAX_CLOCK_S <= value <= MAX_CLOCK_S:
+        raise ValueError(f"{value!r} is no clock in seconds (|t| <= {MAX_CLOCK_S:.0e}, the "
+                         "year 5138 in Unix time); a clock in ms, us or ns?")
+    return value
+
+
+Seconds = Annotated[float, Field(allow_inf_nan=False,
+                                 json_schema_extra={"minimum": -MAX_CLOCK_S,
+                                                    "maximum": MAX_CLOCK_S}),
+                    AfterValidator(_seconds)]
+"""A time on the robot's clock, in seconds (from boot or the Unix epoch alike)."""
 MAX_FRAMES = 2000
 """The schema's cap on a window's frames; ``PGG_MAX_FRAMES`` may lower the limit, not
 raise it (a gateway refuses to start with it above)."""
@@ -230,7 +249,7 @@ class LidarScan(_Model):
 class Frame(_Model):
     """One camera frame with the robot's pose at its timestamp."""
 
-    t_s: FiniteFloat
+    t_s: Seconds
     pose: Pose
     detections: list[Detection] = Field(default_factory=list,
                                         max_length=MAX_DETECTIONS_PER_FRAME)
@@ -245,8 +264,8 @@ class Window(_Model):
     recording_id: str = Field(min_length=1, max_length=128)
     window_id: str = Field(min_length=1, max_length=256)
     seq: WireInt = Field(ge=0, lt=2**63)  # stored as a signed 64-bit integer
-    t_start_s: FiniteFloat
-    t_end_s: FiniteFloat
+    t_start_s: Seconds
+    t_end_s: Seconds
     camera: CameraInfo
     frames: list[Frame] = Field(min_length=1, max_length=MAX_FRAMES)
     description: str | None = Field(default=None, max_length=4000)

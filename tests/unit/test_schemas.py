@@ -75,6 +75,10 @@ def _set(doc: dict[str, Any], path: tuple[Any, ...], value: Any) -> None:
         (("frames", 0, "t_s"), 129.5, "frames[0].t_s",
          "129.5 lies outside the window's t_start_s .. t_end_s (126.0 .. 129.0)"),
         (("frames", 0, "t_s"), 125.9, "frames[0].t_s", "lies outside"),
+        # a clock in nanoseconds sent as seconds: 20 Hz frames no float64 tells apart
+        (("t_start_s",), 1.7e18, "t_start_s", "no clock in seconds"),
+        (("t_end_s",), -2e11, "t_end_s", "a clock in ms, us or ns?"),
+        (("frames", 0, "t_s"), 1.0e15, "frames[0].t_s", "|t| <= 1e+11"),
     ],
 )
 def test_bad_field_is_named(path: tuple[Any, ...], value: Any, field: str, reason: str) -> None:
@@ -91,6 +95,12 @@ def _two_frames(t0: float, t1: float) -> dict[str, Any]:
     doc["frames"].append(copy.deepcopy(doc["frames"][0]))
     doc["frames"][0]["t_s"], doc["frames"][1]["t_s"] = t0, t1
     return doc
+
+
+def test_unix_time_and_boot_time_are_clocks_in_seconds() -> None:
+    for t0 in (1.766e9, 0.0, -5.0, 9.9e10):
+        window = parse_window(_two_frames(t0, t0 + 0.05) | {"t_start_s": t0, "t_end_s": t0 + 1})
+        assert window.frames[1].t_s == t0 + 0.05
 
 
 def test_frames_out_of_order_name_the_later_frame() -> None:
