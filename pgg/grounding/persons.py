@@ -63,6 +63,11 @@ class PersonTrack:
             record written before frames were kept), taken as the map's. A map
             replaced under an open recording has another frame:
             :func:`in_frame` carries the track over.
+        up_m: the up coordinate (m) in that frame of the latest kept observation:
+            the height the east/north positions are carried to another frame at
+            (a map frame's origin lies on the ellipsoid, so this is about the
+            ground's height, hundreds of metres, which the frames' tilt turns into
+            centimetres to metres of east/north between origins kilometres apart).
     """
 
     state: KalmanState
@@ -72,6 +77,7 @@ class PersonTrack:
     pseudonym: str = ""
     folded: Folded | None = None
     frame_origin: tuple[float, float, float] | None = None
+    up_m: float = 0.0
 
     @property
     def n_observations(self) -> int:
@@ -98,16 +104,19 @@ def in_frame(track: PersonTrack, origin: tuple[float, float, float]) -> PersonTr
     A track already there, or of no known frame (taken as that one), is returned as
     it is but for its ``frame_origin``. Otherwise every position, velocity and
     covariance moves by the rigid motion between the two frames
-    (:func:`pgg.geo.frame_change`), restricted to east/north: a person's point is
-    taken on its frame's horizontal plane, which tilts against the other by the
-    angle between the origins' verticals (1.6e-4 rad a kilometre), so a point a few
-    metres off the plane moves by under a millimetre more or less. Speeds and the
-    spread of the history are kept; their frame is the new one.
+    (:func:`pgg.geo.frame_change`), every point taken at the track's ``up_m`` (its
+    latest observation's height in the old frame: a person's points of a window lie
+    within metres of one another in height, and the frames tilt by the angle between
+    the origins' verticals, 1.6e-4 rad a kilometre, so a metre of height is 1.6 mm
+    of east/north 10 km away). Speeds and the spread of the history are kept; their
+    frame is the new one.
     """
     if track.frame_origin is None or track.frame_origin == origin:
         return track if track.frame_origin == origin else replace(track, frame_origin=origin)
     m, t = frame_change(track.frame_origin, origin)
-    a, b = m[:2, :2], t[:2]
+    a, b = m[:2, :2], t[:2] + m[:2, 2] * track.up_m
+    e_now, n_now = float(track.state.x[0]), float(track.state.x[2])
+    up = float(m[2, 0] * e_now + m[2, 1] * n_now + m[2, 2] * track.up_m + t[2])
     # the state [e, ve, n, vn]: positions move, velocities turn
     j = np.zeros((4, 4))
     j[np.ix_([0, 2], [0, 2])] = a
@@ -131,7 +140,7 @@ def in_frame(track: PersonTrack, origin: tuple[float, float, float]) -> PersonTr
         folded = replace(folded, first_z_enu=(e0, n0), first_r_enu=tuple(r0),
                          prior_x=prior_x, prior_p=prior_p)
     return replace(track, state=state, z_enu=[(e, n) for e, n in z.tolist()], r_enu=list(r),
-                   folded=folded, frame_origin=origin)
+                   folded=folded, frame_origin=origin, up_m=up)
 
 
 def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
@@ -266,7 +275,8 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
         persons[name] = PersonTrack(state, track.t_s + [times[i] for i in kept],
                                     track.z_enu + [(e, n) for e, n in point[kept, :2].tolist()],
                                     track.r_enu + [cov[i, :2, :2] for i in kept],
-                                    track.pseudonym, track.folded, track.frame_origin)
+                                    track.pseudonym, track.folded, track.frame_origin,
+                                    float(point[kept[-1], 2]) if kept else track.up_m)
         if appended is not None:
             first_kept[name] = appended
     if failed:

@@ -18,14 +18,15 @@ record name             bytes
                         (2) and ``r_enu`` (4, row-major), residual-quartile sum m, the
                         prior: ``t_s``, ``x`` (4) and the upper triangle of ``P`` (10),
                         all zeros while no sample is counted;
-                        :class:`pgg.grounding.fold.Folded`), the origin of the ENU frame
-                        the track is in ``<3d`` (24 B: ``lat_deg``, ``lon_deg``, ``alt_m``; all
-                        NaN: not known; :attr:`PersonTrack.frame_origin`), the pseudonym
+                        :class:`pgg.grounding.fold.Folded`), the ENU frame the track is
+                        in ``<4d`` (32 B: its origin's ``lat_deg``, ``lon_deg``, ``alt_m``,
+                        all NaN where not known, :attr:`PersonTrack.frame_origin`; then
+                        :attr:`PersonTrack.up_m`), the pseudonym
                         (UTF-8), then little-endian float64 arrays of the kept history:
                         ``t_s`` (T,), ``z_enu`` (T, 2) m, and ``r_enu`` (T, 2, 2) m^2 stored
                         as its upper triangle (T, 3) when every matrix is bit-exactly
                         symmetric (flag bit 0), else whole (T, 4): 8 + 128 (+ 48) + 220 +
-                        24 + P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
+                        32 + P + 48 T bytes. T is at most ``GroundingConfig.person_history_max``
                         (64: under 4 KB). Formats 2 and 1 (still read, as a track of no
                         known frame; format 1 also with nothing folded) are the same
                         without the origin, and format 1 without the 220 folded bytes.
@@ -82,8 +83,8 @@ _PERSON = struct.Struct("<BBHI")
 #: sum, counted_until_t_s, first t_s, first z_enu (2), first r_enu (4), quartile sum,
 #: prior t_s, prior x (4), prior P's upper triangle (10)
 _FOLDED = struct.Struct("<III26d")
-#: the frame origin: lat_deg, lon_deg, alt_m (all NaN: not known)
-_ORIGIN = struct.Struct("<3d")
+#: the frame: its origin's lat_deg, lon_deg, alt_m (all NaN: not known), then up_m
+_ORIGIN = struct.Struct("<4d")
 #: Bytes of the prior at the end of the folded block.
 _PRIOR_BYTES = 15 * 8
 _KALMAN_BYTES = 128
@@ -115,7 +116,7 @@ def encode_person(track: PersonTrack) -> bytes:
     flags = (_SYMMETRIC if symmetric else 0) | (_P_LOWER if p_lower else 0)
     return b"".join([_PERSON.pack(_PERSON_FORMAT, flags, len(name), n),
                      track.state.to_bytes(), p_lower, _encode_folded(track.folded),
-                     _ORIGIN.pack(*(track.frame_origin or (math.nan,) * 3)), name,
+                     _ORIGIN.pack(*(track.frame_origin or (math.nan,) * 3), track.up_m), name,
                      t.tobytes(), z.tobytes(), np.ascontiguousarray(r_body, "<f8").tobytes()])
 
 
@@ -193,20 +194,24 @@ def _folded_offset(n_lower: int) -> int:
     return _PERSON.size + _KALMAN_BYTES + 8 * n_lower
 
 
-def _decode_origin(data: bytes, n_lower: int) -> tuple[float, float, float] | None:
-    """A format-3 person record's frame origin (None: all NaN, not known).
+def _decode_origin(data: bytes, n_lower: int,
+                   ) -> tuple[tuple[float, float, float] | None, float]:
+    """A format-3 person record's frame origin (None: all NaN, not known) and ``up_m``.
 
     Raises:
-        InvalidInput: partly NaN, or not a WGS84 position.
+        InvalidInput: an origin partly NaN or not a WGS84 position, or ``up_m`` not
+            finite.
     """
-    values = _ORIGIN.unpack_from(data, _folded_offset(n_lower) + _FOLDED.size)
+    *values, up = _ORIGIN.unpack_from(data, _folded_offset(n_lower) + _FOLDED.size)
+    if not math.isfinite(up):
+        raise InvalidInput("person", f"frame up_m {up} is not finite")
     if all(math.isnan(v) for v in values):
-        return None
+        return None, up
     lat, lon, alt = values
     if not (all(map(math.isfinite, values)) and abs(lat) <= 90.0 and abs(lon) <= 180.0
             and abs(alt) <= 1.0e5):
-        raise InvalidInput("person", f"frame origin {values} is not a WGS84 position")
-    return lat, lon, alt
+        raise InvalidInput("person", f"frame origin {tuple(values)} is not a WGS84 position")
+    return (lat, lon, alt), up
 
 
 def decode_person(data: bytes) -> PersonTrack:
@@ -221,7 +226,7 @@ def decode_person(data: bytes) -> PersonTrack:
     if n_lower:
         state.P[_TRIL] = np.frombuffer(data, "<f8", n_lower, _PERSON.size + _KALMAN_BYTES)
     folded = _decode_folded(data, _folded_offset(n_lower)) if fmt >= 2 else None
-    origin = _decode_origin(data, n_lower) if fmt >= 3 else None
+    origin, up = _decode_origin(data, n_lower) if fmt >= 3 else (None, 0.0)
     pseudonym = data[head:head + n_name].decode()
     off = head + n_name
     t = np.frombuffer(data, "<f8", n, off)
@@ -246,7 +251,7 @@ def decode_person(data: bytes) -> PersonTrack:
     return PersonTrack(state=state, t_s=t.tolist(),
                        z_enu=list(zip(z[:, 0].tolist(), z[:, 1].tolist(), strict=True)),
                        r_enu=list(r), pseudonym=pseudonym, folded=folded,
-                       frame_origin=origin)
+                       frame_origin=origin, up_m=up)
 
 
 def encode_state(state: RecordingState) -> dict[str, bytes]:

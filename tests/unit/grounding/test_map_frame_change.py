@@ -13,6 +13,8 @@ frames; for the recording, the same windows grounded on one map throughout.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -71,6 +73,28 @@ def test_in_frame_moves_positions_and_turns_velocities_and_covariances() -> None
     assert in_frame(moved, B) is moved
     unknown = in_frame(PersonTrack(KalmanState(x, p, 10.0, 2)), B)
     assert unknown.frame_origin == B and unknown.state.x.tolist() == x.tolist()
+
+
+@pytest.mark.parametrize(("to", "up_m"), [((47.2283, 9.5233, 0.0), 455.0),
+                                          ((47.1383, 9.6553, 0.0), 2000.0)])
+def test_in_frame_carries_points_at_their_height(to: tuple[float, float, float],
+                                                 up_m: float) -> None:
+    """Map frames lie on the ellipsoid and people walk on the ground hundreds of metres
+    above it: 10 km apart, the frames' tilt turns 455 m of height into 0.7 m of
+    east/north (2,000 m: 3.1 m), which the track's up_m carries over."""
+    src, dst = EnuFrame(*A), EnuFrame(*to)
+    z = [(120.0, -40.0), (121.1, -39.4), (122.3, -38.9)]
+    x = np.array([122.3, 1.1, -38.9, 0.6])
+    track = PersonTrack(KalmanState(x, np.eye(4), 10.0, 3), [9.0, 9.5, 10.0], z,
+                        [np.eye(2)] * 3, "Person_01", frame_origin=A, up_m=up_m)
+    moved = in_frame(track, to)
+    lla = src.to_geodetic(np.array([[e, n, up_m] for e, n in z]))
+    want = dst.from_geodetic(lla[:, 0], lla[:, 1], lla[:, 2])
+    np.testing.assert_allclose(moved.z_enu, want[:, :2], atol=1e-3)
+    np.testing.assert_allclose(moved.state.x[[0, 2]], want[-1, :2], atol=1e-3)
+    assert moved.up_m == pytest.approx(want[-1, 2], abs=1e-3)
+    flat = in_frame(replace(track, up_m=0.0), to)  # as if on the ellipsoid
+    assert np.max(np.abs(np.subtract(flat.z_enu, want[:, :2]))) > 0.5
 
 
 def _person_speeds(facts: list[Fact]) -> dict[str, float | None]:

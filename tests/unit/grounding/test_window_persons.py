@@ -46,8 +46,8 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
         z, r = point[i, :2], cov[i, :2, :2]
         track = persons.get(name)
         if track is not None and name not in own:
-            track = PersonTrack(track.state, list(track.t_s), list(track.z_enu),
-                                list(track.r_enu), track.pseudonym, track.folded)
+            track = replace(track, t_s=list(track.t_s), z_enu=list(track.z_enu),
+                            r_enu=list(track.r_enu))
             persons[name] = track
             own.add(name)
         folded_in = True
@@ -77,12 +77,14 @@ def one_by_one(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray, poin
             was_in, here = last_in.get(name, (True, False))
             if folded_in and not was_in and here:
                 track.z_enu[-1], track.r_enu[-1] = entry, r
+                track.up_m = float(point[i, 2])
                 last_in[name] = (True, True)
             continue
         first_new.setdefault(name, t)
         track.t_s.append(t)
         track.z_enu.append(entry)
         track.r_enu.append(r)
+        track.up_m = float(point[i, 2])
         last_in[name] = (folded_in, True)
         touched[name] = "person"
     skipped["person_outliers"] = rejected
@@ -124,7 +126,8 @@ def _rows(rng: np.random.Generator, n: int, bad: float,
         for track, v in (("a", (1.0, 0.3)), ("b", (-0.5, 1.0)), ("c", (0.2, -1.2)), ("x", None)):
             for _ in range(int(rng.choice([0, 1, 1, 1, 2]))):
                 tt = 0.05 * k
-                p = np.zeros(3) if v is None else np.array([*(np.array(v) * tt + 3.0), 0.0])
+                p = np.zeros(3) if v is None else np.array([*(np.array(v) * tt + 3.0),
+                                                            455.0 + tt])
                 p[:2] += rng.normal(0.0, 0.2, 2) + (rng.random() < 0.1) * rng.uniform(-3.0, 3.0)
                 c = np.diag([0.04, 0.04, 0.1]) + 0.01 * rng.normal(size=(3, 3)) * np.eye(3)
                 c[0, 1] = c[1, 0] = 0.01

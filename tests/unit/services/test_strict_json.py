@@ -67,5 +67,5 @@ def test_integral_numbers_may_carry_a_fraction(api: AppClient, walk: list[Window
 def test_a_405_names_every_method_of_the_path(api: AppClient) -> None:
     resp = api.request("DELETE", "/v1/maps")
     assert resp.status_code == 405
-    assert resp.headers["allow"] == "GET, PUT"  # two routes share the path
+    assert resp.headers["allow"] == "GET, HEAD, PUT"  # two routes share the path (HEAD as GET)
     assert api.request("PUT", "/v1/windows").headers["allow"] == "POST"

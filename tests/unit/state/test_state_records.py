@@ -37,8 +37,8 @@ FOLDED = Folded(speed_sum_kmh=4321.5, sigma_sum_kmh=-0.0, n_samples=987, n_obs=1
                 prior_p=(0.25, 0.0625, 0.01, -0.001, 0.5, 0.002, 0.003, 0.3, 0.07, 0.45))
 #: Bytes of the folded block a format-2 or -3 record has after the Kalman state.
 FOLD_BYTES = 220
-#: Bytes of the frame origin a format-3 record has after the folded block.
-ORIGIN_BYTES = 24
+#: Bytes of the frame (origin and up_m) a format-3 record has after the folded block.
+ORIGIN_BYTES = 32
 #: The bundled Vaduz map's frame origin, as a track grounded there carries it.
 VADUZ = (47.1383493, 9.5233054, 0.0)
 #: Bytes of the prior (t_s, x 4, P's upper triangle 10) at the folded block's end.
@@ -65,7 +65,7 @@ def _person(n: int, symmetric: bool = True, pseudonym: str = "Person_01") -> Per
 def _assert_person_equal(a: PersonTrack, b: PersonTrack) -> None:
     assert a.pseudonym == b.pseudonym
     assert a.folded == b.folded
-    assert a.frame_origin == b.frame_origin
+    assert a.frame_origin == b.frame_origin and a.up_m == b.up_m
     assert a.state.t_s == b.state.t_s and a.state.n == b.state.n
     assert np.array_equal(a.state.x, b.state.x) and np.array_equal(a.state.P, b.state.P)
     assert a.t_s == b.t_s and a.z_enu == b.z_enu
@@ -108,7 +108,7 @@ def test_person_round_trip_and_size(n: int, symmetric: bool) -> None:
     assert len(data) == (8 + 128 + FOLD_BYTES + ORIGIN_BYTES + len("Person_ü7".encode())
                          + 8 * n * (3 + width))
     _assert_person_equal(track, decode_person(data))
-    track.frame_origin = VADUZ
+    track.frame_origin, track.up_m = VADUZ, 457.25
     assert len(encode_person(track)) == len(data)
     _assert_person_equal(track, decode_person(encode_person(track)))
     track.folded = FOLDED
@@ -163,21 +163,22 @@ def test_format_2_records_still_decode_as_of_no_known_frame() -> None:
     old = b"\x02" + new[1:at] + new[at + ORIGIN_BYTES:]  # the format-2 layout
     check_records({"person:old": old})
     back = decode_person(old)
-    assert back.frame_origin is None
+    assert back.frame_origin is None and back.up_m == 0.0
     track.frame_origin = None
     _assert_person_equal(track, back)
 
 
-@pytest.mark.parametrize("origin", [(math.nan, 9.5, 455.0), (95.0, 9.5, 455.0),
-                                    (47.1, math.inf, 455.0), (47.1, 9.5, 2.0e5)])
-def test_a_record_whose_frame_origin_is_no_position_does_not_decode(
-        origin: tuple[float, float, float]) -> None:
+@pytest.mark.parametrize("frame", [(math.nan, 9.5, 455.0, 0.0), (95.0, 9.5, 455.0, 0.0),
+                                   (47.1, math.inf, 455.0, 0.0), (47.1, 9.5, 2.0e5, 0.0),
+                                   (47.1, 9.5, 0.0, math.nan), (math.nan,) * 3 + (math.inf,)])
+def test_a_record_whose_frame_is_no_position_does_not_decode(
+        frame: tuple[float, float, float, float]) -> None:
     track = _person(3)
     at = 8 + 128 + FOLD_BYTES
     data = encode_person(track)
-    bad = data[:at] + struct.pack("<3d", *origin) + data[at + ORIGIN_BYTES:]
+    bad = data[:at] + struct.pack("<4d", *frame) + data[at + ORIGIN_BYTES:]
     for check in (decode_state, check_records):
-        with pytest.raises(PggError, match="frame origin"):
+        with pytest.raises(PggError, match=r"frame (origin|up_m)"):
             check({"person:p": bad})
 
 
@@ -253,7 +254,7 @@ def test_sizes_of_a_realistic_track() -> None:
                            persons={"person:p1": _person(60)}, n_persons=1, windows_applied=9)
     records = encode_state(state)
     assert len(records["building:b1"]) == 40 + 16 * 8
-    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + ORIGIN_BYTES + 9 + 48 * 60 == 3269
+    assert len(records["person:p1"]) == 8 + 128 + FOLD_BYTES + ORIGIN_BYTES + 9 + 48 * 60 == 3277
     assert len(records[META]) == 28
     _assert_state_equal(state, decode_state(records))
 
