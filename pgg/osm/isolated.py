@@ -21,11 +21,12 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import importlib
+import io
 import json
 import math
 import os
 import pickle
-import select
+import selectors
 import signal
 import subprocess
 import sys
@@ -148,16 +149,41 @@ def _child_main(request_json: str) -> None:
 
 def _read_reply(fd: int, deadline: float) -> bytes | None:
     """Every byte the child writes to ``fd`` until it closes it, or None at ``deadline``
-    (``time.monotonic()``)."""
+    (``time.monotonic()``). A selector, not ``select.select``: a busy server's pipe may
+    get a descriptor above 1023, which ``select`` refuses."""
     chunks: list[bytes] = []
-    while True:
-        remaining = deadline - time.monotonic()
-        if remaining <= 0 or not select.select([fd], [], [], remaining)[0]:
-            return None
-        chunk = os.read(fd, _READ_BYTES)
-        if not chunk:
-            return b"".join(chunks)
-        chunks.append(chunk)
+    with selectors.DefaultSelector() as sel:
+        sel.register(fd, selectors.EVENT_READ)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not sel.select(remaining):
+                return None
+            chunk = os.read(fd, _READ_BYTES)
+            if not chunk:
+                return b"".join(chunks)
+            chunks.append(chunk)
+
+
+#: what a reply may rebuild besides builtins: numpy arrays (the feature sets).
+_REPLY_CLASSES = frozenset({("numpy", "ndarray"), ("numpy", "dtype"),
+                            ("numpy._core.multiarray", "_reconstruct"),
+                            ("numpy._core.numeric", "_frombuffer"),
+                            ("numpy.core.multiarray", "_reconstruct"),
+                            ("numpy.core.numeric", "_frombuffer")})
+
+
+class _ReplyUnpickler(pickle.Unpickler):
+    """Unpickles builtins and numpy arrays only: the child parsed an untrusted file, and
+    a reply that names any other class is refused rather than run."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) not in _REPLY_CLASSES:
+            raise pickle.UnpicklingError(f"a map loader reply may not hold {module}.{name}")
+        return super().find_class(module, name)
+
+
+def _loads(data: bytes) -> Any:
+    return _ReplyUnpickler(io.BytesIO(data)).load()
 
 
 def _died(exitcode: int | None) -> PggError:
@@ -208,13 +234,18 @@ def load_map_isolated(path: str | Path, limits: MapLoadLimits | None = None, *,
     read_end, write_end = os.pipe()
     request = {"path": str(path), "limits": dataclasses.asdict(limits),
                "reader": f"{module}:{name}", "fd": write_end}
-    # sys.path first, as the parent has it, so that the child imports the same pgg
+    # Isolated mode (-I: no PYTHON* variables, no user site, no current directory on
+    # its path), the parent's sys.path, so that the child imports the same pgg; an
+    # environment of the bare minimum: the file it parses is untrusted, and the
+    # service's secrets (an LLM key, the Redis URL) are none of its business.
     boot = ("import sys, json; sys.path[:0] = json.loads(sys.argv[1]); "
             "from pgg.osm.isolated import _child_main; _child_main(sys.argv[2])")
+    env = {k: v for k, v in os.environ.items()
+           if k in ("PATH", "LANG", "LC_ALL", "TMPDIR") or k.endswith("_NUM_THREADS")}
     try:
         child = subprocess.Popen(
-            [sys.executable, "-c", boot, json.dumps(sys.path), json.dumps(request)],
-            stdin=subprocess.DEVNULL, pass_fds=(write_end,), close_fds=True)
+            [sys.executable, "-I", "-c", boot, json.dumps(sys.path), json.dumps(request)],
+            stdin=subprocess.DEVNULL, pass_fds=(write_end,), close_fds=True, env=env)
     except OSError as exc:
         os.close(read_end)
         raise PggError(f"cannot start the map loader process: {exc}") from exc
@@ -228,8 +259,12 @@ def load_map_isolated(path: str | Path, limits: MapLoadLimits | None = None, *,
         with contextlib.suppress(subprocess.TimeoutExpired):
             child.wait(_EXIT_GRACE_S)  # it only exits now
         try:
-            reply = pickle.loads(data)  # our own child's reply
-        except Exception:  # nothing or a part: it died before it had written all
+            reply = _loads(data)  # numpy arrays and builtins only
+        except pickle.UnpicklingError as exc:
+            if "may not hold" in str(exc):
+                raise PggError(f"the map loader's reply was refused: {exc}") from exc
+            reply = None  # nothing or a part: it died before it had written all
+        except Exception:  # likewise
             reply = None
     finally:
         if child.poll() is None:

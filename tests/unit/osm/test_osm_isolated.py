@@ -4,6 +4,7 @@ child a clean error, and the child gone afterwards."""
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import time
 from pathlib import Path
@@ -70,6 +71,44 @@ def _needs_memory(path: Path, **_: Any) -> MapParts:
     raise AssertionError("not reached")
 
 
+def _smuggles(path: Path, **kw: Any) -> MapParts:
+    """A reply that would run code in the parent as it is unpickled."""
+    parts = read_map_parts(path, **kw)
+    parts.stats["x"] = os.system  # type: ignore[assignment]
+    return parts
+
+
+def _reads_the_environment(path: Path, **kw: Any) -> MapParts:
+    parts = read_map_parts(path, **kw)
+    parts.stats["secret_seen"] = int("PGG_TEST_SECRET" in os.environ)
+    return parts
+
+
+def test_a_reply_that_names_another_class_is_refused() -> None:
+    with pytest.raises(PggError, match=r"may not hold posix\.system") as info:
+        load_map_isolated(DATA / "tiny.geojson", reader=_smuggles)
+    assert not isinstance(info.value, InvalidInput)
+
+
+def test_the_child_gets_no_secrets_and_loads_past_descriptor_1023(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A busy server holds many sockets: the reply pipe's descriptor may pass 1023,
+    which select.select refused."""
+    monkeypatch.setenv("PGG_TEST_SECRET", "hunter2")
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft < 1200:
+        if 0 <= hard < 1200:
+            pytest.skip(f"this process may hold {hard} descriptors")
+        resource.setrlimit(resource.RLIMIT_NOFILE, (1200, hard))
+    held = [os.open(os.devnull, os.O_RDONLY) for _ in range(1100)]
+    try:
+        osm_map = load_map_isolated(DATA / "tiny.geojson", reader=_reads_the_environment)
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert osm_map.stats["secret_seen"] == 0
+
+
 def test_a_child_past_its_time_is_killed_and_422(tmp_path: Path) -> None:
     path = tmp_path / "map.osm"
     path.write_text("<osm/>")
@@ -78,9 +117,9 @@ def test_a_child_past_its_time_is_killed_and_422(tmp_path: Path) -> None:
     assert info.value.field == "map"
     assert "did not load within 2 s (the limit PGG_MAP_LOAD_TIMEOUT_S)" in info.value.reason
     pid_file = tmp_path / "child.pid"
-    if pid_file.exists():  # else it was killed before it got to the reader
-        with pytest.raises(ProcessLookupError):  # killed and reaped
-            os.kill(int(pid_file.read_text()), 0)
+    assert pid_file.exists()  # it got to the reader within the 2 s
+    with pytest.raises(ProcessLookupError):  # killed and reaped
+        os.kill(int(pid_file.read_text()), 0)
 
 
 def test_a_child_over_its_memory_limit_is_422(tmp_path: Path) -> None:
