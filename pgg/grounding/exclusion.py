@@ -32,12 +32,11 @@ IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 
 
-#: Most pairs of simultaneous tracks of one kind a window's exclusion takes (each
-#: frame's k tracks make k (k - 1) / 2, counted per frame before the pairs seen in
-#: several frames are merged). A real window holds a few hundred (tens of facades
-#: or ways a frame); a window of thousands of one-detection tracks would hold
-#: millions, each costing the exclusion's arrays K entries: such a window is
-#: grounded without it (``covisible_pairs`` returns None).
+#: Most distinct pairs of simultaneous tracks of one kind a window's exclusion takes.
+#: A real window holds a few hundred (tens of facades or ways a frame); a window of
+#: thousands of one-box tracks would hold millions, each costing the exclusion's
+#: arrays K entries: such a window is grounded without it (``covisible_pairs``
+#: returns None).
 MAX_COVISIBLE_PAIRS = 250_000
 
 
@@ -46,17 +45,19 @@ def covisible_pairs(track_index: npt.ArrayLike, frame: npt.ArrayLike,
     """Pairs of distinct tracks with an observation in a common frame.
 
     Memory and time grow with the pairs, not with the square of the tracks: each
-    frame's tracks are paired among themselves and the pairs merged.
+    frame's tracks are paired among themselves, a run of frames at a time (at most
+    ``max_pairs`` pairs before those seen in several frames are merged), and the
+    runs' pairs merged.
 
     Args:
         track_index: (N,) track of each observation (>= 0).
         frame: (N,) frame of each observation (any int64 or float64 label:
             observations with equal labels are simultaneous).
-        max_pairs: most pairs over the frames (each frame's counted on its own).
+        max_pairs: most distinct pairs.
 
     Returns:
-        int64 (P, 2), each unordered pair once, ``a < b``, sorted; None when the
-        frames hold more than ``max_pairs`` pairs.
+        int64 (P, 2), each unordered pair once, ``a < b``, sorted; None when there
+        are more than ``max_pairs``.
     """
     ti = np.asarray(track_index, dtype=np.int64).reshape(-1)
     fr = np.asarray(frame).reshape(-1)
@@ -71,14 +72,24 @@ def covisible_pairs(track_index: npt.ArrayLike, frame: npt.ArrayLike,
     frames, tracks = seen // n_t, seen % n_t
     starts = np.flatnonzero(np.r_[True, frames[1:] != frames[:-1]])
     sizes = np.diff(np.r_[starts, len(seen)])
-    if int((sizes * (sizes - 1) // 2).sum()) > max_pairs:
+    per_frame = sizes * (sizes - 1) // 2
+    if int(per_frame.max()) > max_pairs:  # one frame's pairs are distinct
         return None
-    # element p of a frame of size k starting at s pairs with s + k - 1 - p later ones
-    end = np.repeat(starts + sizes, sizes)
-    later = end - np.arange(len(seen)) - 1
-    a = np.repeat(np.arange(len(seen)), later)
-    b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
-    codes = np.unique(tracks[a] * n_t + tracks[b])  # a < b within a frame
+    codes = np.zeros(0, np.int64)
+    # runs of frames of at most max_pairs pairs (before merging) each
+    run = np.cumsum(per_frame) // max(max_pairs, 1)
+    for r in np.unique(run):
+        frs = np.flatnonzero(run == r)
+        lo, hi = int(starts[frs[0]]), int(starts[frs[-1]] + sizes[frs[-1]])
+        st, sz = starts[frs] - lo, sizes[frs]
+        # element p of a frame of size k starting at s pairs with s + k - 1 - p later ones
+        later = np.repeat(st + sz, sz) - np.arange(hi - lo) - 1
+        a = np.repeat(np.arange(hi - lo), later)
+        b = a + 1 + np.arange(len(a)) - np.repeat(np.cumsum(later) - later, later)
+        t = tracks[lo:hi]
+        codes = np.union1d(codes, t[a] * n_t + t[b])  # a < b within a frame
+        if len(codes) > max_pairs:
+            return None
     return np.column_stack([codes // n_t, codes % n_t]).astype(np.int64)
 
 

@@ -103,10 +103,10 @@ def ground_window(osm_map: OsmMap, window: Window, state: RecordingState,
 
     Detections without depth are skipped and counted (``skipped['no_depth']``), and so
     are building and path detections of frames off the map (``skipped['off_map']``,
-    ``config.off_map_margin_m``); a window whose frames hold more simultaneous
-    building (path) tracks than the exclusion takes
-    (:data:`pgg.grounding.exclusion.MAX_COVISIBLE_PAIRS` pairs) is grounded without
-    it, its tracks counted (``skipped['building_tracks_without_exclusion']``);
+    ``config.off_map_margin_m``); a window whose frames hold more pairs of
+    simultaneous building (path) tracks than the exclusion takes
+    (:data:`pgg.grounding.exclusion.MAX_COVISIBLE_PAIRS` distinct pairs) is grounded
+    without it, its tracks counted (``skipped['building_tracks_without_exclusion']``);
     detections without ``track_id`` are tracked first (:func:`track_window`;
     with ``config.tracking`` None each is its own one-frame track).
 
@@ -489,10 +489,11 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"],
         names = [f"{kind}:{work.tracks[i]}" for i in rows]
         unique, track_index = np.unique(names, return_inverse=True)
         local = track_index.astype(np.int64).reshape(-1)
-        if cfg.association.exclusive_masks and len(unique) > 1:
+        if (cfg.association.exclusive_masks and len(unique) > 1
+                and (kind == "path" or cfg.association.exclude_buildings)):
             # Observations at one instant are one frame's masks.
             covisible = covisible_pairs(local, work.t_obs[rows])
-            if covisible is None:  # thousands of tracks a frame: left out, counted
+            if covisible is None:  # thousands of one-box tracks: left out, counted
                 work.skipped[f"{kind}_tracks_without_exclusion"] = len(unique)
             else:
                 pairs.append(covisible + offset)

@@ -220,11 +220,26 @@ def test_covisible_pairs_are_those_of_each_frame(seed: int) -> None:
     assert pairs.tolist() == _pairs_by_brute_force(tracks, frames)
 
 
-def test_too_many_simultaneous_tracks_are_no_pairs() -> None:
-    # 3 frames of 100 tracks: 3 x 4950 pairs counted per frame (one pair set)
-    tracks, frames = list(range(100)) * 3, [0] * 100 + [1] * 100 + [2] * 100
-    assert len(covisible_pairs(tracks, frames, max_pairs=3 * 4950)) == 4950  # type: ignore[arg-type]
-    assert covisible_pairs(tracks, frames, max_pairs=3 * 4950 - 1) is None
+def test_the_cap_counts_distinct_pairs() -> None:
+    # 2,000 frames of the same 17 facades: 136 distinct pairs, 272,000 frame by frame
+    tracks, frames = list(range(17)) * 2000, np.repeat(np.arange(2000), 17)
+    pairs = covisible_pairs(tracks, frames, max_pairs=1000)
+    assert pairs is not None and len(pairs) == 136
+    # 100 frames of 10 tracks each, all different: 4,500 distinct pairs
+    tracks, frames = list(range(1000)), np.repeat(np.arange(100), 10)
+    assert len(covisible_pairs(tracks, frames, max_pairs=4500)) == 4500  # type: ignore[arg-type]
+    assert covisible_pairs(tracks, frames, max_pairs=4499) is None
+    assert covisible_pairs(list(range(100)), [0] * 100, max_pairs=4949) is None  # one frame
+
+
+@pytest.mark.parametrize("max_pairs", [1, 7, 50, 10_000])
+def test_runs_of_frames_merge_to_the_same_pairs(max_pairs: int) -> None:
+    rng = np.random.default_rng(max_pairs)
+    tracks = rng.integers(0, 30, 400).tolist()
+    frames = rng.integers(0, 40, 400).tolist()
+    want = _pairs_by_brute_force(tracks, frames)
+    got = covisible_pairs(tracks, frames, max_pairs=max(max_pairs, len(want)))
+    assert got is not None and got.tolist() == want
 
 
 def test_a_window_of_thousands_of_one_box_tracks_is_grounded_without_exclusion() -> None:
