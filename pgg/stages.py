@@ -353,6 +353,13 @@ class LocalAugmentation:
             await self._vlm.aclose()
 
 
+MAP_RETRY_S = 60.0
+"""How long a grounding stage answers with the first failure, without a second try,
+when the fleet's map does not load here (a time or memory limit this replica has and
+another had not): every window of the fleet names the map, and each would otherwise
+start a loader child of its own, for up to ``PGG_MAP_LOAD_TIMEOUT_S``."""
+
+
 class LocalGrounding:
     """In-process grounding on a map that :meth:`replace_map` swaps atomically.
 
@@ -402,6 +409,8 @@ class LocalGrounding:
         self._loaded_at = time.time()
         self._source: str | None = None  # None: the map's own file
         self._swap = asyncio.Lock()
+        # (sha, until when, message) of a fleet map that did not load here
+        self._failed_map: tuple[str, float, str] | None = None
         self._max_batch = max_batch
         self.on_batch = on_batch
         self.on_map_swap = on_map_swap
@@ -523,12 +532,18 @@ class LocalGrounding:
             if file is None or file.format not in MAP_FORMATS:
                 raise UpstreamUnavailable(f"the fleet's map {current[:12]} is not in the map "
                                           "registry (expired or never stored)")
+            failed = self._failed_map
+            if failed is not None and failed[0] == current and time.monotonic() < failed[1]:
+                raise PggError(failed[2])  # no second child for every window meanwhile
             try:
                 new_map = await asyncio.to_thread(_load_bytes, file.data,
                                                   MAP_FORMATS[file.format], self._config,
                                                   self._map_limits)
-            except InvalidInput as exc:
-                raise PggError(f"the fleet's map {current[:12]} does not load: {exc}") from exc
+            except PggError as exc:
+                message = f"the fleet's map {current[:12]} does not load here: {exc}"
+                self._failed_map = (current, time.monotonic() + MAP_RETRY_S, message)
+                raise PggError(message) from exc
+            self._failed_map = None
             self._map, self._loaded_at, self._sha = new_map, time.time(), current
             self._source = "map registry"
             del new_map

@@ -3,7 +3,8 @@
 pyosmium's iteration over a file (and the inflation of a gzip one) holds the GIL:
 a service that loads a country's map in a thread stops answering for seconds.
 :func:`load_map_isolated` parses in a child process instead, a fresh interpreter
-(``sys.executable -c``, the parent's ``sys.path``), bounded by :class:`MapLoadLimits`.
+(``sys.executable -I -c``, the parent's ``sys.path``, a bare environment), bounded
+by :class:`MapLoadLimits`.
 Not ``multiprocessing``: ``fork`` would copy a threaded server's held locks, and
 ``spawn``/``forkserver`` re-run the caller's main script in the child (one without
 an ``if __name__ == "__main__"`` guard would run again). The child sends back

@@ -78,7 +78,10 @@ def after_map_swap() -> None:
     """After a grounding stage swapped its map: collect, freeze the new map with the
     rest of the long-lived heap (as :func:`tune_gc` did at start-up) and release the
     old map's freed heap to the OS. Runs in a worker thread; the collection holds the
-    GIL for its duration (~0.1 s with a country's map)."""
+    GIL for its duration (~0.1 s with a country's map). What the last freeze kept
+    permanent is unfrozen first, so that garbage frozen then (a request's, as the
+    swap ran) is collected now rather than kept for good."""
+    gc.unfreeze()
     gc.collect()
     gc.freeze()
     released = release_freed_heap()

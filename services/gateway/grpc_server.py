@@ -302,19 +302,23 @@ class GrpcServer:
 
     async def start(self) -> None:
         await self.server.start()
-        await self._set(True)
+        serving = True if self._ready is None else await self._check(self._ready)
+        await self._set(serving)
         if self._ready is not None:
-            self._watch = asyncio.create_task(self._follow(self._ready))
+            self._watch = asyncio.create_task(self._follow(self._ready, serving))
 
-    async def _follow(self, ready: Callable[[], Awaitable[bool]]) -> None:
-        serving = True
+    async def _check(self, ready: Callable[[], Awaitable[bool]]) -> bool:
+        """``ready()``, False when it fails or hangs past the check interval."""
+        try:
+            return await asyncio.wait_for(ready(), timeout=max(self._check_s, 1.0))
+        except Exception:  # a probe reports, never raises (a timeout included)
+            logger.exception("gRPC health: the readiness check failed")
+            return False
+
+    async def _follow(self, ready: Callable[[], Awaitable[bool]], serving: bool) -> None:
         while True:
             await asyncio.sleep(self._check_s)
-            try:
-                now = await ready()
-            except Exception:  # a probe reports, never raises
-                logger.exception("gRPC health: the readiness check failed")
-                now = False
+            now = await self._check(ready)
             if now != serving:
                 serving = now
                 logger.info("gRPC health: %s", "SERVING" if now else "NOT_SERVING")

@@ -546,3 +546,22 @@ def test_health_follows_readiness_and_says_not_serving_on_stop() -> None:
             return seen
 
     assert asyncio.run(main()) == [1, 2]  # SERVING, then NOT_SERVING as the server stops
+
+
+def test_health_is_not_serving_from_the_start_when_not_ready() -> None:
+    async def never_ready() -> bool:
+        return False
+
+    async def main() -> int:
+        port = _free_port()
+        server = await start_grpc_server(FakePipeline(), port, ready=never_ready,
+                                         health_check_s=3600.0)
+        try:
+            async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+                stub: Any = health_pb2_grpc.HealthStub(channel)
+                reply = await stub.Check(health_pb2.HealthCheckRequest(service=""))
+                return int(reply.status)
+        finally:
+            await server.stop(None)
+
+    assert asyncio.run(main()) == health_pb2.HealthCheckResponse.NOT_SERVING

@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 from fleet_map_data import building_window, write_maps
 
+import pgg.stages as stages
 from pgg.errors import PggError, UpstreamUnavailable
 from pgg.osm.load import load_map
 from pgg.pipeline import LocalGrounding, Pipeline, recording_key
@@ -110,3 +111,33 @@ def test_a_bad_upload_is_not_published(files: dict[str, Path]) -> None:
         asyncio.run(first.replace_map(b"<osm><broken", "osm"))
     assert asyncio.run(maps.current()) is None
     assert _building(second, 0) == "Alpha"
+
+
+def test_a_fleet_map_that_does_not_load_here_is_not_loaded_for_every_window(
+        files: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each window names the fleet's map: without a memory of the failure each would
+    start a loader child of its own (for up to PGG_MAP_LOAD_TIMEOUT_S)."""
+    loads: list[int] = []
+    real = stages._load_bytes
+
+    def counted(*args: Any) -> Any:
+        loads.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(stages, "_load_bytes", counted)
+    maps = MemoryMapRegistry()
+    stage = _stage(files["a"], maps)
+    broken = asyncio.run(maps.publish(b"<osm><broken", "osm"))
+    for _ in range(3):
+        with pytest.raises(PggError, match=f"fleet's map {broken[:12]} does not load here"):
+            asyncio.run(stage.use_map(broken))
+    assert len(loads) == 1
+    monkeypatch.setattr(stages, "MAP_RETRY_S", 0.0)
+    stage._failed_map = None  # the retry time has passed
+    with pytest.raises(PggError):
+        asyncio.run(stage.use_map(broken))
+    assert len(loads) == 2
+    # a good map published later loads at once
+    good = asyncio.run(maps.publish(files["b"].read_bytes(), "osm"))
+    asyncio.run(stage.use_map(good))
+    assert asyncio.run(stage.map_info()).sha256 == good
