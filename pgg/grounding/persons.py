@@ -159,6 +159,8 @@ def update_persons(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
     With ``cfg.person_window_speed`` ``"smoothed"``, each track this window observed
     gets its window speed and sigma (km/h) in ``speeds``, or None where its kept
     history is not one object's (:func:`pgg.grounding.robust.coherent`): no speed.
+    ``point`` is (N, 2) east/north or (N, 3) with up, which a track keeps as its
+    ``up_m`` (the latest kept observation's).
     """
     seen, first_new = _person_updates(rows, tracks, t_s, point, cov, persons, pseudonyms,
                                       cfg, touched, skipped)
@@ -276,7 +278,8 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
                                     track.z_enu + [(e, n) for e, n in point[kept, :2].tolist()],
                                     track.r_enu + [cov[i, :2, :2] for i in kept],
                                     track.pseudonym, track.folded, track.frame_origin,
-                                    float(point[kept[-1], 2]) if kept else track.up_m)
+                                    float(point[kept[-1], 2]) if kept and point.shape[1] > 2
+                                    else track.up_m)
         if appended is not None:
             first_kept[name] = appended
     if failed:
