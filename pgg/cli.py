@@ -14,6 +14,9 @@ from collections.abc import Sequence
 
 from pgg.errors import PggError
 
+SERVING = frozenset({"serve"})
+"""Subcommands that serve clients over sockets: they keep SIGPIPE ignored."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
@@ -38,10 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pgg`` console script."""
-    if hasattr(signal, "SIGPIPE"):  # `pgg map info X | head` ends quietly
-        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if hasattr(signal, "SIGPIPE") and args.command not in SERVING:
+        # `pgg map info X | head` ends quietly; a server keeps Python's SIG_IGN, or a
+        # client that leaves before its answer would kill it (EPIPE, not a signal)
+        signal.signal(signal.SIGPIPE, signal.SIG_DFL)
     try:
         code: int = args.func(args)
     except PggError as exc:

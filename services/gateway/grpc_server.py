@@ -79,6 +79,7 @@ _M = TypeVar("_M", bound=Message)
 class MessageTooLarge(InvalidInput):
     """A request over the gateway's message limit: ``RESOURCE_EXHAUSTED`` (REST's 413)."""
 
+    title = "payload too large"
     grpc_code = grpc.StatusCode.RESOURCE_EXHAUSTED
 
     def __init__(self, size: int, limit: int) -> None:
@@ -301,11 +302,16 @@ class GrpcServer:
             await self._health.set(service, status)
 
     async def start(self) -> None:
+        if self._ready is None:
+            await self._set(True)
+            await self.server.start()
+            return
+        # not SERVING (nor unknown) before readiness is known: the port opens first
+        await self._set(False)
         await self.server.start()
-        serving = True if self._ready is None else await self._check(self._ready)
+        serving = await self._check(self._ready)
         await self._set(serving)
-        if self._ready is not None:
-            self._watch = asyncio.create_task(self._follow(self._ready, serving))
+        self._watch = asyncio.create_task(self._follow(self._ready, serving))
 
     async def _check(self, ready: Callable[[], Awaitable[bool]]) -> bool:
         """``ready()``, False when it fails or hangs past the check interval."""
@@ -356,8 +362,9 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
             port fails here instead of silently sharing).
         host: interface to listen on; ``"127.0.0.1"`` keeps it to this machine,
             ``"0.0.0.0"`` opens it to the LAN (no TLS: keep it behind the LAN).
-        max_message_bytes: largest request (refused per message up to twice it,
-            gRPC ending the call above) and response, bytes.
+        max_message_bytes: largest request, bytes (refused per message up to twice
+            it, gRPC ending the call above); responses are not limited here (a
+            client's own receive limit applies).
         metrics: the gateway's metrics, counting gRPC windows with the REST ones.
         inflight: the gateway's in-flight window limit, shared with REST; None: none.
         ready: the gateway's readiness, which the health status follows; None:
@@ -371,7 +378,8 @@ async def start_grpc_server(pipeline: GroundingPipeline, port: int, host: str = 
     options: list[tuple[str, Any]] = [
         ("grpc.so_reuseport", 0),
         ("grpc.max_receive_message_length", 2 * max_message_bytes),
-        ("grpc.max_send_message_length", max_message_bytes),
+        # results are ours and as large as their windows (60,000 one-box tracks: 9.6 MB)
+        ("grpc.max_send_message_length", -1),
         ("grpc.server_max_unrequested_time_in_server", max(1, round(max_queue_s))),
     ]
     server = grpc.aio.server(options=options)

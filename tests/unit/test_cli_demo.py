@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import signal
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -61,6 +64,45 @@ def test_python_dash_m_pgg_is_the_pgg_command(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "pgg", "no-such-command"],
                          capture_output=True, text=True, check=False, timeout=120)
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+def _ignores_sigpipe(pid: int) -> bool:
+    """Whether process ``pid`` ignores SIGPIPE (Linux: the SigIgn mask in /proc)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigIgn:"):
+            return bool(int(line.split()[1], 16) >> (signal.SIGPIPE - 1) & 1)
+    raise AssertionError("no SigIgn line")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="Linux /proc")
+def test_pgg_serve_keeps_sigpipe_ignored_and_a_listing_command_does_not() -> None:
+    """A server that took SIGPIPE's default would die (exit 141, no log line) when a
+    client leaves before its answer; ``pgg map info | head`` should end quietly."""
+    with socket.socket() as a, socket.socket() as b:
+        a.bind(("127.0.0.1", 0))
+        b.bind(("127.0.0.1", 0))
+        port, grpc_port = a.getsockname()[1], b.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "pgg", "serve", "--port", str(port),
+                             "--grpc-port", str(grpc_port)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        for _ in range(600):
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                    break
+            except OSError:
+                assert proc.poll() is None, "pgg serve exited"
+                time.sleep(0.1)
+        assert _ignores_sigpipe(proc.pid)
+    finally:
+        proc.terminate()
+        proc.wait(30)
+    before = signal.getsignal(signal.SIGPIPE)
+    try:
+        assert main(["map", "info", str(DATA / "vaduz_centre.osm.gz"), "--json"]) == 0
+        assert signal.getsignal(signal.SIGPIPE) == signal.SIG_DFL
+    finally:
+        signal.signal(signal.SIGPIPE, before)
 
 
 def test_malformed_map_is_a_clean_error(tmp_path: Path,

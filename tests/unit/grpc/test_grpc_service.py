@@ -481,6 +481,7 @@ def test_a_stream_answers_an_undecodable_or_oversize_message_and_goes_on() -> No
     assert (bad.code, bad.field) == ("INVALID_ARGUMENT", "request")
     assert (large.code, large.field, large.limit) == ("RESOURCE_EXHAUSTED", "window",
                                                       "PGG_MAX_BODY_BYTES")
+    assert large.title == "payload too large"  # REST's 413 title
     assert f"exceeds PGG_MAX_BODY_BYTES ({limit} bytes)" in large.message
 
 
@@ -565,3 +566,31 @@ def test_health_is_not_serving_from_the_start_when_not_ready() -> None:
             await server.stop(None)
 
     assert asyncio.run(main()) == health_pb2.HealthCheckResponse.NOT_SERVING
+
+
+def test_health_is_not_serving_while_readiness_is_first_checked() -> None:
+    """The port opens before the first readiness check ends (a stage that accepts and
+    never answers holds it for PGG_STAGE_TIMEOUT_S): until then, NOT_SERVING."""
+    release = asyncio.Event()
+
+    async def slow_ready() -> bool:
+        await release.wait()
+        return True
+
+    async def main() -> tuple[int, int]:
+        port = _free_port()
+        starting = asyncio.ensure_future(start_grpc_server(
+            FakePipeline(), port, ready=slow_ready, health_check_s=3600.0))
+        async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
+            stub: Any = health_pb2_grpc.HealthStub(channel)
+            request = health_pb2.HealthCheckRequest(service="pgg.v1.Grounding")
+            early = await stub.Check(request, wait_for_ready=True)
+            release.set()
+            server = await starting
+            try:
+                return int(early.status), int((await stub.Check(request)).status)
+            finally:
+                await server.stop(None)
+
+    assert asyncio.run(main()) == (health_pb2.HealthCheckResponse.NOT_SERVING,
+                                   health_pb2.HealthCheckResponse.SERVING)
