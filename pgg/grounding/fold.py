@@ -28,7 +28,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -97,6 +97,11 @@ class Folded:
             return None
         return Prior(self.prior_t_s, np.array(self.prior_x),
                      np.array(self.prior_p, dtype=np.float64)[_SYM])
+
+    def with_prior(self, prior: Prior | None) -> Folded:
+        """This fold with ``prior`` as the next smoothing's start (None: none, all zeros)."""
+        t_s, x, p = _prior_fields(prior)
+        return replace(self, prior_t_s=t_s, prior_x=x, prior_p=p)
 
 
 def pooled_scale(folds: Sequence[Folded]) -> RobustScale | None:

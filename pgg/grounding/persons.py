@@ -29,6 +29,7 @@ from pgg.grounding.kalman import (
     kalman_step,
 )
 from pgg.grounding.robust import SpeedTrack, smooth_track
+from pgg.grounding.smoother import Prior
 from pgg.schemas import Fact
 
 if TYPE_CHECKING:
@@ -129,16 +130,11 @@ def in_frame(track: PersonTrack, origin: tuple[float, float, float]) -> PersonTr
     if folded is not None:
         e0, n0 = (a @ np.asarray(folded.first_z_enu) + b).tolist()
         r0 = (a @ np.asarray(folded.first_r_enu).reshape(2, 2) @ a.T).ravel().tolist()
-        prior_x, prior_p = folded.prior_x, folded.prior_p
-        if folded.n_samples:  # else no prior: all zeros
-            prior_x = tuple((j @ np.asarray(prior_x) + shift).tolist())
-            upper = np.triu_indices(4)
-            p = np.zeros((4, 4))
-            p[upper] = prior_p
-            p = p + np.triu(p, 1).T
-            prior_p = tuple((j @ p @ j.T)[upper].tolist())
-        folded = replace(folded, first_z_enu=(e0, n0), first_r_enu=tuple(r0),
-                         prior_x=prior_x, prior_p=prior_p)
+        prior = folded.prior  # None while no sample is counted (all zeros)
+        if prior is not None:
+            prior = Prior(prior.t_s, j @ prior.x + shift, j @ prior.P @ j.T)
+        folded = replace(folded, first_z_enu=(e0, n0),
+                         first_r_enu=tuple(r0)).with_prior(prior)
     return replace(track, state=state, z_enu=[(e, n) for e, n in z.tolist()], r_enu=list(r),
                    folded=folded, frame_origin=origin, up_m=up)
 
