@@ -34,6 +34,15 @@ def _check(arr: object, field: str, shape: tuple[int, ...], dtype: type,
                            "must be finite (no NaN or inf)")
 
 
+def not_spd(cov: FloatArray) -> BoolArray:
+    """(N,) which of ``cov`` (N, 2, 2) are not symmetric positive definite (bit-exactly
+    symmetric; NaN counts as not): the covariances the association refuses."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
+        bad: BoolArray = ~(cov[:, 0, 0] > 0) | ~(det > 0) | (cov[:, 0, 1] != cov[:, 1, 0])
+    return bad
+
+
 @dataclass(frozen=True)
 class Observations:
     """N observations of tracked objects in the local ENU frame.
@@ -79,9 +88,7 @@ class Observations:
         _check(self.point_enu, "observations.point_enu", (n, 2), np.float64)
         if self.cov_enu is not None:
             _check(self.cov_enu, "observations.cov_enu", (n, 2, 2), np.float64)
-            c = self.cov_enu
-            det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-            bad = (c[:, 0, 0] <= 0) | (det <= 0) | (c[:, 0, 1] != c[:, 1, 0])
+            bad = not_spd(self.cov_enu)
             if bad.any():
                 raise InvalidInput(f"observations.cov_enu[{int(np.flatnonzero(bad)[0])}]",
                                    "must be symmetric positive definite")

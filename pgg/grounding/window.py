@@ -37,7 +37,7 @@ from pgg.grounding.belief import TrackBelief
 from pgg.grounding.counts import count_tracks
 from pgg.grounding.exclusion import covisible_pairs, exclude
 from pgg.grounding.facts import EVIDENCE_TOP, distance_bearing, facts_for, finalize
-from pgg.grounding.observations import Observations
+from pgg.grounding.observations import Observations, not_spd
 from pgg.grounding.osm_link import associate, own_path_updates
 from pgg.grounding.persons import PersonTrack, in_frame, update_persons
 from pgg.grounding.recording import (
@@ -435,11 +435,8 @@ def _check_projected(flat: _Flat, keep: npt.NDArray[np.int64], point: FloatArray
         InvalidInput: at ``frames[i].detections[j]``.
     """
     c = cov[:, :2, :2]
-    finite = (np.isfinite(point).all(axis=1) & np.isfinite(cam).all(axis=1)
-              & np.isfinite(c).all(axis=(1, 2)))
-    with np.errstate(invalid="ignore", over="ignore"):
-        det = c[:, 0, 0] * c[:, 1, 1] - c[:, 0, 1] * c[:, 1, 0]
-        bad = ~finite | ~(c[:, 0, 0] > 0) | ~(det > 0) | (c[:, 0, 1] != c[:, 1, 0])
+    bad = ~(np.isfinite(point).all(axis=1) & np.isfinite(cam).all(axis=1)
+            & np.isfinite(c).all(axis=(1, 2))) | not_spd(c)
     if bad.any():
         f, j = _wire_index(flat, int(keep[int(np.flatnonzero(bad)[0])]))
         raise InvalidInput(f"frames[{f}].detections[{j}]",
