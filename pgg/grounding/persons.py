@@ -265,10 +265,8 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
             kept += [i for k, i in enumerate(run_rows) if k not in left_out]
             accepted.update(i for k, i in enumerate(run_rows)
                             if k not in left_out and k not in out)
-        last_t_s = track.t_s[-1] if track.t_s else -math.inf
-        # the first row appended (which a later one at its time may stand in for)
-        appended = next((i for i in kept if times[i] > last_t_s), None)
-        kept = _increasing(kept, times, last_t_s, accepted)
+        kept, appended = _increasing(kept, times, track.t_s[-1] if track.t_s else -math.inf,
+                                     accepted)
         # the input state's lists are copied, never appended to
         persons[name] = PersonTrack(state, track.t_s + [times[i] for i in kept],
                                     track.z_enu + [(e, n) for e, n in point[kept, :2].tolist()],
@@ -295,7 +293,7 @@ def _person_updates(rows: Sequence[int], tracks: Sequence[str], t_s: FloatArray,
 
 
 def _increasing(kept: list[int], times: list[float], last_t_s: float,
-                accepted: set[int]) -> list[int]:
+                accepted: set[int]) -> tuple[list[int], int | None]:
     """The rows of ``kept`` (in time order) that a history ending at ``last_t_s`` keeps:
     its times strictly increasing, one observation a time.
 
@@ -304,16 +302,22 @@ def _increasing(kept: list[int], times: list[float], last_t_s: float,
     resent; two boxes of the track in one frame after a rejected first). Of
     this window's rows at one time the first the filter folded in stands, else the
     first; a row at the time the history already ends with is left out.
+
+    Returns:
+        The rows kept, and the first row appended (None: none), which orders the
+        touched tracks even where a later row at its time stands in for it.
     """
     out: list[int] = []
+    first: int | None = None
     for i in kept:
         if times[i] > last_t_s:
             out.append(i)
             last_t_s = times[i]
+            first = i if first is None else first
         elif (out and times[out[-1]] == times[i] and i in accepted
               and out[-1] not in accepted):
             out[-1] = i
-    return out
+    return out, first
 
 
 def latest_person_tracks(persons: Mapping[str, PersonTrack], names: Iterable[str],
