@@ -12,6 +12,7 @@ which frame each cell keeps: a different, equally valid subsample.)
 from __future__ import annotations
 
 import pytest
+from replay import replay
 from window_time import later
 
 from pgg.demo import SAMPLE
@@ -25,13 +26,9 @@ UNIX_S = 1_766_000_000.0  # 2025-12-17
 
 
 def _facts(windows: list[Window]) -> tuple[list[dict[tuple[str, str], Fact]], list[Fact]]:
-    osm_map = load_map(BUNDLED_MAP)
     cfg = win.GroundingConfig()
-    state = win.RecordingState()
-    out = []
-    for w in windows:
-        result, state = win.ground_window(osm_map, w, state, cfg)
-        out.append({(f.kind, f.track_id): f for f in result.facts})
+    state, results = replay(windows, cfg)
+    out = [{(f.kind, f.track_id): f for f in result.facts} for result in results]
     return out, win.finalize(state, cfg)
 
 

@@ -14,10 +14,10 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from replay import replay
 
 from pgg.demo import SAMPLE
 from pgg.grounding import window as win
-from pgg.osm.load import BUNDLED_MAP, load_map
 from pgg.schemas import Window
 from pgg.sim import read_recording
 
@@ -34,17 +34,6 @@ def _shared(windows: list[Window]) -> list[Window]:
     return out
 
 
-def _run(windows: list[Window]) -> tuple[win.RecordingState, list[win.WindowResult]]:
-    osm_map = load_map(BUNDLED_MAP)
-    cfg = win.GroundingConfig()
-    state = win.RecordingState()
-    results = []
-    for w in windows:
-        result, state = win.ground_window(osm_map, w, state, cfg)
-        results.append(result)
-    return state, results
-
-
 def _increasing(state: win.RecordingState) -> None:
     for name, track in state.persons.items():
         assert np.all(np.diff(track.t_s) > 0.0), name
@@ -52,8 +41,8 @@ def _increasing(state: win.RecordingState) -> None:
 
 def test_a_resent_boundary_frame_is_no_new_person_sighting() -> None:
     windows = read_recording(SAMPLE).windows[:N_WINDOWS]
-    base, base_results = _run(windows)
-    shared, shared_results = _run(_shared(windows))
+    base, base_results = replay(windows)
+    shared, shared_results = replay(_shared(windows))
     _increasing(shared)
     assert shared.persons.keys() == base.persons.keys() and len(base.persons) > 5
     for name, track in base.persons.items():
@@ -83,6 +72,6 @@ def test_two_frames_at_one_time_are_grounded() -> None:
                 break
         moved.append(w.model_copy(update={"frames": frames}))
     assert moved != windows
-    state, results = _run(moved)
+    state, results = replay(moved)
     _increasing(state)
     assert sum(f.kind == "person" for r in results for f in r.facts) > 20
