@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pgg.errors import InvalidInput
+from pgg.perception.image_files import HeaderError, decode_file, image_header
 
 Float32Array = npt.NDArray[np.float32]
 FloatArray = npt.NDArray[np.float64]
@@ -83,10 +84,20 @@ def depth_to_mm(depth_m: npt.ArrayLike) -> npt.NDArray[np.uint16]:
 def decode_depth_png(data: bytes) -> Float32Array:
     """A uint16 millimetre PNG -> (H, W) float32 metres (NaN = unknown).
 
+    The header is checked first (a PNG, one 16-bit channel): nothing else is decoded.
+
     Raises:
-        InvalidInput: bytes that are not a single-channel 16-bit image.
+        InvalidInput: bytes that are not a single-channel 16-bit PNG.
     """
-    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        header = image_header(data)
+    except HeaderError as exc:
+        raise InvalidInput("depth_png", f"cannot decode image bytes: {exc}") from exc
+    if header.format != "png" or header.channels != 1 or header.bit_depth != 16:
+        raise InvalidInput("depth_png", f"expected a single-channel uint16 PNG, got a "
+                                        f"{header.bit_depth}-bit {header.format} of "
+                                        f"{header.channels} channel(s)")
+    image = decode_file(data, cv2.IMREAD_UNCHANGED)
     if image is None:
         raise InvalidInput("depth_png", "cannot decode image bytes")
     if image.ndim != 2 or image.dtype != np.uint16:

@@ -53,6 +53,7 @@ from pgg.perception.depth import (
 )
 from pgg.perception.ground_plane import ground_depth
 from pgg.perception.hog import HogConfig, HogPeopleDetector
+from pgg.perception.image_files import HeaderError, ImageHeader, decode_file, image_header
 from pgg.perception.lidar import lidar_depth_map, sparse_box_depth
 from pgg.perception.models import ModelSet, mask_centroid, prompt_phrases
 from pgg.perception.reid import colour_embedding
@@ -115,20 +116,34 @@ def needs_perception(window: Window) -> bool:
     return any(_frame_needs(f) for f in window.frames)
 
 
+def _check_header(data: bytes, field: str, camera: CameraModel) -> ImageHeader:
+    """The file's header, its size checked against the camera before anything is decoded
+    (a small file may declare gigapixels)."""
+    try:
+        header = image_header(data)
+    except HeaderError as exc:
+        raise InvalidInput(field, f"is not a decodable JPEG or PNG image ({len(data)} bytes: "
+                                  f"{exc})") from exc
+    if (header.width_px, header.height_px) != (camera.width_px, camera.height_px):
+        raise InvalidInput(field, f"is {header.width_px}x{header.height_px} px but camera says "
+                                  f"{camera.width_px}x{camera.height_px}")
+    return header
+
+
 def decode_image(data: bytes, field: str, camera: CameraModel) -> UInt8Array:
     """A JPEG/PNG as (H, W, 3) uint8 BGR, checked against the camera's size.
 
+    The size is read from the file's header and checked before the pixels are
+    decoded; EXIF orientation is ignored (pixel coordinates are the sensor's).
+
     Raises:
-        InvalidInput: naming ``field`` when the bytes do not decode or the size
-            is not the camera's.
+        InvalidInput: naming ``field`` when the bytes are no JPEG or PNG, do not
+            decode, or the size is not the camera's.
     """
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
+    _check_header(data, field, camera)
+    image = decode_file(data, cv2.IMREAD_COLOR)
+    if image is None or image.shape[:2] != (camera.height_px, camera.width_px):
         raise InvalidInput(field, f"is not a decodable JPEG or PNG image ({len(data)} bytes)")
-    h, w = image.shape[:2]
-    if (w, h) != (camera.width_px, camera.height_px):
-        raise InvalidInput(field, f"is {w}x{h} px but camera says "
-                                  f"{camera.width_px}x{camera.height_px}")
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
@@ -138,6 +153,8 @@ def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDAr
     Raises:
         InvalidInput: naming ``field`` for undecodable data or the wrong size.
     """
+    if depth.encoding == "png_uint16_mm":
+        _check_header(depth.data, field, camera)
     try:
         if depth.encoding == "png_uint16_mm":
             dmap = decode_depth_png(depth.data)
