@@ -78,6 +78,9 @@ MAX_FRAMES = 2000
 raise it (a gateway refuses to start with it above)."""
 MAX_DETECTIONS_PER_FRAME = 1000
 """The schema's cap on a frame's detections; ``PGG_MAX_DETECTIONS_PER_FRAME`` as above."""
+MAX_DEPTH_M = 1.0e4
+"""Largest ``depth_m`` (and ``depth_sigma_m``) a detection may carry, metres: a robot's
+as the perception stage's (a depth-map or LiDAR value beyond it is no depth)."""
 CAPS: dict[str, tuple[int, str]] = {
     "frames": (MAX_FRAMES, "PGG_MAX_FRAMES"),
     "detections": (MAX_DETECTIONS_PER_FRAME, "PGG_MAX_DETECTIONS_PER_FRAME")}
@@ -162,9 +165,9 @@ class Detection(_Model):
     label: str
     score: Probability = 1.0
     bbox_xyxy_px: tuple[FiniteFloat, FiniteFloat, FiniteFloat, FiniteFloat]
-    depth_m: float | None = Field(default=None, gt=0.0, le=1.0e4, allow_inf_nan=False)
+    depth_m: float | None = Field(default=None, gt=0.0, le=MAX_DEPTH_M, allow_inf_nan=False)
     track_id: str | None = Field(default=None, min_length=1, max_length=128)
-    depth_sigma_m: float | None = Field(default=None, gt=0.0, le=1.0e4, allow_inf_nan=False)
+    depth_sigma_m: float | None = Field(default=None, gt=0.0, le=MAX_DEPTH_M, allow_inf_nan=False)
     """1-sigma of ``depth_m`` when its source is not the stereo rig (LiDAR, ground
     plane, a depth net); None: the stereo z^2 model (or the given-depth default)."""
     embedding: list[FiniteFloat] | None = Field(default=None, min_length=1, max_length=2048)

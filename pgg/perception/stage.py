@@ -58,7 +58,7 @@ from pgg.perception.lidar import lidar_depth_map, sparse_box_depth
 from pgg.perception.models import ModelSet, mask_centroid, prompt_phrases
 from pgg.perception.reid import colour_embedding
 from pgg.perception.stereo import StereoConfig, compute_disparity
-from pgg.schemas import LABELS, DepthImage, Detection, Frame, Window
+from pgg.schemas import LABELS, MAX_DEPTH_M, DepthImage, Detection, Frame, Window
 
 FloatArray = npt.NDArray[np.float64]
 UInt8Array = npt.NDArray[np.uint8]
@@ -173,6 +173,13 @@ def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDAr
     return dmap
 
 
+def _no_depth(depth: FloatArray) -> npt.NDArray[np.bool_]:
+    """Where ``depth`` holds no depth a detection may carry: NaN, <= 0, or beyond
+    :data:`~pgg.schemas.MAX_DEPTH_M` (a sensor's 3e38 or a 50 km LiDAR return, which
+    ``model_copy`` would not have checked); the next source is tried there."""
+    return ~((depth > 0.0) & (depth <= MAX_DEPTH_M))
+
+
 def _boxes(dets: list[Detection]) -> FloatArray:
     return np.asarray([d.bbox_xyxy_px for d in dets], np.float64).reshape(-1, 4)
 
@@ -239,14 +246,14 @@ class _Perceiver:
                                      body_from_lidar, field=field)
             depth, sigma = sparse_box_depth(sparse, boxes)
         images = frame.images
-        missing = np.isnan(depth)
+        missing = _no_depth(depth)
         if missing.any() and images is not None and images.depth is not None:
             dmap = decode_depth(images.depth, f"frames[{i}].images.depth", self.camera)
             idx = np.flatnonzero(missing)
             got, point[idx] = self._sample(dmap, boxes[idx], left)
             depth[idx] = got
             sigma[idx] = self.cfg.depth_map_sigma_rel * got
-            missing = np.isnan(depth)
+            missing = _no_depth(depth)
         stereo = (left is not None and right is not None
                   and self.camera.stereo_baseline_m is not None)
         if missing.any() and stereo:
@@ -254,18 +261,19 @@ class _Perceiver:
             dmap = self._stereo_depth(left, right)
             idx = np.flatnonzero(missing)
             depth[idx], point[idx] = self._sample(dmap, boxes[idx], left)  # sigma: z^2 model
-            missing = np.isnan(depth)
+            sigma[idx] = np.nan
+            missing = _no_depth(depth)
         if missing.any():
             self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, point, missing)
         out = list(dets)
-        for j, k in enumerate(todo):
-            if np.isfinite(depth[j]) and depth[j] > 0.0:
-                update: dict[str, object] = {"depth_m": float(depth[j])}
-                if np.isfinite(sigma[j]) and sigma[j] > 0.0:
-                    update["depth_sigma_m"] = float(sigma[j])
-                if np.isfinite(point[j]).all():
-                    update["point_px"] = (float(point[j, 0]), float(point[j, 1]))
-                out[k] = dets[k].model_copy(update=update)
+        for j in np.flatnonzero(~_no_depth(depth)).tolist():
+            k = todo[j]
+            update: dict[str, object] = {"depth_m": float(depth[j])}
+            if np.isfinite(sigma[j]) and sigma[j] > 0.0:
+                update["depth_sigma_m"] = min(float(sigma[j]), MAX_DEPTH_M)
+            if np.isfinite(point[j]).all():
+                update["point_px"] = (float(point[j, 0]), float(point[j, 1]))
+            out[k] = dets[k].model_copy(update=update)
         return out
 
     def _sample(self, dmap: npt.NDArray[np.float32], boxes: FloatArray,

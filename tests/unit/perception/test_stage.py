@@ -109,6 +109,38 @@ def test_float32_depth_map() -> None:
     assert _dets(perceive_window(_window(w, h, [frame])))[0].depth_m == pytest.approx(7.5)
 
 
+@pytest.mark.parametrize("value", [3.0e38, 2.0e4, -5.0, float("inf")])
+def test_depth_map_values_no_detection_may_carry_are_no_depth(value: float) -> None:
+    """A float32 map of 3e38 m (or 20 km) gave a person 3e38 m away: the perception stage
+    wrote it with ``model_copy``, past the Detection's ``depth_m <= MAX_DEPTH_M``. Such a
+    value is no depth: the next source (here the ground plane) places the box, exactly as
+    with a map of NaN."""
+    w, h = 1000, 800
+
+    def frame(fill: float) -> dict[str, Any]:
+        depth = np.full((h, w), fill, "<f4")
+        return {"images": {"depth": {"encoding": "float32_m", "data": depth.tobytes(),
+                                     "width_px": w, "height_px": h}},
+                "detections": [{"label": "person",
+                                "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0]},
+                               {"label": "building", "bbox_xyxy_px": [0.0, 0.0, 300.0, 300.0]}]}
+
+    got = _dets(perceive_window(_window(w, h, [frame(value)], baseline=None)))
+    want = _dets(perceive_window(_window(w, h, [frame(float("nan"))], baseline=None)))
+    assert got == want
+    assert got[0].depth_m == pytest.approx(12.0, rel=1e-6)  # the ground plane's
+    assert got[1].depth_m is None  # a building has no ground contact: no depth at all
+
+
+def test_lidar_returns_beyond_the_depth_bound_are_no_depth() -> None:
+    """A wall of LiDAR points 50 km ahead is no depth a detection may carry."""
+    w, h = 640, 480
+    frame = {"lidar": {"points_xyz_f32": _lidar_wall(5.0e4, half_width_m=4000.0)},
+             "detections": [{"label": "building", "bbox_xyxy_px": [280.0, 200.0, 360.0, 280.0]}]}
+    got = _dets(perceive_window(_window(w, h, [frame], baseline=None)))[0]
+    assert got.depth_m is None
+
+
 # ------------------------------------------------------------------ the ground plane
 
 
