@@ -36,6 +36,7 @@ decodable JPEG or PNG image", or its size differs from ``camera``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -264,7 +265,8 @@ class _Perceiver:
             sigma[idx] = np.nan
             missing = _no_depth(depth)
         if missing.any():
-            self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, point, missing)
+            self._ground(frame, [f"frames[{i}].detections[{k}]" for k in todo],
+                         [dets[k] for k in todo], boxes, depth, sigma, point, missing)
         out = list(dets)
         for j in np.flatnonzero(~_no_depth(depth)).tolist():
             k = todo[j]
@@ -306,27 +308,62 @@ class _Perceiver:
             disp = compute_disparity(grey_l, grey_r, self.cfg.stereo).disparity_px
         return disparity_to_depth(disp, self.camera.fx_px, baseline)
 
-    def _ground(self, frame: Frame, dets: list[Detection], boxes: FloatArray,
-                depth: FloatArray, sigma: FloatArray, point: FloatArray,
+    def _ground(self, frame: Frame, fields: list[str], dets: list[Detection],
+                boxes: FloatArray, depth: FloatArray, sigma: FloatArray, point: FloatArray,
                 missing: npt.NDArray[np.bool_]) -> None:
         """Fill ``depth`` / ``sigma`` / ``point`` in place from the ground plane where it
         applies; the point is the ground contact pixel, so the projection lands on the
-        ground exactly (also for a pitched camera)."""
+        ground exactly (also for a pitched camera).
+
+        A box entirely outside the image gets none (grounding refuses it, naming it); a
+        contact pixel that ``camera.distortion`` cannot invert is refused here, naming the
+        detection's ``bbox_xyxy_px`` (``fields``: each row's wire name), as grounding
+        refuses it for a detection with depth.
+        """
         rows = [j for j in np.flatnonzero(missing).tolist()
                 if dets[j].label in ON_THE_GROUND or dets[j].label == "path"]
         if not rows:
             return
         b = boxes[rows]
         on_ground = np.array([dets[j].label != "path" for j in rows])
-        v = np.where(on_ground, b[:, 3], (b[:, 1] + b[:, 3]) / 2.0)
-        pixels = np.column_stack([(b[:, 0] + b[:, 2]) / 2.0, v])
-        z, s = ground_depth(self.camera, self.mount, frame.pose.roll_rad, frame.pose.pitch_rad,
-                            pixels, body_height_m=self.cfg.body_height_m,
-                            sigma_px=self.cfg.ground_sigma_px,
-                            sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
-        depth[rows] = z
-        sigma[rows] = s
-        point[rows] = np.where(np.isfinite(z)[:, None], pixels, np.nan)
+        # Halves first: the sum of two edges near 1.8e308 px would overflow to inf.
+        v = np.where(on_ground, b[:, 3], b[:, 1] / 2.0 + b[:, 3] / 2.0)
+        pixels = np.column_stack([b[:, 0] / 2.0 + b[:, 2] / 2.0, v])
+        inside = ((b[:, 2] > 0.0) & (b[:, 0] < self.camera.width_px)
+                  & (b[:, 3] > 0.0) & (b[:, 1] < self.camera.height_px))
+        usable = inside & self.camera.invertible(pixels)
+        bad = np.flatnonzero(inside & ~usable)
+        if len(bad):
+            x, y = pixels[bad[0]]
+            raise InvalidInput(f"{fields[rows[int(bad[0])]]}.bbox_xyxy_px",
+                               f"ground contact pixel ({x:.1f}, {y:.1f}) lies outside the "
+                               "region where camera.distortion can be inverted (check the "
+                               "coefficients)")
+        keep = [r for r, ok in zip(rows, usable.tolist(), strict=True) if ok]
+        if not keep:
+            return
+        px = pixels[usable]
+        z, s = self._ground_depth(frame, px)
+        depth[keep] = z
+        sigma[keep] = s
+        point[keep] = np.where(np.isfinite(z)[:, None], px, np.nan)
+
+    def _ground_depth(self, frame: Frame, pixels: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:func:`ground_depth` of invertible pixels; NaN for one whose finite-difference
+        neighbours (a fraction of a pixel away) leave the invertible region."""
+        def at(uv: FloatArray) -> tuple[FloatArray, FloatArray]:
+            return ground_depth(self.camera, self.mount, frame.pose.roll_rad,
+                                frame.pose.pitch_rad, uv, body_height_m=self.cfg.body_height_m,
+                                sigma_px=self.cfg.ground_sigma_px,
+                                sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
+        try:
+            return at(pixels)
+        except InvalidInput:
+            z, s = np.full(len(pixels), np.nan), np.full(len(pixels), np.nan)
+            for j in range(len(pixels)):  # rare: pixels at the edge of the region
+                with contextlib.suppress(InvalidInput):
+                    z[j:j + 1], s[j:j + 1] = at(pixels[j:j + 1])
+            return z, s
 
     def _embed(self, left: UInt8Array, dets: list[Detection]) -> list[Detection]:
         rows = [k for k, d in enumerate(dets) if d.label == "person" and d.embedding is None]

@@ -162,6 +162,30 @@ def test_ground_plane_places_boxes_without_any_depth() -> None:
     assert got[2].depth_m is None  # a building does not stand on a point of the ground
 
 
+def test_a_ground_contact_the_distortion_cannot_invert_names_the_detection() -> None:
+    """Was a 422 at ``pixels``, a field of no request."""
+    dets = [{"label": "bench", "bbox_xyxy_px": [10.0, 10.0, 50.0, 60.0], "depth_m": 4.0},
+            {"label": "building", "bbox_xyxy_px": [0.0, 0.0, 300.0, 300.0]},
+            {"label": "person", "bbox_xyxy_px": [10.0, 10.0, 50.0, 1.0e8]}]
+    window = _window(1000, 800, [{"detections": []}, {"detections": dets}], baseline=None)
+    camera = window.camera.model_copy(update={"distortion": (-0.3, 0.1, 0.0, 0.0, 0.0)})
+    window = window.model_copy(update={"camera": camera})
+    with pytest.raises(InvalidInput) as err:
+        perceive_window(window)
+    assert err.value.field == "frames[1].detections[2].bbox_xyxy_px"
+    assert "camera.distortion" in err.value.reason
+
+
+def test_a_box_far_outside_the_image_is_left_to_grounding() -> None:
+    """Edges near 1.8e308 px: their sum overflowed to an infinite contact pixel (a 422 at
+    ``pixels``); such a box lies outside the image, which grounding refuses naming it."""
+    dets = [{"label": "person", "bbox_xyxy_px": [1.0e307, 1.0e307, 1.7e308, 1.7e308]},
+            {"label": "person", "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0]}]
+    got = _dets(perceive_window(_window(1000, 800, [{"detections": dets}], baseline=None)))
+    assert got[0].depth_m is None
+    assert got[1].depth_m == pytest.approx(12.0, rel=1e-6)
+
+
 def test_windows_with_depth_and_no_images_pass_through() -> None:
     dets = [{"label": "person", "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0], "depth_m": 9.0}]
     window = _window(1000, 800, [{"detections": dets}])
