@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -90,6 +91,11 @@ class PerceptionConfig:
             the robot sent (its sensor is unknown here; 2 % suits most RGB-D
             and LiDAR-densified maps).
         embed: compute re-ID embeddings for person boxes.
+        workers: windows perceived at once, a thread each (``PGG_PERCEPTION_WORKERS``);
+            the others wait. Each holds its decoded images and the SGBM buffers
+            (~280 MB for a 2448x2048 stereo pair): on the default executor, sized by
+            the CPU count, 8 such windows at once took a gateway from 256 MB to 1.86 GB.
+            More than the CPUs gains no throughput (HOG and SGBM are CPU-bound).
     """
 
     detect: bool = True
@@ -100,6 +106,11 @@ class PerceptionConfig:
     ground_sigma_attitude_rad: float = 0.01
     depth_map_sigma_rel: float = 0.02
     embed: bool = True
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
 def _frame_needs(frame: Frame) -> bool:
@@ -404,7 +415,9 @@ def perceive_window(window: Window, config: PerceptionConfig | None = None,
 class ImagePerception:
     """The in-process perception stage (a :class:`pgg.stages.PerceptionStage`).
 
-    CPU-bound work runs in a worker thread so the event loop keeps serving.
+    CPU-bound work runs in a pool of ``config.workers`` threads of its own, so the event
+    loop keeps serving and image windows neither hold more memory than that many at
+    once nor starve other users of the default executor (map loading).
     """
 
     def __init__(self, config: PerceptionConfig | None = None,
@@ -412,15 +425,21 @@ class ImagePerception:
         self._config = config or PerceptionConfig()
         self._models = models
         self._hog = HogPeopleDetector(self._config.hog)
+        self._pool: ThreadPoolExecutor | None = None  # started with the first image window
 
     async def perceive(self, window: Window) -> Window:
         if not needs_perception(window):
             return window
-        return await asyncio.to_thread(perceive_window, window, self._config, self._models,
-                                       self._hog)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self._config.workers,
+                                            thread_name_prefix="pgg-perception")
+        return await asyncio.get_running_loop().run_in_executor(
+            self._pool, perceive_window, window, self._config, self._models, self._hog)
 
     async def health(self) -> None:
         return None
 
     async def close(self) -> None:
-        return None
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False)

@@ -60,6 +60,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
             whose people are under ~96 px tall).
         body_height_m: height of the robot's body origin above the ground, for
             the ground-plane depth of boxes without any depth.
+        perception_workers: image windows the in-process perception stage works on at
+            once (``PGG_PERCEPTION_WORKERS``, 2), a thread each; the others wait. Each
+            holds ~280 MB at the peak of a 2448x2048 stereo pair.
         max_map_bytes: largest ``PUT /v1/maps`` upload (413 over it).
         map_load_timeout_s, map_load_max_memory_bytes, max_map_decompressed_bytes: the
             bounds of loading a replacement map in the in-process grounding
@@ -108,6 +111,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
     models: str = "detector,segmenter,stereo,reid"
     hog_max_width_px: int = Field(default=1280, ge=64)
     hog_upscale: float = Field(default=1.0, ge=1.0, le=4.0)
+    perception_workers: int = Field(default=2, ge=1, le=64)
     body_height_m: float = Field(default=0.0, ge=-10.0, le=100.0)
     max_map_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
     cors_origins: str = ""
@@ -123,7 +127,8 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
         """The in-process perception stage's parameters."""
         return PerceptionConfig(hog=HogConfig(max_width_px=self.hog_max_width_px,
                                               upscale=self.hog_upscale),
-                                body_height_m=self.body_height_m)
+                                body_height_m=self.body_height_m,
+                                workers=self.perception_workers)
 
     @field_validator("max_frames", "max_detections_per_frame")
     @classmethod

@@ -13,8 +13,8 @@ from services.common.settings import ServiceSettings
 class PerceptionSettings(ServiceSettings):
     """Attributes: see :class:`ServiceSettings`; the default port is 8082.
 
-    ``model_dir`` (``PGG_MODEL_DIR``), ``models``, ``hog_max_width_px``, ``hog_upscale`` and
-    ``body_height_m`` as for the gateway's in-process perception.
+    ``model_dir`` (``PGG_MODEL_DIR``), ``models``, ``hog_max_width_px``, ``hog_upscale``,
+    ``body_height_m`` and ``perception_workers`` as for the gateway's in-process perception.
     """
 
     port: int = Field(default=8082, ge=0, le=65535)
@@ -22,13 +22,15 @@ class PerceptionSettings(ServiceSettings):
     models: str = "detector,segmenter,stereo,reid"
     hog_max_width_px: int = Field(default=1280, ge=64)
     hog_upscale: float = Field(default=1.0, ge=1.0, le=4.0)
+    perception_workers: int = Field(default=2, ge=1, le=64)
     body_height_m: float = Field(default=0.0, ge=-10.0, le=100.0)
 
     def perception_config(self) -> PerceptionConfig:
         """The stage's parameters."""
         return PerceptionConfig(hog=HogConfig(max_width_px=self.hog_max_width_px,
                                               upscale=self.hog_upscale),
-                                body_height_m=self.body_height_m)
+                                body_height_m=self.body_height_m,
+                                workers=self.perception_workers)
 
     def model_set(self) -> ModelSet | None:
         """The configured models (start-up fails naming a missing or wrong file)."""

@@ -274,3 +274,46 @@ def test_images_travel_as_base64_in_json_and_as_bytes_in_python() -> None:
     with pytest.raises(InvalidInput) as err:
         _window(64, 48, [{"images": {"left": {"data": "not base64!"}}}])
     assert err.value.field == "frames[0].images.left.data"
+
+
+# ------------------------------------------------------------------ concurrency
+
+
+def test_image_windows_are_perceived_at_most_workers_at_once(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """On the default executor (min(32, CPUs + 4) threads) eight 2448x2048 stereo windows
+    at once held 1.86 GB; the stage's own pool bounds them, and their memory."""
+    import asyncio
+    import threading
+    import time
+
+    from pgg.perception import stage as stage_module
+    from pgg.perception.stage import ImagePerception
+
+    lock = threading.Lock()
+    running, peak = 0, 0
+
+    def slow(window: Window, *args: object) -> Window:
+        nonlocal running, peak
+        with lock:
+            running += 1
+            peak = max(peak, running)
+        time.sleep(0.05)
+        with lock:
+            running -= 1
+        return window
+
+    monkeypatch.setattr(stage_module, "perceive_window", slow)
+    stage = ImagePerception(PerceptionConfig(workers=2))
+    window = _window(64, 48, [{"images": {"left": {"data": b"\x89PNG"}}}])
+
+    async def main() -> list[Window]:
+        try:
+            return list(await asyncio.gather(*(stage.perceive(window) for _ in range(8))))
+        finally:
+            await stage.close()
+
+    assert len(asyncio.run(main())) == 8
+    assert peak == 2
+    with pytest.raises(ValueError, match="workers"):
+        PerceptionConfig(workers=0)
