@@ -36,6 +36,8 @@ decodable JPEG or PNG image", or its size differs from ``camera``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import cv2
@@ -53,11 +55,12 @@ from pgg.perception.depth import (
 )
 from pgg.perception.ground_plane import ground_depth
 from pgg.perception.hog import HogConfig, HogPeopleDetector
+from pgg.perception.image_files import HeaderError, ImageHeader, decode_file, image_header
 from pgg.perception.lidar import lidar_depth_map, sparse_box_depth
 from pgg.perception.models import ModelSet, mask_centroid, prompt_phrases
 from pgg.perception.reid import colour_embedding
 from pgg.perception.stereo import StereoConfig, compute_disparity
-from pgg.schemas import LABELS, DepthImage, Detection, Frame, Window
+from pgg.schemas import LABELS, MAX_DEPTH_M, DepthImage, Detection, Frame, Window
 
 FloatArray = npt.NDArray[np.float64]
 UInt8Array = npt.NDArray[np.uint8]
@@ -88,6 +91,11 @@ class PerceptionConfig:
             the robot sent (its sensor is unknown here; 2 % suits most RGB-D
             and LiDAR-densified maps).
         embed: compute re-ID embeddings for person boxes.
+        workers: windows perceived at once, a thread each (``PGG_PERCEPTION_WORKERS``);
+            the others wait. Each holds its decoded images and the SGBM buffers
+            (~280 MB for a 2448x2048 stereo pair): on the default executor, sized by
+            the CPU count, 8 such windows at once took a gateway from 256 MB to 1.86 GB.
+            More than the CPUs gains no throughput (HOG and SGBM are CPU-bound).
     """
 
     detect: bool = True
@@ -98,6 +106,11 @@ class PerceptionConfig:
     ground_sigma_attitude_rad: float = 0.01
     depth_map_sigma_rel: float = 0.02
     embed: bool = True
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
 
 
 def _frame_needs(frame: Frame) -> bool:
@@ -115,20 +128,34 @@ def needs_perception(window: Window) -> bool:
     return any(_frame_needs(f) for f in window.frames)
 
 
+def _check_header(data: bytes, field: str, camera: CameraModel) -> ImageHeader:
+    """The file's header, its size checked against the camera before anything is decoded
+    (a small file may declare gigapixels)."""
+    try:
+        header = image_header(data)
+    except HeaderError as exc:
+        raise InvalidInput(field, f"is not a decodable JPEG or PNG image ({len(data)} bytes: "
+                                  f"{exc})") from exc
+    if (header.width_px, header.height_px) != (camera.width_px, camera.height_px):
+        raise InvalidInput(field, f"is {header.width_px}x{header.height_px} px but camera says "
+                                  f"{camera.width_px}x{camera.height_px}")
+    return header
+
+
 def decode_image(data: bytes, field: str, camera: CameraModel) -> UInt8Array:
     """A JPEG/PNG as (H, W, 3) uint8 BGR, checked against the camera's size.
 
+    The size is read from the file's header and checked before the pixels are
+    decoded; EXIF orientation is ignored (pixel coordinates are the sensor's).
+
     Raises:
-        InvalidInput: naming ``field`` when the bytes do not decode or the size
-            is not the camera's.
+        InvalidInput: naming ``field`` when the bytes are no JPEG or PNG, do not
+            decode, or the size is not the camera's.
     """
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if image is None:
+    _check_header(data, field, camera)
+    image = decode_file(data, cv2.IMREAD_COLOR)
+    if image is None or image.shape[:2] != (camera.height_px, camera.width_px):
         raise InvalidInput(field, f"is not a decodable JPEG or PNG image ({len(data)} bytes)")
-    h, w = image.shape[:2]
-    if (w, h) != (camera.width_px, camera.height_px):
-        raise InvalidInput(field, f"is {w}x{h} px but camera says "
-                                  f"{camera.width_px}x{camera.height_px}")
     return np.ascontiguousarray(image, dtype=np.uint8)
 
 
@@ -138,6 +165,8 @@ def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDAr
     Raises:
         InvalidInput: naming ``field`` for undecodable data or the wrong size.
     """
+    if depth.encoding == "png_uint16_mm":
+        _check_header(depth.data, field, camera)
     try:
         if depth.encoding == "png_uint16_mm":
             dmap = decode_depth_png(depth.data)
@@ -154,6 +183,13 @@ def decode_depth(depth: DepthImage, field: str, camera: CameraModel) -> npt.NDAr
         raise InvalidInput(field, f"is {w}x{h} px but camera says "
                                   f"{camera.width_px}x{camera.height_px}")
     return dmap
+
+
+def _no_depth(depth: FloatArray) -> npt.NDArray[np.bool_]:
+    """Where ``depth`` holds no depth a detection may carry: NaN, <= 0, or beyond
+    :data:`~pgg.schemas.MAX_DEPTH_M` (a sensor's 3e38 or a 50 km LiDAR return, which
+    ``model_copy`` would not have checked); the next source is tried there."""
+    return ~((depth > 0.0) & (depth <= MAX_DEPTH_M))
 
 
 def _boxes(dets: list[Detection]) -> FloatArray:
@@ -222,14 +258,14 @@ class _Perceiver:
                                      body_from_lidar, field=field)
             depth, sigma = sparse_box_depth(sparse, boxes)
         images = frame.images
-        missing = np.isnan(depth)
+        missing = _no_depth(depth)
         if missing.any() and images is not None and images.depth is not None:
             dmap = decode_depth(images.depth, f"frames[{i}].images.depth", self.camera)
             idx = np.flatnonzero(missing)
             got, point[idx] = self._sample(dmap, boxes[idx], left)
             depth[idx] = got
             sigma[idx] = self.cfg.depth_map_sigma_rel * got
-            missing = np.isnan(depth)
+            missing = _no_depth(depth)
         stereo = (left is not None and right is not None
                   and self.camera.stereo_baseline_m is not None)
         if missing.any() and stereo:
@@ -237,18 +273,20 @@ class _Perceiver:
             dmap = self._stereo_depth(left, right)
             idx = np.flatnonzero(missing)
             depth[idx], point[idx] = self._sample(dmap, boxes[idx], left)  # sigma: z^2 model
-            missing = np.isnan(depth)
+            sigma[idx] = np.nan
+            missing = _no_depth(depth)
         if missing.any():
-            self._ground(frame, [dets[k] for k in todo], boxes, depth, sigma, point, missing)
+            self._ground(frame, [f"frames[{i}].detections[{k}]" for k in todo],
+                         [dets[k] for k in todo], boxes, depth, sigma, point, missing)
         out = list(dets)
-        for j, k in enumerate(todo):
-            if np.isfinite(depth[j]) and depth[j] > 0.0:
-                update: dict[str, object] = {"depth_m": float(depth[j])}
-                if np.isfinite(sigma[j]) and sigma[j] > 0.0:
-                    update["depth_sigma_m"] = float(sigma[j])
-                if np.isfinite(point[j]).all():
-                    update["point_px"] = (float(point[j, 0]), float(point[j, 1]))
-                out[k] = dets[k].model_copy(update=update)
+        for j in np.flatnonzero(~_no_depth(depth)).tolist():
+            k = todo[j]
+            update: dict[str, object] = {"depth_m": float(depth[j])}
+            if np.isfinite(sigma[j]) and sigma[j] > 0.0:
+                update["depth_sigma_m"] = min(float(sigma[j]), MAX_DEPTH_M)
+            if np.isfinite(point[j]).all():
+                update["point_px"] = (float(point[j, 0]), float(point[j, 1]))
+            out[k] = dets[k].model_copy(update=update)
         return out
 
     def _sample(self, dmap: npt.NDArray[np.float32], boxes: FloatArray,
@@ -281,27 +319,62 @@ class _Perceiver:
             disp = compute_disparity(grey_l, grey_r, self.cfg.stereo).disparity_px
         return disparity_to_depth(disp, self.camera.fx_px, baseline)
 
-    def _ground(self, frame: Frame, dets: list[Detection], boxes: FloatArray,
-                depth: FloatArray, sigma: FloatArray, point: FloatArray,
+    def _ground(self, frame: Frame, fields: list[str], dets: list[Detection],
+                boxes: FloatArray, depth: FloatArray, sigma: FloatArray, point: FloatArray,
                 missing: npt.NDArray[np.bool_]) -> None:
         """Fill ``depth`` / ``sigma`` / ``point`` in place from the ground plane where it
         applies; the point is the ground contact pixel, so the projection lands on the
-        ground exactly (also for a pitched camera)."""
+        ground exactly (also for a pitched camera).
+
+        A box entirely outside the image gets none (grounding refuses it, naming it); a
+        contact pixel that ``camera.distortion`` cannot invert is refused here, naming the
+        detection's ``bbox_xyxy_px`` (``fields``: each row's wire name), as grounding
+        refuses it for a detection with depth.
+        """
         rows = [j for j in np.flatnonzero(missing).tolist()
                 if dets[j].label in ON_THE_GROUND or dets[j].label == "path"]
         if not rows:
             return
         b = boxes[rows]
         on_ground = np.array([dets[j].label != "path" for j in rows])
-        v = np.where(on_ground, b[:, 3], (b[:, 1] + b[:, 3]) / 2.0)
-        pixels = np.column_stack([(b[:, 0] + b[:, 2]) / 2.0, v])
-        z, s = ground_depth(self.camera, self.mount, frame.pose.roll_rad, frame.pose.pitch_rad,
-                            pixels, body_height_m=self.cfg.body_height_m,
-                            sigma_px=self.cfg.ground_sigma_px,
-                            sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
-        depth[rows] = z
-        sigma[rows] = s
-        point[rows] = np.where(np.isfinite(z)[:, None], pixels, np.nan)
+        # Halves first: the sum of two edges near 1.8e308 px would overflow to inf.
+        v = np.where(on_ground, b[:, 3], b[:, 1] / 2.0 + b[:, 3] / 2.0)
+        pixels = np.column_stack([b[:, 0] / 2.0 + b[:, 2] / 2.0, v])
+        inside = ((b[:, 2] > 0.0) & (b[:, 0] < self.camera.width_px)
+                  & (b[:, 3] > 0.0) & (b[:, 1] < self.camera.height_px))
+        usable = inside & self.camera.invertible(pixels)
+        bad = np.flatnonzero(inside & ~usable)
+        if len(bad):
+            x, y = pixels[bad[0]]
+            raise InvalidInput(f"{fields[rows[int(bad[0])]]}.bbox_xyxy_px",
+                               f"ground contact pixel ({x:.1f}, {y:.1f}) lies outside the "
+                               "region where camera.distortion can be inverted (check the "
+                               "coefficients)")
+        keep = [r for r, ok in zip(rows, usable.tolist(), strict=True) if ok]
+        if not keep:
+            return
+        px = pixels[usable]
+        z, s = self._ground_depth(frame, px)
+        depth[keep] = z
+        sigma[keep] = s
+        point[keep] = np.where(np.isfinite(z)[:, None], px, np.nan)
+
+    def _ground_depth(self, frame: Frame, pixels: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:func:`ground_depth` of invertible pixels; NaN for one whose finite-difference
+        neighbours (a fraction of a pixel away) leave the invertible region."""
+        def at(uv: FloatArray) -> tuple[FloatArray, FloatArray]:
+            return ground_depth(self.camera, self.mount, frame.pose.roll_rad,
+                                frame.pose.pitch_rad, uv, body_height_m=self.cfg.body_height_m,
+                                sigma_px=self.cfg.ground_sigma_px,
+                                sigma_attitude_rad=self.cfg.ground_sigma_attitude_rad)
+        try:
+            return at(pixels)
+        except InvalidInput:
+            z, s = np.full(len(pixels), np.nan), np.full(len(pixels), np.nan)
+            for j in range(len(pixels)):  # rare: pixels at the edge of the region
+                with contextlib.suppress(InvalidInput):
+                    z[j:j + 1], s[j:j + 1] = at(pixels[j:j + 1])
+            return z, s
 
     def _embed(self, left: UInt8Array, dets: list[Detection]) -> list[Detection]:
         rows = [k for k, d in enumerate(dets) if d.label == "person" and d.embedding is None]
@@ -342,7 +415,9 @@ def perceive_window(window: Window, config: PerceptionConfig | None = None,
 class ImagePerception:
     """The in-process perception stage (a :class:`pgg.stages.PerceptionStage`).
 
-    CPU-bound work runs in a worker thread so the event loop keeps serving.
+    CPU-bound work runs in a pool of ``config.workers`` threads of its own, so the event
+    loop keeps serving and image windows neither hold more memory than that many at
+    once nor starve other users of the default executor (map loading).
     """
 
     def __init__(self, config: PerceptionConfig | None = None,
@@ -350,15 +425,21 @@ class ImagePerception:
         self._config = config or PerceptionConfig()
         self._models = models
         self._hog = HogPeopleDetector(self._config.hog)
+        self._pool: ThreadPoolExecutor | None = None  # started with the first image window
 
     async def perceive(self, window: Window) -> Window:
         if not needs_perception(window):
             return window
-        return await asyncio.to_thread(perceive_window, window, self._config, self._models,
-                                       self._hog)
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=self._config.workers,
+                                            thread_name_prefix="pgg-perception")
+        return await asyncio.get_running_loop().run_in_executor(
+            self._pool, perceive_window, window, self._config, self._models, self._hog)
 
     async def health(self) -> None:
         return None
 
     async def close(self) -> None:
-        return None
+        pool, self._pool = self._pool, None
+        if pool is not None:
+            pool.shutdown(wait=False)

@@ -109,6 +109,38 @@ def test_float32_depth_map() -> None:
     assert _dets(perceive_window(_window(w, h, [frame])))[0].depth_m == pytest.approx(7.5)
 
 
+@pytest.mark.parametrize("value", [3.0e38, 2.0e4, -5.0, float("inf")])
+def test_depth_map_values_no_detection_may_carry_are_no_depth(value: float) -> None:
+    """A float32 map of 3e38 m (or 20 km) gave a person 3e38 m away: the perception stage
+    wrote it with ``model_copy``, past the Detection's ``depth_m <= MAX_DEPTH_M``. Such a
+    value is no depth: the next source (here the ground plane) places the box, exactly as
+    with a map of NaN."""
+    w, h = 1000, 800
+
+    def frame(fill: float) -> dict[str, Any]:
+        depth = np.full((h, w), fill, "<f4")
+        return {"images": {"depth": {"encoding": "float32_m", "data": depth.tobytes(),
+                                     "width_px": w, "height_px": h}},
+                "detections": [{"label": "person",
+                                "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0]},
+                               {"label": "building", "bbox_xyxy_px": [0.0, 0.0, 300.0, 300.0]}]}
+
+    got = _dets(perceive_window(_window(w, h, [frame(value)], baseline=None)))
+    want = _dets(perceive_window(_window(w, h, [frame(float("nan"))], baseline=None)))
+    assert got == want
+    assert got[0].depth_m == pytest.approx(12.0, rel=1e-6)  # the ground plane's
+    assert got[1].depth_m is None  # a building has no ground contact: no depth at all
+
+
+def test_lidar_returns_beyond_the_depth_bound_are_no_depth() -> None:
+    """A wall of LiDAR points 50 km ahead is no depth a detection may carry."""
+    w, h = 640, 480
+    frame = {"lidar": {"points_xyz_f32": _lidar_wall(5.0e4, half_width_m=4000.0)},
+             "detections": [{"label": "building", "bbox_xyxy_px": [280.0, 200.0, 360.0, 280.0]}]}
+    got = _dets(perceive_window(_window(w, h, [frame], baseline=None)))[0]
+    assert got.depth_m is None
+
+
 # ------------------------------------------------------------------ the ground plane
 
 
@@ -128,6 +160,30 @@ def test_ground_plane_places_boxes_without_any_depth() -> None:
     assert got[1].point_px == (500.0, 500.0)
     assert got[0].depth_sigma_m is not None and got[0].depth_sigma_m > 0.0
     assert got[2].depth_m is None  # a building does not stand on a point of the ground
+
+
+def test_a_ground_contact_the_distortion_cannot_invert_names_the_detection() -> None:
+    """Was a 422 at ``pixels``, a field of no request."""
+    dets = [{"label": "bench", "bbox_xyxy_px": [10.0, 10.0, 50.0, 60.0], "depth_m": 4.0},
+            {"label": "building", "bbox_xyxy_px": [0.0, 0.0, 300.0, 300.0]},
+            {"label": "person", "bbox_xyxy_px": [10.0, 10.0, 50.0, 1.0e8]}]
+    window = _window(1000, 800, [{"detections": []}, {"detections": dets}], baseline=None)
+    camera = window.camera.model_copy(update={"distortion": (-0.3, 0.1, 0.0, 0.0, 0.0)})
+    window = window.model_copy(update={"camera": camera})
+    with pytest.raises(InvalidInput) as err:
+        perceive_window(window)
+    assert err.value.field == "frames[1].detections[2].bbox_xyxy_px"
+    assert "camera.distortion" in err.value.reason
+
+
+def test_a_box_far_outside_the_image_is_left_to_grounding() -> None:
+    """Edges near 1.8e308 px: their sum overflowed to an infinite contact pixel (a 422 at
+    ``pixels``); such a box lies outside the image, which grounding refuses naming it."""
+    dets = [{"label": "person", "bbox_xyxy_px": [1.0e307, 1.0e307, 1.7e308, 1.7e308]},
+            {"label": "person", "bbox_xyxy_px": [480.0, 300.0, 520.0, 500.0]}]
+    got = _dets(perceive_window(_window(1000, 800, [{"detections": dets}], baseline=None)))
+    assert got[0].depth_m is None
+    assert got[1].depth_m == pytest.approx(12.0, rel=1e-6)
 
 
 def test_windows_with_depth_and_no_images_pass_through() -> None:
@@ -218,3 +274,46 @@ def test_images_travel_as_base64_in_json_and_as_bytes_in_python() -> None:
     with pytest.raises(InvalidInput) as err:
         _window(64, 48, [{"images": {"left": {"data": "not base64!"}}}])
     assert err.value.field == "frames[0].images.left.data"
+
+
+# ------------------------------------------------------------------ concurrency
+
+
+def test_image_windows_are_perceived_at_most_workers_at_once(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """On the default executor (min(32, CPUs + 4) threads) eight 2448x2048 stereo windows
+    at once held 1.86 GB; the stage's own pool bounds them, and their memory."""
+    import asyncio
+    import threading
+    import time
+
+    from pgg.perception import stage as stage_module
+    from pgg.perception.stage import ImagePerception
+
+    lock = threading.Lock()
+    running, peak = 0, 0
+
+    def slow(window: Window, *args: object) -> Window:
+        nonlocal running, peak
+        with lock:
+            running += 1
+            peak = max(peak, running)
+        time.sleep(0.05)
+        with lock:
+            running -= 1
+        return window
+
+    monkeypatch.setattr(stage_module, "perceive_window", slow)
+    stage = ImagePerception(PerceptionConfig(workers=2))
+    window = _window(64, 48, [{"images": {"left": {"data": b"\x89PNG"}}}])
+
+    async def main() -> list[Window]:
+        try:
+            return list(await asyncio.gather(*(stage.perceive(window) for _ in range(8))))
+        finally:
+            await stage.close()
+
+    assert len(asyncio.run(main())) == 8
+    assert peak == 2
+    with pytest.raises(ValueError, match="workers"):
+        PerceptionConfig(workers=0)
