@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, Field, field_validator
+from pydantic import BaseModel, Field, ValidationInfo, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from pgg.errors import InvalidInput
@@ -13,6 +13,8 @@ from pgg.grounding.persons import MIN_PERSON_HISTORY
 from pgg.grounding.window import GroundingConfig
 from pgg.osm.features import check_name_languages
 from pgg.osm.isolated import MapLoadLimits
+from pgg.schemas import MAX_DETECTIONS_PER_FRAME, MAX_FRAMES
+from pgg.stages import WindowLimits
 
 
 class ServiceSettings(BaseSettings):
@@ -121,3 +123,46 @@ class MapLoadFields(BaseModel):
 def split_languages(value: str) -> tuple[str, ...]:
     """``"en, de"`` -> ``("en", "de")``."""
     return tuple(part.strip() for part in value.split(",") if part.strip())
+
+
+class WindowLimitFields(BaseModel):
+    """Mixin fields of the services that take windows from clients (the gateway; the
+    perception stage, whose images cost the most): per-window limits, 422 over them
+    naming the setting (:func:`pgg.stages.check_limits`).
+
+    Attributes:
+        max_frames, max_detections_per_frame: ``PGG_MAX_FRAMES``,
+            ``PGG_MAX_DETECTIONS_PER_FRAME``; they may lower the window schema's caps
+            (2000, 1000: :data:`pgg.schemas.MAX_FRAMES`), not raise them: above a cap
+            the settings fail at start-up.
+        max_image_px: ``camera`` width x height (``PGG_MAX_IMAGE_PX``).
+        max_image_bytes: one encoded image (``PGG_MAX_IMAGE_BYTES``).
+        max_images_per_window: camera and depth images of a window
+            (``PGG_MAX_IMAGES_PER_WINDOW``).
+        max_lidar_points: points of one frame's scan (``PGG_MAX_LIDAR_POINTS``).
+    """
+
+    max_frames: int = Field(default=MAX_FRAMES, gt=0)
+    max_detections_per_frame: int = Field(default=MAX_DETECTIONS_PER_FRAME, gt=0)
+    max_image_px: int = Field(default=50_000_000, gt=0)
+    max_image_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
+    max_images_per_window: int = Field(default=200, gt=0)
+    max_lidar_points: int = Field(default=500_000, gt=0)
+
+    @field_validator("max_frames", "max_detections_per_frame")
+    @classmethod
+    def _within_the_schema(cls, value: int, info: ValidationInfo) -> int:
+        cap, what = {"max_frames": (MAX_FRAMES, "frames per window"),
+                     "max_detections_per_frame": (MAX_DETECTIONS_PER_FRAME,
+                                                  "detections per frame")}[str(info.field_name)]
+        if value > cap:
+            raise ValueError(f"PGG_{str(info.field_name).upper()}={value} is above the window "
+                             f"schema's cap of {cap} {what}, which refuses a longer list "
+                             f"whatever the setting: set at most {cap}")
+        return value
+
+    def window_limits(self) -> WindowLimits:
+        """The limits as :func:`pgg.stages.check_limits` takes them."""
+        return WindowLimits(self.max_frames, self.max_detections_per_frame, self.max_image_px,
+                            self.max_image_bytes, self.max_images_per_window,
+                            self.max_lidar_points)

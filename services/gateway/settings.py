@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import re
 
-from pydantic import Field, ValidationInfo, field_validator
+from pydantic import Field, field_validator
 
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.hog import HogConfig
 from pgg.perception.stage import PerceptionConfig
-from pgg.pipeline import PipelineConfig, WindowLimits
-from pgg.schemas import MAX_DETECTIONS_PER_FRAME, MAX_FRAMES
+from pgg.pipeline import PipelineConfig
 from services.common.llm_settings import LlmFields
-from services.common.settings import MapLoadFields, PersonFields, ServiceSettings
+from services.common.settings import (
+    MapLoadFields,
+    PersonFields,
+    ServiceSettings,
+    WindowLimitFields,
+)
 
 _ORIGIN = re.compile(r"(https?)://(\[[0-9a-f:.]+\]|[^\s/:?#\[\]*]+)(?::(\d{1,5}))?")
 """A browser's ``Origin``: scheme, host (an IPv6 one bracketed; no wildcard) and an
@@ -34,7 +38,7 @@ def _split(origins: str) -> list[str]:
     return [_normal(o.strip()) for o in origins.split(",") if o.strip()]
 
 
-class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
+class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields, WindowLimitFields):
     """Everything the gateway reads from its environment.
 
     Attributes:
@@ -47,10 +51,8 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
         grounding_url, perception_url, augmentation_url: a stage service's base URL;
             unset = that stage runs in-process (``PGG_GROUNDING_URL`` ...).
         max_frames, max_detections_per_frame, max_image_px, max_image_bytes,
-            max_images_per_window, max_lidar_points: window limits (422 over them,
-            naming the setting). ``max_frames`` and ``max_detections_per_frame`` may
-            lower the window schema's caps (2000, 1000: :data:`pgg.schemas.MAX_FRAMES`),
-            not raise them: above a cap the settings fail at start-up.
+            max_images_per_window, max_lidar_points: window limits, see
+            :class:`services.common.settings.WindowLimitFields`.
         model_dir: directory of the ONNX / TorchScript models (``PGG_MODEL_DIR``);
             unset = the weight-free defaults (HOG, SGBM, colour re-ID).
         models: which of them to load from ``model_dir`` (``PGG_MODELS``, comma
@@ -101,12 +103,6 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
     grounding_url: str | None = None
     perception_url: str | None = None
     augmentation_url: str | None = None
-    max_frames: int = Field(default=MAX_FRAMES, gt=0)
-    max_detections_per_frame: int = Field(default=MAX_DETECTIONS_PER_FRAME, gt=0)
-    max_image_px: int = Field(default=50_000_000, gt=0)
-    max_image_bytes: int = Field(default=16 * 1024 * 1024, gt=0)
-    max_images_per_window: int = Field(default=200, gt=0)
-    max_lidar_points: int = Field(default=500_000, gt=0)
     model_dir: str | None = None
     models: str = "detector,segmenter,stereo,reid"
     hog_max_width_px: int = Field(default=1280, ge=64)
@@ -130,18 +126,6 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
                                 body_height_m=self.body_height_m,
                                 workers=self.perception_workers)
 
-    @field_validator("max_frames", "max_detections_per_frame")
-    @classmethod
-    def _within_the_schema(cls, value: int, info: ValidationInfo) -> int:
-        cap, what = {"max_frames": (MAX_FRAMES, "frames per window"),
-                     "max_detections_per_frame": (MAX_DETECTIONS_PER_FRAME,
-                                                  "detections per frame")}[str(info.field_name)]
-        if value > cap:
-            raise ValueError(f"PGG_{str(info.field_name).upper()}={value} is above the window "
-                             f"schema's cap of {cap} {what}, which refuses a longer list "
-                             f"whatever the setting: set at most {cap}")
-        return value
-
     @field_validator("cors_origins")
     @classmethod
     def _origins(cls, value: str) -> str:
@@ -164,9 +148,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields):
             perception_url=self.perception_url or None,
             grounding_url=self.grounding_url or None,
             augmentation_url=self.augmentation_url or None,
-            limits=WindowLimits(self.max_frames, self.max_detections_per_frame,
-                                self.max_image_px, self.max_image_bytes,
-                                self.max_images_per_window, self.max_lidar_points),
+            limits=self.window_limits(),
             model_dir=self.model_dir or None,
             model_names=tuple(n.strip() for n in self.models.split(",") if n.strip()),
             perception=self.perception_config(),

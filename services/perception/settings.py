@@ -7,14 +7,16 @@ from pydantic import Field
 from pgg.perception.hog import HogConfig
 from pgg.perception.models import ModelSet
 from pgg.perception.stage import PerceptionConfig
-from services.common.settings import ServiceSettings
+from services.common.settings import ServiceSettings, WindowLimitFields
 
 
-class PerceptionSettings(ServiceSettings):
+class PerceptionSettings(ServiceSettings, WindowLimitFields):
     """Attributes: see :class:`ServiceSettings`; the default port is 8082.
 
     ``model_dir`` (``PGG_MODEL_DIR``), ``models``, ``hog_max_width_px``, ``hog_upscale``,
-    ``body_height_m`` and ``perception_workers`` as for the gateway's in-process perception.
+    ``body_height_m`` and ``perception_workers`` as for the gateway's in-process perception;
+    the window limits (:class:`services.common.settings.WindowLimitFields`) as the
+    gateway's: a client that calls this service directly meets them too.
     """
 
     port: int = Field(default=8082, ge=0, le=65535)

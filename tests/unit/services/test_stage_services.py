@@ -42,6 +42,29 @@ def test_perception_passes_the_window_through(make_client: Make, walk: list[Wind
     assert api.get("/healthz").json() == {"status": "ok", "service": "perception"}
 
 
+@pytest.mark.parametrize(("settings", "field", "limit"), [
+    ({}, "camera", "PGG_MAX_IMAGE_PX=50000000"),  # the default, as at the gateway
+    ({"max_image_px": 1000}, "camera", "PGG_MAX_IMAGE_PX=1000"),
+    ({"max_frames": 3}, "frames", "PGG_MAX_FRAMES=3"),
+])
+def test_perception_applies_the_window_limits(make_client: Make, walk: list[Window],
+                                              settings: dict[str, int], field: str,
+                                              limit: str) -> None:
+    # A client that calls the perception service directly (its images are the costliest
+    # input) meets the gateway's limits: a 20000 x 20000 px camera with images of that
+    # size passed before, decoded in full.
+    api = make_client(perception_app(PerceptionSettings(**settings)))  # type: ignore[arg-type]
+    window = walk[0]
+    if not settings:
+        window = window.model_copy(update={"camera": window.camera.model_copy(
+            update={"width_px": 20000, "height_px": 20000})})
+    resp = api.post("/v1/perceive", content=window.model_dump_json(),
+                    headers={"content-type": "application/json"})
+    body = resp.json()
+    assert resp.status_code == 422 and body["field"] == field
+    assert limit in body["detail"] and body["limit"] == limit.split("=")[0]
+
+
 def test_augmentation_writes_the_template(make_client: Make, walk: list[Window]) -> None:
     api = make_client(augmentation_app())
     body = {"window": json.loads(walk[0].model_dump_json()), "facts": [], "counts": {"car": 2}}
