@@ -27,6 +27,7 @@ import numpy.typing as npt
 from pgg.errors import InvalidInput
 from pgg.geo import (
     CameraModel,
+    Rigid,
     bearing_interval,
     camera_rig,
     check_bboxes,
@@ -58,7 +59,7 @@ from pgg.grounding.window_tracking import (
     untracked_labels,
 )
 from pgg.osm.map import OsmMap
-from pgg.schemas import FRAME_TIME_SLACK_S, LABELS, Window
+from pgg.schemas import FRAME_TIME_SLACK_S, LABELS, CameraInfo, Window
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -170,11 +171,11 @@ def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState
     cfg = config or GroundingConfig()
     out: list[tuple[WindowResult, RecordingState] | Exception | None] = [None] * len(items)
     works: list[tuple[int, _Work]] = []
-    for i, (window, state) in enumerate(items):
-        try:
-            works.append((i, _prepare(osm_map, window, state, cfg)))
-        except Exception as exc:  # this window's, whatever it is
-            out[i] = exc
+    for i, work in enumerate(_prepare_all(osm_map, items, cfg)):
+        if isinstance(work, Exception):
+            out[i] = work
+        else:
+            works.append((i, work))
     try:
         _associate_all(osm_map, [w for _, w in works], cfg)
     except Exception:
@@ -228,11 +229,57 @@ class _Work:
 def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
              cfg: GroundingConfig) -> _Work:
     """Track, check and project one window's detections (everything before association)."""
-    check_clock(window, state)
-    window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
-    state = replace(state, trackers=trackers)
-    camera, mount = camera_rig(window.camera)
-    frames = window.frames
+    return _prepare_group(osm_map, [(window, state)], cfg)[0]
+
+
+def _prepare_all(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
+                 cfg: GroundingConfig) -> list[_Work | Exception]:
+    """:func:`_prepare` of each item, or the exception it raises for it.
+
+    The windows of one camera are prepared together (:func:`_prepare_group`); should
+    that raise, each of them is prepared alone, so that the error is its window's only.
+    """
+    out: list[_Work | Exception | None] = [None] * len(items)
+    by_camera: dict[CameraInfo, list[int]] = {}
+    for i, (window, _) in enumerate(items):
+        by_camera.setdefault(window.camera, []).append(i)
+    for members in by_camera.values():
+        try:
+            works: Sequence[_Work | Exception] = _prepare_group(
+                osm_map, [items[i] for i in members], cfg)
+        except Exception:
+            works = []
+            for i in members:
+                try:
+                    works.append(_prepare(osm_map, *items[i], cfg))
+                except Exception as exc:  # this window's, whatever it is
+                    works.append(exc)
+        for i, work in zip(members, works, strict=True):
+            out[i] = work
+    return [w for w in out if w is not None]
+
+
+def _prepare_group(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
+                   cfg: GroundingConfig) -> list[_Work]:
+    """:func:`_prepare` of windows that share one camera.
+
+    Each window is tracked, flattened and checked on its own; the arithmetic on poses
+    and detections (attitudes, map positions, projection, bearings, heights) runs
+    once over the rows of all of them. Every step of it is row by row, so each
+    window's arrays are the ones it gets alone, to the bit (a test checks it), and
+    are copied out, so that a window's state holds no view of another's.
+
+    Raises:
+        PggError: the first window's error, in order (bad input, a clock that went
+            backwards); anything else a bug.
+    """
+    tracked = []
+    for window, state in items:
+        check_clock(window, state)
+        window, trackers, unconfirmed = track_window(window, state.trackers, cfg.tracking)
+        tracked.append((window, replace(state, trackers=trackers), unconfirmed))
+    camera, mount = camera_rig(tracked[0][0].camera)
+    frames = [f for window, _, _ in tracked for f in window.frames]
     t_f = np.array([f.t_s for f in frames])
     lat_f, lon_f = [f.pose.lat_deg for f in frames], [f.pose.lon_deg for f in frames]
     # The attitude is the INS's, in the East-North-Up axes where the robot stands
@@ -246,40 +293,65 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     sig_pos_f = np.array([f.pose.sigma_pos_m for f in frames])
     sig_yaw_f = np.array([f.pose.sigma_yaw_rad for f in frames])
     on_map_f = ~osm_map.outside(pos_f, cfg.off_map_margin_m)
-    flat = _flatten(window)
-    skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
-    if unconfirmed:
-        skipped["unconfirmed_track"] = unconfirmed
     # person tracks of another map's frame (the map was replaced) come over to this one
     origin = osm_map.frame.origin
-    persons = {name: in_frame(track, origin) for name, track in state.persons.items()}
-    work = _Work(window, state, t_f, rot_f, pos_f, sig_pos_f, on_map_f, flat, skipped,
-                 dict(state.beliefs), persons)
-    if not len(flat.label):
-        return work
-    _check_boxes(flat, camera)
-    mapped = np.array([lab in ("building", "path") for lab in flat.label], dtype=bool)
-    off_map = mapped & ~on_map_f[flat.frame]
-    off_map &= ~np.isnan(flat.depth)
-    if off_map.any():
-        skipped["off_map"] = int(off_map.sum())
-    keep = np.flatnonzero(~np.isnan(flat.depth) & ~off_map)
-    fi = flat.frame[keep]
-    bbox = flat.bbox[keep]
-    pixels = flat.point[keep]
+    works: list[_Work] = []
+    kept: list[tuple[_Work, npt.NDArray[np.int64], npt.NDArray[np.int64]]] = []
+    first = 0  # the window's first frame in the frame arrays
+    for window, state, unconfirmed in tracked:
+        own = slice(first, first + len(window.frames))
+        flat = _flatten(window)
+        skipped = {"no_depth": int(np.isnan(flat.depth).sum())}
+        if unconfirmed:
+            skipped["unconfirmed_track"] = unconfirmed
+        persons = {name: in_frame(track, origin) for name, track in state.persons.items()}
+        work = _Work(window, state, t_f[own].copy(), rot_f[own].copy(), pos_f[own].copy(),
+                     sig_pos_f[own].copy(), on_map_f[own].copy(), flat, skipped,
+                     dict(state.beliefs), persons)
+        works.append(work)
+        if len(flat.label):
+            _check_boxes(flat, camera)
+            mapped = np.array([lab in ("building", "path") for lab in flat.label], dtype=bool)
+            off_map = mapped & ~work.on_map_f[flat.frame]
+            off_map &= ~np.isnan(flat.depth)
+            if off_map.any():
+                skipped["off_map"] = int(off_map.sum())
+            keep = np.flatnonzero(~np.isnan(flat.depth) & ~off_map)
+            kept.append((work, keep, first + flat.frame[keep]))
+        first = own.stop
+    if kept:
+        _project(osm_map, camera, mount, kept, cfg, rot_f, pos_f, up_f, level_f, sig_pos_f,
+                 sig_yaw_f, t_f)
+    return works
+
+
+def _project(osm_map: OsmMap, camera: CameraModel, mount: Rigid,
+             kept: Sequence[tuple[_Work, npt.NDArray[np.int64], npt.NDArray[np.int64]]],
+             cfg: GroundingConfig, rot_f: FloatArray, pos_f: FloatArray, up_f: FloatArray,
+             level_f: FloatArray, sig_pos_f: FloatArray, sig_yaw_f: FloatArray,
+             t_f: FloatArray) -> None:
+    """Project the ``kept`` detections (per work: its rows with a depth on the map and
+    their frames in the ``*_f`` arrays) of windows with one camera, and hand each work
+    its rows of the result."""
+    fi = np.concatenate([frame for _, _, frame in kept])
+    bbox = np.concatenate([work.flat.bbox[keep] for work, keep, _ in kept])
+    pixels = np.concatenate([work.flat.point[keep] for work, keep, _ in kept])
+    depth = np.concatenate([work.flat.depth[keep] for work, keep, _ in kept])
+    # NaN where the depth model applies: those rows come out as with no sigmas given
+    depth_sigma = np.concatenate([work.flat.depth_sigma[keep] for work, keep, _ in kept])
     source: Literal["stereo", "given"] = (
         "stereo" if camera.stereo_baseline_m is not None else "given")
-    labels = [flat.label[i] for i in keep]
+    labels = [work.flat.label[i] for work, keep, _ in kept for i in keep]
     # Extreme but finite inputs (a baseline of 1e-300 m) overflow here to infinities;
     # _check_projected names the detection.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         try:
             proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
-                                  flat.depth[keep], depth_source=source,
+                                  depth, depth_source=source,
                                   sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
                                   sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
-                                  sigma_depth_m=(flat.depth_sigma[keep]
-                                                 if np.isfinite(flat.depth_sigma).any() else None))
+                                  sigma_depth_m=(depth_sigma if np.isfinite(depth_sigma).any()
+                                                 else None))
             az = bearing_interval(camera, mount, rot_f[fi], bbox)
             # Heights above the robot's own ground level (ground_height): along the local
             # vertical, from the body height below the pose. A pose error moves point and
@@ -291,18 +363,25 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
             is_bldg = np.array([lab == "building" for lab in labels], dtype=bool)
             if cfg.association.facade_foot and is_bldg.any():
                 heights[is_bldg, 0] = foot_heights(camera, mount.rotation, level_f[fi[is_bldg]],
-                                                   bbox[is_bldg], flat.depth[keep][is_bldg],
+                                                   bbox[is_bldg], depth[is_bldg],
                                                    cam_up[is_bldg])
         except InvalidInput as exc:
-            named = _distorted_pixel(window, flat, keep, camera) if exc.field == "pixels" else None
-            if named is None:
-                raise
-            raise named from exc
-    _check_projected(flat, keep, proj.point_enu, proj.cov_enu, proj.camera_enu)
-    work.keep, work.labels, work.tracks = keep, labels, [flat.track[i] for i in keep]
-    work.t_obs, work.point, work.cov = t_f[fi], proj.point_enu, proj.cov_enu
-    work.cam, work.az, work.heights = proj.camera_enu, az, heights
-    return work
+            if exc.field == "pixels":
+                for work, keep, _ in kept:
+                    named = _distorted_pixel(work.window, work.flat, keep, camera)
+                    if named is not None:
+                        raise named from exc
+            raise
+    start = 0
+    for work, keep, _ in kept:
+        own = slice(start, start + len(keep))
+        start = own.stop
+        point, cov, cam = proj.point_enu[own], proj.cov_enu[own], proj.camera_enu[own]
+        _check_projected(work.flat, keep, point, cov, cam)
+        work.keep, work.labels = keep, labels[own]
+        work.tracks = [work.flat.track[i] for i in keep]
+        work.t_obs, work.point, work.cov = t_f[fi[own]], point.copy(), cov.copy()
+        work.cam, work.az, work.heights = cam.copy(), az[own].copy(), heights[own].copy()
 
 
 def _associate_all(osm_map: OsmMap, works: Sequence[_Work], cfg: GroundingConfig) -> None:

@@ -122,21 +122,24 @@ def test_an_unexpected_error_fails_its_own_window_only(
     items = [(r[0], RecordingState()) for r in recordings]
     alone = [ground_window(vaduz, w, s) for w, s in items]
     doomed = items[1][0].window_id
-    real_prepare, real_finish = win._prepare, win._finish
+    real_prepare, real_finish = win._prepare_group, win._finish
 
-    def prepare(osm_map: OsmMap, window: Window, *args: object) -> object:
-        if window.window_id == doomed:
+    def prepare(osm_map: OsmMap, group: list[tuple[Window, RecordingState]],
+                *args: object) -> object:
+        # the windows of one camera are prepared together, then, should that fail,
+        # each alone: the bug fails the group and then the doomed window only
+        if any(window.window_id == doomed for window, _ in group):
             raise RuntimeError("bug in prepare")
-        return real_prepare(osm_map, window, *args)  # type: ignore[arg-type]
+        return real_prepare(osm_map, group, *args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(win, "_prepare", prepare)
+    monkeypatch.setattr(win, "_prepare_group", prepare)
     outs = ground_windows(vaduz, items)
     assert isinstance(outs[1], RuntimeError) and str(outs[1]) == "bug in prepare"
     for i in (0, 2):
         out = outs[i]
         assert not isinstance(out, Exception)
         _same(out, alone[i])
-    monkeypatch.setattr(win, "_prepare", real_prepare)
+    monkeypatch.setattr(win, "_prepare_group", real_prepare)
 
     def finish(osm_map: OsmMap, work: Any, cfg: GroundingConfig) -> object:
         if work.window.window_id == doomed:
@@ -164,3 +167,24 @@ def test_an_unexpected_error_fails_its_own_window_only(
     for out, one in zip(outs, alone, strict=True):
         assert not isinstance(out, Exception)
         _same(out, one)
+
+
+def test_windows_of_several_cameras_in_one_batch_are_each_as_alone(
+        vaduz: OsmMap, recordings: list[list[Window]]) -> None:
+    # The windows of one camera are projected together; a robot with another lens
+    # (focal length, distortion) or mounting in the same batch is projected apart.
+    def with_camera(window: Window, **update: Any) -> Window:
+        return window.model_copy(update={"camera": window.camera.model_copy(update=update),
+                                          "window_id": f"{window.window_id}-{len(update)}"})
+
+    base = recordings[0][1].camera
+    tilted = base.body_from_camera.model_copy(update={"translation_m": (0.3, 0.1, 1.1)})
+    windows = [recordings[0][1], with_camera(recordings[1][1], fx_px=base.fx_px * 1.05),
+               recordings[2][1], with_camera(recordings[3][1], body_from_camera=tilted,
+                                             distortion=(-0.05, 0.01, 0.0, 0.0, 0.0)),
+               with_camera(recordings[0][2], fx_px=base.fx_px * 1.05)]
+    assert len({w.camera for w in windows}) == 3
+    outs = ground_windows(vaduz, [(w, RecordingState()) for w in windows])
+    for out, w in zip(outs, windows, strict=True):
+        assert not isinstance(out, Exception)
+        _same(out, ground_window(vaduz, w, RecordingState()))
