@@ -150,10 +150,11 @@ def ground_windows(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState
                    ) -> list[tuple[WindowResult, RecordingState] | Exception]:
     """:func:`ground_window` of several windows (of any recordings) at once.
 
-    Each window is prepared (tracked, projected) on its own, then the building,
-    path and own-path association of all of them runs as one vectorized update
-    (the per-call cost of the candidate queries, visibility tests and belief
-    updates is most of a window's), then each window's persons, counts and facts.
+    Each window is tracked and checked on its own, and the windows of one camera
+    are projected together (:func:`_prepare_group`); then the building, path and
+    own-path association of all of them runs as one vectorized update (the per-call
+    cost of the candidate queries, visibility tests and belief updates is most of a
+    window's), then each window's persons, counts and facts.
     The results are those of :func:`ground_window` on each window, to the bit:
     every step of the association is per observation or per track, and its
     reductions keep each track's order (a test checks it).
