@@ -52,10 +52,20 @@ COMMIT_LUA = """
 -- KEYS: 1 records hash, 2 versions hash, 3 meta hash, 4 this window's result key
 -- ARGV: 1 seq, 2 result, 3 result TTL (ms), 4 recording TTL (ms), 5 n checked names,
 --       then n pairs (name, expected version), then pairs (name, bytes) to write
+-- seq and hwm stay decimal strings: Lua numbers are doubles, which tell seqs above
+-- 2^53 apart no more (2^53 + 1 would be late after 2^53).
+local function seq_le(a, b)  -- a <= b for canonical non-negative decimal strings
+  if #a ~= #b then return #a < #b end
+  for i = 1, #a do
+    local x, y = string.byte(a, i), string.byte(b, i)
+    if x ~= y then return x < y end
+  end
+  return true
+end
 local cached = redis.call('GET', KEYS[4])
 if cached then return {1, cached} end
-local hwm = tonumber(redis.call('HGET', KEYS[3], 'hwm') or '-1')
-if tonumber(ARGV[1]) <= hwm then return {2, hwm} end
+local hwm = redis.call('HGET', KEYS[3], 'hwm')
+if hwm and seq_le(ARGV[1], hwm) then return {2, hwm} end
 local n = tonumber(ARGV[5])
 local bad = {}
 for i = 6, 5 + 2 * n, 2 do
@@ -150,7 +160,7 @@ class RedisStore:
         """One EVALSHA of :data:`COMMIT_LUA` (EVAL when the server lost its script cache)."""
         check_commit_args(seq, versions, records)
         keys = [*_keys(key), _result_key(key, window_id)]
-        args: list[bytes | str | int] = [seq, zlib.compress(result, 1), self._result_ttl_ms,
+        args: list[bytes | str | int] = [str(seq), zlib.compress(result, 1), self._result_ttl_ms,
                                          self._recording_ttl_ms, len(versions)]
         for name, version in versions.items():
             args += [name, version]
