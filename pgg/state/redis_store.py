@@ -186,29 +186,39 @@ class RedisStore:
             raw: dict[Any, Any] = await self._redis.hgetall(_keys(key)[0])
         return {k.decode(): v for k, v in raw.items()}
 
-    async def _scan(self, key: RecordingKey) -> list[bytes]:
-        pattern = key.prefix().translate(_GLOB) + "*"
+    async def _scan(self, key: RecordingKey, suffix: str = "") -> list[bytes]:
+        pattern = (key.prefix() + suffix).translate(_GLOB) + "*"
         return [k async for k in self._redis.scan_iter(match=pattern, count=_SCAN_COUNT)]
 
     async def erase(self, key: RecordingKey) -> int:
-        """SCAN MATCH the prefix, UNLINK what it finds (in batches); returns the count.
+        """UNLINK the three hashes at once, then SCAN MATCH the results and UNLINK them.
+
+        In this order nothing of the erased state survives a window committed
+        meanwhile: a result written before the hashes went exists throughout the
+        SCAN that follows, so the SCAN finds it (a key written during a SCAN may be
+        missed), and a window that read the recording before that cannot commit
+        after it (its ``"_meta"`` version is gone: a version conflict, then a
+        re-read of the empty recording). A window that read after it starts the
+        recording anew; its result may go too (a retry of it is then late).
 
         SCAN walks the whole keyspace (in steps), so this costs O(keys in the database):
         fine for an operator action, not for a hot path.
         """
         with translate_errors("erase"):
-            found = await self._scan(key)
-            deleted = 0
+            deleted = int(await self._redis.unlink(*_keys(key)))
+            found = await self._scan(key, "w:")
             for i in range(0, len(found), _SCAN_COUNT):
                 deleted += int(await self._redis.unlink(*found[i:i + _SCAN_COUNT]))
         return deleted
 
     async def finish(self, key: RecordingKey, ttl_s: float) -> None:
-        """PEXPIRE ... LT on every key of the recording (never extends a shorter TTL)."""
+        """PEXPIRE ... LT on every key of the recording (never extends a shorter TTL),
+        in one MULTI/EXEC: a commit between two of them would leave the hashes with
+        different TTLs (part of the recording outliving the rest)."""
         ttl_ms = max(1, round(ttl_s * 1000))
         with translate_errors("finish"):
             found = await self._scan(key)
-            async with self._redis.pipeline(transaction=False) as pipe:
+            async with self._redis.pipeline(transaction=True) as pipe:
                 for k in found:
                     pipe.pexpire(k, ttl_ms, lt=True)
                 await pipe.execute()

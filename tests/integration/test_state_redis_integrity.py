@@ -61,3 +61,51 @@ def test_seqs_past_2_53_are_ordered_exactly(kind: str, request: pytest.FixtureRe
         finally:
             await store.close()
     asyncio.run(run())
+
+
+class _CommitDuringScan(RedisStore):
+    """An erase whose SCAN is overtaken by a window's commit (keys written during a
+    SCAN may be missed by it): the window read the recording before the erase."""
+
+    def __init__(self, url: str, window_commit: Any) -> None:
+        super().__init__(url)
+        self.window_commit = window_commit
+        self.outcome: Any = None
+
+    async def _scan(self, key: RecordingKey, *args: Any) -> list[bytes]:
+        found = await super()._scan(key, *args)
+        if self.outcome is None:
+            self.outcome = await self.window_commit()
+        return found
+
+
+def test_a_window_committed_during_an_erase_leaves_nothing_of_the_recording(
+        redis_server: Any) -> None:
+    async def run() -> None:
+        window = RedisStore(redis_server.url)
+        try:
+            await window.commit(KEY, "w0", 0, {META: 0}, {META: b"m0"}, b"persons at 0")
+            snap = await window.read(KEY, "w1", [META])
+
+            async def commit_w1() -> Any:  # what the window computed from ``snap``
+                return await window.commit(KEY, "w1", 1, snap.versions, {META: b"m1"},
+                                           b"persons at 1")
+
+            eraser = _CommitDuringScan(redis_server.url, commit_w1)
+            try:
+                assert await eraser.erase(KEY) > 0
+            finally:
+                await eraser.close()
+            # It read the erased state, so it may not commit after the erase began.
+            assert isinstance(eraser.outcome, VersionConflict)
+            assert await window.tracks(KEY) == {}
+            again = await window.read(KEY, "w1", [META])
+            assert (again.hwm_seq, again.cached_result) == (-1, None)
+        finally:
+            await window.close()
+    asyncio.run(run())
+    raw = _raw(redis_server.url)
+    try:
+        assert raw.keys("*") == []  # no result of the erased recording is left
+    finally:
+        raw.close()
