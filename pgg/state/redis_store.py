@@ -84,10 +84,16 @@ return {0}
 """
 COMMIT_SHA = hashlib.sha1(COMMIT_LUA.encode()).hexdigest()
 
+#: What :meth:`RedisStore.ping` runs: a script, as every commit is one (a user whose
+#: ACL denies scripting fails readiness instead of every window).
+PING_LUA = "return redis.call('PING')"
+PING_SHA = hashlib.sha1(PING_LUA.encode()).hexdigest()
+
 #: Server replies that mean "Redis is there but cannot serve now" (-> 503, retry later).
 _UNAVAILABLE: tuple[type[Exception], ...] = (
     rexc.ConnectionError, rexc.TimeoutError, rexc.OutOfMemoryError, rexc.ReadOnlyError,
-    rexc.MasterDownError, rexc.ClusterDownError, rexc.TryAgainError, OSError, TimeoutError)
+    rexc.MasterDownError, rexc.ClusterDownError, rexc.TryAgainError, rexc.NoPermissionError,
+    OSError, TimeoutError)
 _GLOB = str.maketrans({c: "\\" + c for c in "*?[]\\"})
 _SCAN_COUNT = 1000
 
@@ -224,11 +230,35 @@ class RedisStore:
                 await pipe.execute()
 
     async def ping(self) -> float:
-        """PING round trip (s)."""
+        """Round trip (s) of a script that PINGs; checks that Redis keeps what it is given.
+
+        Raises:
+            UpstreamUnavailable: Redis is unreachable, refuses scripts (ACL), or may
+                evict pgg's keys: a ``maxmemory`` with a ``maxmemory-policy`` other
+                than ``noeviction`` (every pgg key has a TTL, so the ``volatile-*``
+                policies evict them too) drops records, versions or high-water marks
+                of live recordings under memory pressure, silently.
+        """
         t0 = time.perf_counter()
         with translate_errors("ping"):
-            await self._redis.ping()
-        return time.perf_counter() - t0
+            try:
+                await self._redis.evalsha(PING_SHA, 0)
+            except rexc.NoScriptError:
+                await self._redis.eval(PING_LUA, 0)
+        elapsed = time.perf_counter() - t0
+        with translate_errors("ping"):
+            try:
+                memory: dict[str, Any] = await self._redis.info("memory")
+            except rexc.NoPermissionError:  # INFO denied: the policy cannot be checked
+                return elapsed
+        policy = memory.get("maxmemory_policy", "noeviction")
+        if int(memory.get("maxmemory", 0) or 0) > 0 and policy != "noeviction":
+            raise UpstreamUnavailable(
+                f"state store: maxmemory-policy is {policy} with maxmemory "
+                f"{memory.get('maxmemory')} B: Redis would evict recording state under "
+                "memory pressure and lose it silently; set maxmemory-policy noeviction "
+                "(a full Redis then refuses windows with 503 instead)")
+        return elapsed
 
     async def close(self) -> None:
         """Close the connection pool."""

@@ -109,3 +109,49 @@ def test_a_window_committed_during_an_erase_leaves_nothing_of_the_recording(
         assert raw.keys("*") == []  # no result of the erased recording is left
     finally:
         raw.close()
+
+
+@pytest.mark.parametrize(("maxmemory", "policy", "ready"), [
+    ("0", "allkeys-lru", True),           # no limit: nothing is ever evicted
+    ("100mb", "noeviction", True),
+    ("100mb", "allkeys-lru", False),
+    ("100mb", "volatile-ttl", False),     # every pgg key has a TTL
+    ("100mb", "volatile-lru", False),     # ElastiCache's default
+])
+def test_readiness_refuses_a_redis_that_may_evict_state(
+        redis_server: Any, maxmemory: str, policy: str, ready: bool) -> None:
+    raw = _raw(redis_server.url)
+    raw.config_set("maxmemory", maxmemory)
+    raw.config_set("maxmemory-policy", policy)
+    raw.close()
+
+    async def run() -> None:
+        store = RedisStore(redis_server.url)
+        try:
+            if ready:
+                assert await store.ping() >= 0.0
+            else:
+                with pytest.raises(UpstreamUnavailable,
+                                   match=f"maxmemory-policy is {policy}.*noeviction"):
+                    await store.ping()
+        finally:
+            await store.close()
+    asyncio.run(run())
+
+
+def test_a_user_without_scripting_is_unavailable_and_not_ready(redis_server: Any) -> None:
+    """A Redis ACL without EVAL/EVALSHA: 503 for the window, readiness fails, not a 500."""
+    raw = _raw(redis_server.url)
+    raw.execute_command("ACL", "SETUSER", "default", "-@scripting")
+    raw.close()
+
+    async def run() -> None:
+        store = RedisStore(redis_server.url)
+        try:
+            with pytest.raises(UpstreamUnavailable, match="commit failed: .*evalsha"):
+                await store.commit(KEY, "w0", 0, {META: 0}, {META: b"m"}, b"R")
+            with pytest.raises(UpstreamUnavailable, match="ping failed"):
+                await store.ping()
+        finally:
+            await store.close()
+    asyncio.run(run())
