@@ -27,8 +27,8 @@ from typing import TypeVar
 from pgg.errors import Conflict, InvalidInput
 from pgg.grounding.window import RecordingState
 from pgg.schemas import Window
-from pgg.state.records import META, decode_state, encode_state
-from pgg.state.store import Committed, Duplicate, Late, RecordingKey, StateStore
+from pgg.state.records import META, CorruptRecord, decode_state, encode_state
+from pgg.state.store import Committed, Duplicate, Late, RecordingKey, Snapshot, StateStore
 
 GroundFn = Callable[[RecordingState], Awaitable[tuple[bytes, RecordingState]]]
 """The compute step: partial state in, ``(result bytes, new partial state)`` out.
@@ -88,6 +88,30 @@ def _stored_result(window: Window, stamp: bytes, stored: bytes) -> bytes:
     return stored  # stored without a stamp (by a version before stamps)
 
 
+def _check_whole(snap: Snapshot) -> None:
+    """Raise unless the snapshot holds all of a recording's bookkeeping or none of it.
+
+    Every commit writes ``"_meta"`` with its version and the high-water mark together
+    (the first one creates all three), and they expire together, so one without the
+    others means the store dropped part of the recording: a Redis that evicts keys
+    (``maxmemory-policy`` other than ``noeviction``). Going on would silently restart
+    its tracks and pseudonyms under the old high-water mark (records lost), or accept
+    late windows and re-apply replays (high-water mark lost).
+
+    Raises:
+        CorruptRecord: naming ``"_meta"``.
+    """
+    has = {"the _meta record": META in snap.tracks,
+           "its version": snap.versions.get(META, 0) > 0,
+           "the high-water mark": snap.hwm_seq >= 0}
+    if len(set(has.values())) > 1:
+        lost = ", ".join(k for k, v in has.items() if not v)
+        raise CorruptRecord(META, f"the state store lost {lost} of this recording but "
+                                  "kept the rest (keys evicted? Redis must run with "
+                                  "maxmemory-policy noeviction); erase the recording "
+                                  "to start it anew")
+
+
 def _late(seq: int, hwm: int) -> Conflict:
     return Conflict(f"window seq {seq} is not after the last applied seq {hwm}; "
                     "late windows are rejected")
@@ -122,7 +146,8 @@ async def apply_window(store: StateStore, key: RecordingKey, window: Window, gro
             (:func:`window_stamp`), or the state kept changing for every retry.
         UpstreamUnavailable: the store is unreachable (nothing was written, or all of
             it was: a commit is atomic).
-        PggError: a stored record does not decode.
+        PggError: a stored record does not decode, or the store kept only part of
+            the recording (:class:`~pgg.state.records.CorruptRecord`).
     """
     async def step(state: RecordingState) -> tuple[bytes, Records]:
         result, new_state = await ground(state)
@@ -177,6 +202,7 @@ async def _apply(store: StateStore, key: RecordingKey, window: Window,
             snap = await store.read(key, window.window_id, wanted)
             if snap.cached_result is not None:
                 return _stored_result(window, stamp, snap.cached_result), True
+            _check_whole(snap)
             if window.seq <= snap.hwm_seq:
                 raise _late(window.seq, snap.hwm_seq)
             state = view(snap.tracks)

@@ -111,6 +111,38 @@ def test_a_window_committed_during_an_erase_leaves_nothing_of_the_recording(
         raw.close()
 
 
+@pytest.mark.parametrize(("lost", "what"), [
+    (["rec"], "the _meta record"),
+    (["ver"], "its version"),
+    (["meta"], "the high-water mark"),
+    (["rec", "ver"], "the _meta record, its version"),
+])
+def test_a_recording_that_lost_some_of_its_keys_is_an_error_not_a_restart(
+        redis_server: Any, lost: Sequence[str], what: str) -> None:
+    """As an evicting Redis leaves it: the window must not silently start the
+    recording anew (tracks and pseudonyms again from 1) or accept a late window."""
+    async def run() -> None:
+        store = RedisStore(redis_server.url)
+        try:
+            for seq in range(2):
+                await apply_window(store, KEY, _window(seq), _count, [])
+            raw = _raw(redis_server.url)
+            raw.delete(*(KEY.prefix() + k for k in lost))
+            left = sorted(raw.keys("*"))
+            raw.close()
+            with pytest.raises(CorruptRecord, match=f"lost {what} of this recording.*"
+                                                    "maxmemory-policy noeviction"):
+                await apply_window(store, KEY, _window(2), _count, [])
+            raw = _raw(redis_server.url)
+            assert sorted(raw.keys("*")) == left  # nothing written
+            raw.close()
+            await store.erase(KEY)  # the way out
+            assert await apply_window(store, KEY, _window(3), _count, []) == (b"ok", False)
+        finally:
+            await store.close()
+    asyncio.run(run())
+
+
 @pytest.mark.parametrize(("maxmemory", "policy", "ready"), [
     ("0", "allkeys-lru", True),           # no limit: nothing is ever evicted
     ("100mb", "noeviction", True),

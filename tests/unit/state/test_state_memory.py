@@ -20,6 +20,7 @@ from pgg.grounding.window import RecordingState
 from pgg.schemas import Detection, Frame, Window
 from pgg.state import MemoryStore, RecordingKey, apply_records, apply_window, store_from_url
 from pgg.state.apply import window_stamp
+from pgg.state.records import META, encode_state
 from pgg.state.redis_store import RedisStore
 from pgg.state.store import (
     CommitOutcome,
@@ -209,8 +210,10 @@ def test_apply_window_reads_records_it_did_not_ask_for_after_a_conflict() -> Non
         return b"ok", state
 
     async def scenario() -> Any:
-        await store.commit(KEY, "w-pre", 0, {"building:b": 0},
-                           {"building:b": prior.to_bytes()}, b"")
+        # As a window would have stored it: every commit writes "_meta" too.
+        await store.commit(KEY, "w-pre", 0, {"building:b": 0, META: 0},
+                           {"building:b": prior.to_bytes(),
+                            META: encode_state(RecordingState())[META]}, b"")
         return await apply_window(store, KEY, _window(seq=1), adds_track, [])
 
     assert asyncio.run(scenario()) == (b"ok", False)
