@@ -180,7 +180,7 @@ def test_a_user_without_scripting_is_unavailable_and_not_ready(redis_server: Any
     async def run() -> None:
         store = RedisStore(redis_server.url)
         try:
-            with pytest.raises(UpstreamUnavailable, match="commit failed: .*evalsha"):
+            with pytest.raises(UpstreamUnavailable, match=r"commit failed: .*evalsha"):
                 await store.commit(KEY, "w0", 0, {META: 0}, {META: b"m"}, b"R")
             with pytest.raises(UpstreamUnavailable, match="ping failed"):
                 await store.ping()
