@@ -52,10 +52,20 @@ COMMIT_LUA = """
 -- KEYS: 1 records hash, 2 versions hash, 3 meta hash, 4 this window's result key
 -- ARGV: 1 seq, 2 result, 3 result TTL (ms), 4 recording TTL (ms), 5 n checked names,
 --       then n pairs (name, expected version), then pairs (name, bytes) to write
+-- seq and hwm stay decimal strings: Lua numbers are doubles, which tell seqs above
+-- 2^53 apart no more (2^53 + 1 would be late after 2^53).
+local function seq_le(a, b)  -- a <= b for canonical non-negative decimal strings
+  if #a ~= #b then return #a < #b end
+  for i = 1, #a do
+    local x, y = string.byte(a, i), string.byte(b, i)
+    if x ~= y then return x < y end
+  end
+  return true
+end
 local cached = redis.call('GET', KEYS[4])
 if cached then return {1, cached} end
-local hwm = tonumber(redis.call('HGET', KEYS[3], 'hwm') or '-1')
-if tonumber(ARGV[1]) <= hwm then return {2, hwm} end
+local hwm = redis.call('HGET', KEYS[3], 'hwm')
+if hwm and seq_le(ARGV[1], hwm) then return {2, hwm} end
 local n = tonumber(ARGV[5])
 local bad = {}
 for i = 6, 5 + 2 * n, 2 do
@@ -74,10 +84,16 @@ return {0}
 """
 COMMIT_SHA = hashlib.sha1(COMMIT_LUA.encode()).hexdigest()
 
+#: What :meth:`RedisStore.ping` runs: a script, as every commit is one (a user whose
+#: ACL denies scripting fails readiness instead of every window).
+PING_LUA = "return redis.call('PING')"
+PING_SHA = hashlib.sha1(PING_LUA.encode()).hexdigest()
+
 #: Server replies that mean "Redis is there but cannot serve now" (-> 503, retry later).
 _UNAVAILABLE: tuple[type[Exception], ...] = (
     rexc.ConnectionError, rexc.TimeoutError, rexc.OutOfMemoryError, rexc.ReadOnlyError,
-    rexc.MasterDownError, rexc.ClusterDownError, rexc.TryAgainError, OSError, TimeoutError)
+    rexc.MasterDownError, rexc.ClusterDownError, rexc.TryAgainError, rexc.NoPermissionError,
+    OSError, TimeoutError)
 _GLOB = str.maketrans({c: "\\" + c for c in "*?[]\\"})
 _SCAN_COUNT = 1000
 
@@ -150,7 +166,7 @@ class RedisStore:
         """One EVALSHA of :data:`COMMIT_LUA` (EVAL when the server lost its script cache)."""
         check_commit_args(seq, versions, records)
         keys = [*_keys(key), _result_key(key, window_id)]
-        args: list[bytes | str | int] = [seq, zlib.compress(result, 1), self._result_ttl_ms,
+        args: list[bytes | str | int] = [str(seq), zlib.compress(result, 1), self._result_ttl_ms,
                                          self._recording_ttl_ms, len(versions)]
         for name, version in versions.items():
             args += [name, version]
@@ -176,39 +192,73 @@ class RedisStore:
             raw: dict[Any, Any] = await self._redis.hgetall(_keys(key)[0])
         return {k.decode(): v for k, v in raw.items()}
 
-    async def _scan(self, key: RecordingKey) -> list[bytes]:
-        pattern = key.prefix().translate(_GLOB) + "*"
+    async def _scan(self, key: RecordingKey, suffix: str = "") -> list[bytes]:
+        pattern = (key.prefix() + suffix).translate(_GLOB) + "*"
         return [k async for k in self._redis.scan_iter(match=pattern, count=_SCAN_COUNT)]
 
     async def erase(self, key: RecordingKey) -> int:
-        """SCAN MATCH the prefix, UNLINK what it finds (in batches); returns the count.
+        """UNLINK the three hashes at once, then SCAN MATCH the results and UNLINK them.
+
+        In this order nothing of the erased state survives a window committed
+        meanwhile: a result written before the hashes went exists throughout the
+        SCAN that follows, so the SCAN finds it (a key written during a SCAN may be
+        missed), and a window that read the recording before that cannot commit
+        after it (its ``"_meta"`` version is gone: a version conflict, then a
+        re-read of the empty recording). A window that read after it starts the
+        recording anew; its result may go too (a retry of it is then late).
 
         SCAN walks the whole keyspace (in steps), so this costs O(keys in the database):
         fine for an operator action, not for a hot path.
         """
         with translate_errors("erase"):
-            found = await self._scan(key)
-            deleted = 0
+            deleted = int(await self._redis.unlink(*_keys(key)))
+            found = await self._scan(key, "w:")
             for i in range(0, len(found), _SCAN_COUNT):
                 deleted += int(await self._redis.unlink(*found[i:i + _SCAN_COUNT]))
         return deleted
 
     async def finish(self, key: RecordingKey, ttl_s: float) -> None:
-        """PEXPIRE ... LT on every key of the recording (never extends a shorter TTL)."""
+        """PEXPIRE ... LT on every key of the recording (never extends a shorter TTL),
+        in one MULTI/EXEC: a commit between two of them would leave the hashes with
+        different TTLs (part of the recording outliving the rest)."""
         ttl_ms = max(1, round(ttl_s * 1000))
         with translate_errors("finish"):
             found = await self._scan(key)
-            async with self._redis.pipeline(transaction=False) as pipe:
+            async with self._redis.pipeline(transaction=True) as pipe:
                 for k in found:
                     pipe.pexpire(k, ttl_ms, lt=True)
                 await pipe.execute()
 
     async def ping(self) -> float:
-        """PING round trip (s)."""
+        """Round trip (s) of a script that PINGs; checks that Redis keeps what it is given.
+
+        Raises:
+            UpstreamUnavailable: Redis is unreachable, refuses scripts (ACL), or may
+                evict pgg's keys: a ``maxmemory`` with a ``maxmemory-policy`` other
+                than ``noeviction`` (every pgg key has a TTL, so the ``volatile-*``
+                policies evict them too) drops records, versions or high-water marks
+                of live recordings under memory pressure, silently.
+        """
         t0 = time.perf_counter()
         with translate_errors("ping"):
-            await self._redis.ping()
-        return time.perf_counter() - t0
+            try:
+                await self._redis.evalsha(PING_SHA, 0)
+            except rexc.NoScriptError:
+                await self._redis.eval(PING_LUA, 0)
+        elapsed = time.perf_counter() - t0
+        with translate_errors("ping"):
+            try:
+                memory: dict[str, Any] = await self._redis.info("memory")
+            except rexc.NoPermissionError:  # INFO denied: the policy cannot be checked
+                return elapsed
+        policy = memory.get("maxmemory_policy", "noeviction")
+        if int(memory.get("maxmemory", 0) or 0) > 0 and policy != "noeviction":
+            raise UpstreamUnavailable(
+                f"state store: maxmemory-policy is {policy} with maxmemory "
+                f"{memory.get('maxmemory')} B: Redis would evict recording state under "
+                "memory pressure and lose it silently; set maxmemory-policy noeviction "
+                "(a full Redis then refuses windows with 503 instead)")
+        return elapsed
 
     async def close(self) -> None:
         """Close the connection pool."""
