@@ -249,8 +249,16 @@ class RedisStore:
         with translate_errors("ping"):
             try:
                 memory: dict[str, Any] = await self._redis.info("memory")
-            except rexc.NoPermissionError:  # INFO denied: the policy cannot be checked
+                replication: dict[str, Any] = await self._redis.info("replication")
+            except rexc.NoPermissionError:  # INFO denied: nothing more can be checked
                 return elapsed
+        if replication.get("role", "master") != "master":
+            # read-only: every commit fails; writable (replica-read-only no): what it
+            # takes is lost at its next sync with the master
+            raise UpstreamUnavailable(
+                "state store: the Redis of PGG_REDIS_URL is a replica of "
+                f"{replication.get('master_host')}:{replication.get('master_port')}, which "
+                "cannot keep recording state: point PGG_REDIS_URL at the master")
         policy = memory.get("maxmemory_policy", "noeviction")
         if int(memory.get("maxmemory", 0) or 0) > 0 and policy != "noeviction":
             raise UpstreamUnavailable(

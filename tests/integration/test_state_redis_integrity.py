@@ -187,3 +187,28 @@ def test_a_user_without_scripting_is_unavailable_and_not_ready(redis_server: Any
         finally:
             await store.close()
     asyncio.run(run())
+
+
+def test_readiness_refuses_a_replica(redis_factory: Any) -> None:
+    """A replica (read-only, or writable and then overwritten by its next sync) cannot
+    keep recording state: not ready, naming its master, where before it was ready and
+    every window was a 503."""
+    master, replica = redis_factory(), redis_factory()
+    host, port = master.url.removeprefix("redis://").split("/")[0].split(":")
+    raw = _raw(replica.url)
+    raw.execute_command("REPLICAOF", host, port)
+    raw.close()
+
+    async def run() -> None:
+        store = RedisStore(replica.url)
+        try:
+            with pytest.raises(UpstreamUnavailable, match=f"replica of {host}:{port}.*master"):
+                await store.ping()
+        finally:
+            await store.close()
+        store = RedisStore(master.url)
+        try:
+            assert await store.ping() >= 0.0
+        finally:
+            await store.close()
+    asyncio.run(run())
