@@ -135,10 +135,7 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
         hyp = bleed_observations(obs, config)
         rows = _candidate_rows(osm_map, kind, hyp, config,
                                None if view is None else np.tile(view, len(hyp) // n))
-        return CandidateRows(rows.obs_index % n, rows.key, rows.distance_m, rows.offset_enu,
-                             rows.half_width_m, rows.occluded, rows.bearing_miss,
-                             rows.obs_index // n, rows.wedge_coverage, rows.leaked,
-                             rows.log_extent)
+        return rows.of_observations(n)
     return _candidate_rows(osm_map, kind, obs, config, view)
 
 

@@ -8,7 +8,8 @@ filter can be tested and benchmarked without a map.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -18,6 +19,7 @@ from pgg.errors import InvalidInput
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+_T = TypeVar("_T")
 
 
 def _check(arr: object, field: str, shape: tuple[int, ...], dtype: type,
@@ -41,6 +43,21 @@ def not_spd(cov: FloatArray) -> BoolArray:
         det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] * cov[:, 1, 0]
         bad: BoolArray = ~(cov[:, 0, 0] > 0) | ~(det > 0) | (cov[:, 0, 1] != cov[:, 1, 0])
     return bad
+
+
+def _checked_already(cls: type[_T], **values: Any) -> _T:
+    """A ``cls`` (a frozen dataclass of this module) from field values that cannot fail
+    its ``__post_init__`` checks because they are rows of an instance that passed
+    them, built without running them again (missing fields take their defaults).
+
+    The association derives several of these per window from arrays of thousands
+    of rows (a subsample, the depth hypotheses' candidates); the checks' finite and
+    positive-definite scans of them were a sizeable part of its cost.
+    """
+    obj = object.__new__(cls)
+    for f in fields(cls):  # type: ignore[arg-type]
+        object.__setattr__(obj, f.name, values.get(f.name, f.default))
+    return obj
 
 
 @dataclass(frozen=True)
@@ -109,14 +126,19 @@ class Observations:
         return len(self.track_index)
 
     def subset(self, index: IntArray) -> Observations:
-        """The observations at ``index`` (int64, in that order)."""
+        """The observations at ``index`` (int64, in that order).
+
+        Rows of checked observations pass every check, so none runs again.
+        """
         def pick(a: FloatArray | None) -> FloatArray | None:
             return None if a is None else a[index]
 
-        return Observations(self.track_index[index], self.t_s[index], self.point_enu[index],
-                            pick(self.cov_enu), pick(self.camera_enu), pick(self.az_min_rad),
-                            pick(self.az_max_rad), pick(self.height_m),
-                            pick(self.camera_height_m), self.height_is_foot)
+        return _checked_already(
+            Observations, track_index=self.track_index[index], t_s=self.t_s[index],
+            point_enu=self.point_enu[index], cov_enu=pick(self.cov_enu),
+            camera_enu=pick(self.camera_enu), az_min_rad=pick(self.az_min_rad),
+            az_max_rad=pick(self.az_max_rad), height_m=pick(self.height_m),
+            camera_height_m=pick(self.camera_height_m), height_is_foot=self.height_is_foot)
 
     @classmethod
     def build(cls, track_index: npt.ArrayLike, t_s: npt.ArrayLike, point_enu: npt.ArrayLike,
@@ -213,6 +235,19 @@ class CandidateRows:
 
     def __len__(self) -> int:
         return len(self.obs_index)
+
+    def of_observations(self, n: int) -> CandidateRows:
+        """These rows, of the ``(K + 1) n`` depth hypotheses of ``n`` > 0 observations
+        (:func:`pgg.grounding.likelihood.bleed_observations`: row ``k n + o`` is
+        observation o under hypothesis k), as rows of the observations, each with its
+        hypothesis as ``depth_sample``.
+
+        The fields kept passed the checks, and indices ``% n`` and ``// n`` of checked
+        ones cannot fail them, so none runs again.
+        """
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(obs_index=self.obs_index % n, depth_sample=self.obs_index // n)
+        return _checked_already(CandidateRows, **values)
 
     @classmethod
     def empty(cls) -> CandidateRows:
