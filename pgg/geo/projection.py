@@ -34,6 +34,35 @@ DepthSource = Literal["stereo", "lidar", "given"]
 DEPTH_SOURCES: tuple[str, ...] = ("stereo", "lidar", "given")
 
 
+def _world_from_camera(world_from_body_rot: npt.ArrayLike, body_from_camera: Rigid, n: int,
+                       rot_index: npt.ArrayLike | None) -> tuple[FloatArray, FloatArray]:
+    """The checked ENU-from-body rotations (N, 3, 3) of N detections and their
+    ENU-from-camera rotations (N, 3, 3).
+
+    With ``rot_index`` (N,), ``world_from_body_rot`` holds one rotation per pose
+    (P, 3, 3) and detection i was taken from pose ``rot_index[i]``: a window's
+    hundreds of detections share its tens of poses, so each pose's rotation is
+    checked and composed with the mount once (each row's arithmetic is the same,
+    so the values are the same to the bit).
+    """
+    field = "world_from_body_rot"
+    if rot_index is None:
+        r_wb = as_matrices(world_from_body_rot, field, n)
+        check_rotations(r_wb, field)
+        return r_wb, r_wb @ body_from_camera.rotation
+    r_pose = np.asarray(world_from_body_rot, dtype=np.float64)
+    if r_pose.ndim != 3 or r_pose.shape[1:] != (3, 3):
+        raise InvalidInput(field, f"expected shape (P, 3, 3) with rot_index, got {r_pose.shape}")
+    r_pose = as_matrices(r_pose, field, len(r_pose))
+    check_rotations(r_pose, field)
+    idx = np.asarray(rot_index)
+    if idx.shape != (n,) or idx.dtype.kind not in "iu" or (
+            n and not (int(idx.min()) >= 0 and int(idx.max()) < len(r_pose))):
+        raise InvalidInput("rot_index", f"expected ({n},) integers in [0, {len(r_pose)}), got "
+                                        f"{idx.dtype} {idx.shape}")
+    return r_pose[idx], (r_pose @ body_from_camera.rotation)[idx]
+
+
 @dataclass(frozen=True)
 class ProjectedPoints:
     """N projected observations as parallel arrays (shapes are checked).
@@ -108,7 +137,8 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
                    depth_source: DepthSource, sigma_pos_m: npt.ArrayLike,
                    sigma_yaw_rad: npt.ArrayLike, sigma_disp_px: float = 0.5,
                    sigma_px: float = 1.0, sigma_depth_rel: float = 0.02,
-                   sigma_depth_m: npt.ArrayLike | None = None) -> ProjectedPoints:
+                   sigma_depth_m: npt.ArrayLike | None = None,
+                   rot_index: npt.ArrayLike | None = None) -> ProjectedPoints:
     """Back-project N detections to ENU points with covariances.
 
     Args:
@@ -128,6 +158,9 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
         sigma_depth_m: (N,) per-detection depth 1-sigma in metres that overrides
             the depth model where finite (NaN: use the model); e.g. LiDAR points
             or a ground-plane intersection whose sigma the perception stage knows.
+        rot_index: (N,) index of each detection's rotation in ``world_from_body_rot``,
+            which is then (P, 3, 3), one per pose; None: one per detection (or one
+            for all).
 
     Raises:
         InvalidInput: naming the field (and index) of a bad shape, NaN/inf,
@@ -144,8 +177,7 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
     z = as_vector(depth_m, "depth_m", n)
     if np.any(z <= 0.0):
         raise InvalidInput("depth_m", f"must be > 0 metres at index {first_bad(z <= 0.0)}")
-    r_wb = as_matrices(world_from_body_rot, "world_from_body_rot", n)
-    check_rotations(r_wb, "world_from_body_rot")
+    r_wb, r_wc = _world_from_camera(world_from_body_rot, body_from_camera, n, rot_index)
     pos = np.asarray(body_pos_enu, dtype=np.float64)
     pos = as_points(np.broadcast_to(pos, (n, 3)) if pos.shape == (3,) else pos, "body_pos_enu", 3)
     if pos.shape[0] != n:
@@ -177,7 +209,6 @@ def project_pixels(frame: EnuFrame, camera: CameraModel, body_from_camera: Rigid
     c_uvz[:, 2, 2] = sigma_z**2
     cov_cam = jac @ c_uvz @ np.swapaxes(jac, 1, 2)
 
-    r_wc = r_wb @ body_from_camera.rotation
     dirs = np.column_stack([xy, np.ones(n)])
     point_cam = z[:, None] * dirs
     camera_enu = pos + r_wb @ body_from_camera.translation
@@ -216,7 +247,8 @@ def check_bboxes(bboxes_xyxy_px: npt.ArrayLike, camera: CameraModel) -> FloatArr
 
 def bearing_interval(camera: CameraModel, body_from_camera: Rigid,
                      world_from_body_rot: npt.ArrayLike,
-                     bboxes_xyxy_px: npt.ArrayLike) -> FloatArray:
+                     bboxes_xyxy_px: npt.ArrayLike,
+                     rot_index: npt.ArrayLike | None = None) -> FloatArray:
     """ENU azimuth interval (N, 2) ``[min, max]`` rad spanned by each bbox's width.
 
     The rays through the left and right edges at the bbox's vertical centre
@@ -230,10 +262,16 @@ def bearing_interval(camera: CameraModel, body_from_camera: Rigid,
         body_from_camera: camera optical frame -> body.
         world_from_body_rot: (N, 3, 3) or one (3, 3) ENU-from-body rotation.
         bboxes_xyxy_px: (N, 4) ``(x0, y0, x1, y1)`` pixels.
+        rot_index: as for :func:`project_pixels` (the rotations are then also
+            checked, once per pose).
     """
     box = check_bboxes(bboxes_xyxy_px, camera)
     n = box.shape[0]
-    r_wc = as_matrices(world_from_body_rot, "world_from_body_rot", n) @ body_from_camera.rotation
+    if rot_index is None:
+        r_wc = (as_matrices(world_from_body_rot, "world_from_body_rot", n)
+                @ body_from_camera.rotation)
+    else:
+        r_wc = _world_from_camera(world_from_body_rot, body_from_camera, n, rot_index)[1]
     yc = np.clip(0.5 * (box[:, 1] + box[:, 3]), 0.0, camera.height_px)
     x0 = np.clip(box[:, 0], 0.0, camera.width_px)
     x1 = np.clip(box[:, 2], 0.0, camera.width_px)

@@ -274,13 +274,14 @@ def _prepare(osm_map: OsmMap, window: Window, state: RecordingState,
     # _check_projected names the detection.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         try:
-            proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+            proj = project_pixels(osm_map.frame, camera, mount, rot_f, pos_f[fi], pixels,
                                   flat.depth[keep], depth_source=source,
                                   sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
                                   sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
                                   sigma_depth_m=(flat.depth_sigma[keep]
-                                                 if np.isfinite(flat.depth_sigma).any() else None))
-            az = bearing_interval(camera, mount, rot_f[fi], bbox)
+                                                 if np.isfinite(flat.depth_sigma).any() else None),
+                                  rot_index=fi)
+            az = bearing_interval(camera, mount, rot_f, bbox, rot_index=fi)
             # Heights above the robot's own ground level (ground_height): along the local
             # vertical, from the body height below the pose. A pose error moves point and
             # ground together.

@@ -256,3 +256,40 @@ def test_attitude_must_be_a_rotation() -> None:
                        depth_source="given", sigma_pos_m=0.0, sigma_yaw_rad=0.0)
     assert info.value.field == "world_from_body_rot"
     assert "index 1" in info.value.reason
+
+
+def test_rotations_per_pose_give_the_per_detection_bits() -> None:
+    # rot_index: one rotation per pose, indexed per detection; the same arithmetic
+    # per row, so the same bits as passing each detection its own copy
+    rng = np.random.default_rng(7)
+    r_pose = Rotation.from_euler("ZYX", rng.uniform(-3.0, 3.0, (6, 3))).as_matrix()
+    fi = rng.integers(0, 6, 50)
+    px = np.column_stack([rng.uniform(0.0, 1392.0, 50), rng.uniform(0.0, 512.0, 50)])
+    z = rng.uniform(2.0, 150.0, 50)
+    pos = rng.normal(0.0, 50.0, (50, 3))
+    args = dict(depth_source="stereo", sigma_pos_m=0.3, sigma_yaw_rad=0.01)
+    each = project_pixels(FRAME, LENS, MOUNT, r_pose[fi], pos, px, z, **args)
+    shared = project_pixels(FRAME, LENS, MOUNT, r_pose, pos, px, z, rot_index=fi, **args)
+    for name in ("point_enu", "cov_enu", "camera_enu", "ray_enu"):
+        assert getattr(each, name).tobytes() == getattr(shared, name).tobytes(), name
+    boxes = np.column_stack([px - 20.0, px + 20.0])
+    assert (bearing_interval(LENS, MOUNT, r_pose[fi], boxes).tobytes()
+            == bearing_interval(LENS, MOUNT, r_pose, boxes, rot_index=fi).tobytes())
+
+
+@pytest.mark.parametrize("rot_index", [[0, 2], [0], [0.0, 1.0], [-1, 0]])
+def test_rot_index_must_index_the_poses(rot_index: list[float]) -> None:
+    r_pose = np.stack([yaw_matrix(0.0), yaw_matrix(1.0)])
+    with pytest.raises(InvalidInput) as err:
+        project_pixels(FRAME, CAM, MOUNT, r_pose, np.zeros((2, 3)), [[600.0, 500.0]] * 2,
+                       [10.0, 10.0], depth_source="given", sigma_pos_m=0.0,
+                       sigma_yaw_rad=0.0, rot_index=np.asarray(rot_index))
+    assert err.value.field == "rot_index"
+
+
+def test_rot_index_checks_each_pose_rotation() -> None:
+    r_pose = np.stack([yaw_matrix(0.0), 2.0 * yaw_matrix(1.0)])
+    with pytest.raises(InvalidInput, match="proper rotation"):
+        project_pixels(FRAME, CAM, MOUNT, r_pose, np.zeros((1, 3)), [[600.0, 500.0]], [10.0],
+                       depth_source="given", sigma_pos_m=0.0, sigma_yaw_rad=0.0,
+                       rot_index=np.array([0]))
