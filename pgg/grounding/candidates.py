@@ -135,7 +135,7 @@ def candidate_rows(osm_map: OsmMap, kind: Literal["building", "path"], obs: Obse
         hyp = bleed_observations(obs, config)
         rows = _candidate_rows(osm_map, kind, hyp, config,
                                None if view is None else np.tile(view, len(hyp) // n))
-        return rows.of_observations(n)
+        return rows.of_observations(hyp, n)
     return _candidate_rows(osm_map, kind, obs, config, view)
 
 

@@ -246,7 +246,8 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
         obs: N observations.
         rows: M candidate rows (``rows.obs_index`` indexes ``obs``); with
             ``depth_sample`` set (``depth_bleed``), each row's distance is from that
-            depth hypothesis of its observation (:func:`bleed_observations`).
+            depth hypothesis of its observation (:func:`bleed_observations`, or
+            ``rows.hypotheses`` where the rows carry them).
         config: association parameters.
 
     Returns:
@@ -264,7 +265,8 @@ def log_likelihoods(obs: Observations, rows: CandidateRows, config: AssociationC
         if len(rows) and int(rows.depth_sample.max()) >= len(log_w):
             raise InvalidInput("candidates.depth_sample", f"must be < {len(log_w)} "
                                                           "(config.bleed_samples + 1)")
-        hyp = bleed_observations(obs, config)
+        # the candidate query measured the rows from these hypotheses already
+        hyp = rows.hypotheses if rows.hypotheses is not None else bleed_observations(obs, config)
         q, q_r = _squared_distances(hyp, rows.depth_sample * n + oi, rows, config)
         ll = log_w[rows.depth_sample] + log_kernel(q, config)
         per_hyp = log_w[:, None] + log_kernel(q_r, config).reshape(len(log_w), n)

@@ -188,6 +188,10 @@ class CandidateRows:
             candidate's surface within the detection's reach to that of a reference
             way crossing it (``surface_extent``,
             :func:`pgg.grounding.feature_geometry.extent_ratios`), or None.
+        hypotheses: the ``(K + 1) N`` depth hypotheses of the N observations that
+            ``depth_sample`` numbers (row ``k N + o``), where the rows were measured
+            from them (:meth:`of_observations`), so that scoring the rows does not
+            compute them again; None: the scoring computes them where it needs them.
     """
 
     obs_index: IntArray
@@ -201,6 +205,7 @@ class CandidateRows:
     wedge_coverage: FloatArray | None = None
     leaked: BoolArray | None = None
     log_extent: FloatArray | None = None
+    hypotheses: Observations | None = None
 
     def __post_init__(self) -> None:
         m = len(self.obs_index) if isinstance(self.obs_index, np.ndarray) else -1
@@ -236,17 +241,18 @@ class CandidateRows:
     def __len__(self) -> int:
         return len(self.obs_index)
 
-    def of_observations(self, n: int) -> CandidateRows:
-        """These rows, of the ``(K + 1) n`` depth hypotheses of ``n`` > 0 observations
-        (:func:`pgg.grounding.likelihood.bleed_observations`: row ``k n + o`` is
-        observation o under hypothesis k), as rows of the observations, each with its
-        hypothesis as ``depth_sample``.
+    def of_observations(self, hypotheses: Observations, n: int) -> CandidateRows:
+        """These rows, of ``hypotheses``, the ``(K + 1) n`` depth hypotheses of ``n`` > 0
+        observations (:func:`pgg.grounding.likelihood.bleed_observations`: row
+        ``k n + o`` is observation o under hypothesis k), as rows of the observations,
+        each with its hypothesis as ``depth_sample``; they keep ``hypotheses``.
 
         The fields kept passed the checks, and indices ``% n`` and ``// n`` of checked
         ones cannot fail them, so none runs again.
         """
         values = {f.name: getattr(self, f.name) for f in fields(self)}
-        values.update(obs_index=self.obs_index % n, depth_sample=self.obs_index // n)
+        values.update(obs_index=self.obs_index % n, depth_sample=self.obs_index // n,
+                      hypotheses=hypotheses)
         return _checked_already(CandidateRows, **values)
 
     @classmethod

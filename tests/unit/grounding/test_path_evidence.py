@@ -3,6 +3,7 @@ tempering, bearing-wedge coverage and mask leaks onto touching ways."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -203,3 +204,19 @@ def test_leaked_rows_stand_for_the_touching_way(street: OsmMap) -> None:
     assert ll[rows.leaked][0] == pytest.approx(max(direct + math.log(0.2), float(
         log_likelihoods(obs, rows, cfg)[1][0])), rel=1e-12)
     assert candidate_rows(street, "path", obs, cfg.ablate("mask_leak")).leaked is None
+
+
+def test_rows_keep_the_depth_hypotheses_they_were_measured_from(street: OsmMap) -> None:
+    # the scoring reuses the candidate query's hypotheses: the same bits as computing
+    # them again
+    cfg = AssociationConfig.default(path_wedge=False, min_radius_m=2.0, radius_m=5.0)
+    obs = Observations.build([0, 0, 1], [0.0, 0.1, 0.0],
+                             [[0.0, 99.0], [1.0, 102.0], [3.0, 118.0]],
+                             [np.eye(2) * 0.3] * 3, [[0.0, 80.0]] * 3, [1.0] * 3, [2.0] * 3)
+    rows = candidate_rows(street, "path", obs, cfg)
+    assert rows.depth_sample is not None and rows.hypotheses is not None
+    assert rows.hypotheses.point_enu.tobytes() == bleed_observations(obs, cfg).point_enu.tobytes()
+    bare = dataclasses.replace(rows, hypotheses=None)
+    for got, want in zip(log_likelihoods(obs, rows, cfg), log_likelihoods(obs, bare, cfg),
+                         strict=True):
+        assert got.tobytes() == want.tobytes()
