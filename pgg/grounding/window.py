@@ -17,8 +17,10 @@ persons, counts, facts) live here; the configuration, state and result types in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from itertools import chain
 from typing import Literal
 
 import numpy as np
@@ -85,10 +87,14 @@ def _flatten(window: Window) -> _Flat:
              for f, fr in enumerate(frames) for d, det in enumerate(fr.detections)]
     frame = np.repeat(np.arange(len(frames), dtype=np.int64),
                       [len(fr.detections) for fr in frames])
-    bbox = np.array([det.bbox_xyxy_px for det in dets], np.float64).reshape(-1, 4)
-    # None becomes NaN in a float64 array
+    # numpy reads one flat run of floats ~1.6x faster than a list of 4-tuples
+    bbox = np.fromiter(chain.from_iterable([det.bbox_xyxy_px for det in dets]), np.float64,
+                       4 * len(dets)).reshape(-1, 4)
+    # None becomes NaN in a float64 array; the depth sigma is mostly None, which numpy
+    # converts slower than a NaN given
     depth = np.array([det.depth_m for det in dets], np.float64)
-    sigma = np.array([det.depth_sigma_m for det in dets], np.float64)
+    sigma = np.array([math.nan if det.depth_sigma_m is None else det.depth_sigma_m
+                      for det in dets], np.float64)
     point = np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, (bbox[:, 1] + bbox[:, 3]) / 2])
     given = [i for i, det in enumerate(dets) if det.point_px is not None]
     if given:
