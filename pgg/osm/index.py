@@ -388,19 +388,19 @@ class EdgeIndex:
         hi = start + np.maximum(width, 0.0) + _FAN_SPAN_MARGIN_RAD
         every = ((np.abs(width) > np.pi - 0.05)
                  | (np.minimum(np.hypot(ex_a, ey_a), np.hypot(ex_b, ey_b)) < _FAN_NEAR_M))
-        n_of = fan_n[gi]
-        last = len(rx) - 1
-        rays, pairs = [], []
-        for j in range(int(fan_n.max())):
-            ray = np.minimum(f + j, last)
-            rho = wrap(ray_th[ray] - ray_th[f])
-            meets = every | (((rho >= lo) & (rho <= hi))
-                             | ((rho + 2.0 * np.pi >= lo) & (rho + 2.0 * np.pi <= hi))
-                             | ((rho - 2.0 * np.pi >= lo) & (rho - 2.0 * np.pi <= hi)))
-            sel = np.flatnonzero(meets & (n_of > j))
-            rays.append(ray[sel])
-            pairs.append(sel)
-        ray_all, pair_all = np.concatenate(rays), np.concatenate(pairs)
+        # every (pair, j-th ray of its fan) at once, (G, J) with J <= FAN_MAX: a few
+        # hundred pairs a window, where a loop over j paid numpy's per-call cost
+        # J times per step; the tests are elementwise, so the same bits
+        j = np.arange(int(fan_n.max()) if len(gi) else 0)
+        ray = np.minimum(f[:, None] + j, len(rx) - 1)
+        rho = wrap((ray_th[ray] - ray_th[f][:, None]).ravel()).reshape(ray.shape)  # wrap: 1-D
+        lo, hi = lo[:, None], hi[:, None]
+        meets = every[:, None] | (((rho >= lo) & (rho <= hi))
+                                  | ((rho + 2.0 * np.pi >= lo) & (rho + 2.0 * np.pi <= hi))
+                                  | ((rho - 2.0 * np.pi >= lo) & (rho - 2.0 * np.pi <= hi)))
+        pair_all, j_of = np.nonzero(meets & (fan_n[gi][:, None] > j))
+        ray_all = ray[pair_all, j_of]
+        # a pair's rays differ, so the keys are unique: ray-major, pairs in order
         order = np.argsort(ray_all * max(len(gi), 1) + pair_all, kind="stable")
         return ray_all[order].astype(np.int64, copy=False), ei[pair_all[order]]
 
