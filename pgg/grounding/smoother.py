@@ -111,7 +111,8 @@ def forward(t_s: FloatArray, z: FloatArray, R: FloatArray, accel_var: float,
     else:
         start = (float(prior.t_s), np.asarray(prior.x, np.float64).tolist(),
                  np.asarray(prior.P, np.float64)[_TRIU].tolist())
-        dts = [0.0, *np.diff(t_s, prepend=start[0]).tolist()]
+        # np.diff's prepend would copy the track to subtract one float more
+        dts = [0.0, float(t_s[0]) - start[0], *np.diff(t_s).tolist()]
     xs, ps, gains, resid, s_inv = _forward(t_s.tolist(), z.tolist(), R.tolist(), accel_var,
                                            init_speed_var, start)
     head = 0 if prior is None else 1  # the prior's step is not an observation's

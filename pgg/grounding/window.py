@@ -517,7 +517,8 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"],
                              None if heights is None else heights[:, 0],
                              None if heights is None else heights[:, 1],
                              height_is_foot=kind == "building")
-    prior = [w.beliefs.get(str(u), TrackBelief.new(cfg.association))
+    fresh = TrackBelief.new(cfg.association)  # immutable: one for every new track
+    prior = [w.beliefs.get(str(u), fresh)
              for (w, _), unique in zip(parts, names_of, strict=True) for u in unique]
     posterior = associate(osm_map, kind, prior, obs, cfg.association)
     a = cfg.association
