@@ -17,8 +17,10 @@ persons, counts, facts) live here; the configuration, state and result types in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
+from itertools import chain
 from typing import Literal
 
 import numpy as np
@@ -86,10 +88,14 @@ def _flatten(window: Window) -> _Flat:
              for f, fr in enumerate(frames) for d, det in enumerate(fr.detections)]
     frame = np.repeat(np.arange(len(frames), dtype=np.int64),
                       [len(fr.detections) for fr in frames])
-    bbox = np.array([det.bbox_xyxy_px for det in dets], np.float64).reshape(-1, 4)
-    # None becomes NaN in a float64 array
+    # numpy reads one flat run of floats ~1.6x faster than a list of 4-tuples
+    bbox = np.fromiter(chain.from_iterable([det.bbox_xyxy_px for det in dets]), np.float64,
+                       4 * len(dets)).reshape(-1, 4)
+    # None becomes NaN in a float64 array; the depth sigma is mostly None, which numpy
+    # converts slower than a NaN given
     depth = np.array([det.depth_m for det in dets], np.float64)
-    sigma = np.array([det.depth_sigma_m for det in dets], np.float64)
+    sigma = np.array([math.nan if det.depth_sigma_m is None else det.depth_sigma_m
+                      for det in dets], np.float64)
     point = np.column_stack([(bbox[:, 0] + bbox[:, 2]) / 2, (bbox[:, 1] + bbox[:, 3]) / 2])
     given = [i for i, det in enumerate(dets) if det.point_px is not None]
     if given:
@@ -347,13 +353,14 @@ def _project(osm_map: OsmMap, camera: CameraModel, mount: Rigid,
     # _check_projected names the detection.
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         try:
-            proj = project_pixels(osm_map.frame, camera, mount, rot_f[fi], pos_f[fi], pixels,
+            proj = project_pixels(osm_map.frame, camera, mount, rot_f, pos_f[fi], pixels,
                                   depth, depth_source=source,
                                   sigma_pos_m=sig_pos_f[fi], sigma_yaw_rad=sig_yaw_f[fi],
                                   sigma_disp_px=cfg.sigma_disp_px, sigma_px=cfg.sigma_px,
                                   sigma_depth_m=(depth_sigma if np.isfinite(depth_sigma).any()
-                                                 else None))
-            az = bearing_interval(camera, mount, rot_f[fi], bbox)
+                                                 else None),
+                                  rot_index=fi)
+            az = bearing_interval(camera, mount, rot_f, bbox, rot_index=fi)
             # Heights above the robot's own ground level (ground_height): along the local
             # vertical, from the body height below the pose. A pose error moves point and
             # ground together.
@@ -590,7 +597,8 @@ def _associate(osm_map: OsmMap, kind: Literal["building", "path"],
                              None if heights is None else heights[:, 0],
                              None if heights is None else heights[:, 1],
                              height_is_foot=kind == "building")
-    prior = [w.beliefs.get(str(u), TrackBelief.new(cfg.association))
+    fresh = TrackBelief.new(cfg.association)  # immutable: one for every new track
+    prior = [w.beliefs.get(str(u), fresh)
              for (w, _), unique in zip(parts, names_of, strict=True) for u in unique]
     posterior = associate(osm_map, kind, prior, obs, cfg.association)
     a = cfg.association
