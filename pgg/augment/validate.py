@@ -66,6 +66,9 @@ _SPEED_UNIT = re.compile(
 _LENGTH_UNIT = re.compile(r"\s*(?:m|metres?|meters?)(?!\w|/)", re.IGNORECASE)
 _PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
 _SENTENCE_START = re.compile(r"(?:^|[.!?:;]\s+|\n\s*|[\"“(]\s*)$")
+_LOOKBACK = 64
+"""Characters before a word that :func:`_sentence_initial` reads (a longer run of
+blanks before it reads as no sentence start)."""
 
 
 @dataclass(frozen=True)
@@ -236,7 +239,7 @@ def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         while (i + len(run) < len(words) and _name_like(words[i + len(run)].group(0))
                and text[run[-1].end():words[i + len(run)].start()].strip() == ""):
             run.append(words[i + len(run)])
-        initial = bool(_SENTENCE_START.search(text[:run[0].start()]))
+        initial = _sentence_initial(text, run[0].start())
         i += len(run)
         if initial and len(run) == 1 and not _caseless(run[0].group(0)):
             continue
@@ -245,6 +248,16 @@ def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         if bad and " ".join(bad) not in found:
             found.append(" ".join(bad))
     return found
+
+
+def _sentence_initial(text: str, start: int) -> bool:
+    """Whether the word at ``start`` begins a sentence (or a quote, a bracket, a line).
+
+    Reads a bounded look-back (:data:`_LOOKBACK` characters) rather than the whole
+    prefix: a search over ``text[:start]`` per capitalised word made the check
+    quadratic, seconds of CPU on a 100 kB answer that no deadline can interrupt.
+    """
+    return start == 0 or bool(_SENTENCE_START.search(text, max(0, start - _LOOKBACK), start))
 
 
 def _caseless(word: str) -> bool:

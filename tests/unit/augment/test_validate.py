@@ -122,3 +122,19 @@ def test_baseline_overlap_by_hand() -> None:
     assert baseline_overlap(GOOD, BASELINE) == pytest.approx(7 / 9)
     assert baseline_overlap("anything", "") == 1.0
     assert check("Person_01 walks.", [], None, "").dropped_baseline is False
+
+
+def test_the_check_is_linear_in_the_text_length() -> None:
+    """A long answer is checked in time proportional to its length: the check runs on the
+    event loop, where no deadline interrupts it (it was quadratic: 11 s for 100 kB)."""
+    import time
+
+    def seconds(n: int) -> float:
+        text = GOOD + " A person walks. Cars pass." * n
+        t0 = time.perf_counter()
+        assert check(text, FACTS, COUNTS, BASELINE).ok
+        return time.perf_counter() - t0
+
+    seconds(100)  # warm the regex cache
+    small, large = seconds(400), seconds(4000)
+    assert large < 3.0 and large < 30 * max(small, 1e-3), (small, large)
