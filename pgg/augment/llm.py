@@ -26,6 +26,7 @@ malformed or unauthorised (other 4xx) raises :class:`~pgg.errors.InvalidInput`.
 from __future__ import annotations
 
 import asyncio
+import json
 import random
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
@@ -66,6 +67,10 @@ class LlmSettings:
         breaker_failures: consecutive failed calls (retries exhausted) that
             open the circuit; while open, calls fail at once.
         breaker_reset_s: how long the circuit stays open before one trial call.
+        max_response_bytes: longest answer body read; a longer one (declared or
+            sent) is refused unread. A completion of ``max_tokens`` tokens is a
+            few kB; a server that ignores the cap must not fill the memory, and
+            every byte of the text is checked on the event loop.
     """
 
     base_url: str
@@ -82,6 +87,7 @@ class LlmSettings:
     backoff_max_s: float = 8.0
     breaker_failures: int = 5
     breaker_reset_s: float = 30.0
+    max_response_bytes: int = 1 << 20
 
     @classmethod
     def open_webui(cls, model: str, api_key: str,
@@ -220,7 +226,7 @@ class ChatClient:
         for attempt in range(s.retries + 1):
             last = attempt == s.retries
             try:
-                response = await self._http.post(s.url, json=body)
+                status, headers, data = await self._post(body)
             except httpx.TimeoutException as exc:
                 if last:
                     raise UpstreamUnavailable(f"LLM timed out ({s.url}): {exc!r}") from exc
@@ -231,18 +237,42 @@ class ChatClient:
                     raise UpstreamUnavailable(f"LLM unreachable ({s.url}): {exc!r}") from exc
                 await self._sleep(self._backoff(attempt, None))
                 continue
-            if response.status_code in RETRY_STATUSES:
+            if status in RETRY_STATUSES:
                 if last:
                     raise UpstreamUnavailable(
-                        f"LLM answered {response.status_code} after {s.retries + 1} tries "
-                        f"({s.url}): {response.text[:200]}")
-                await self._sleep(self._backoff(attempt, response.headers.get("retry-after")))
+                        f"LLM answered {status} after {s.retries + 1} tries "
+                        f"({s.url}): {_head(data)}")
+                await self._sleep(self._backoff(attempt, headers.get("retry-after")))
                 continue
-            if response.status_code >= 400:
-                raise InvalidInput("llm.request", f"{s.url} answered {response.status_code}: "
-                                   f"{response.text[:200]}")
-            return _content(response, s.url)
+            if status >= 400:
+                raise InvalidInput("llm.request", f"{s.url} answered {status}: {_head(data)}")
+            if status >= 300:  # redirects are not followed: the key must not go elsewhere
+                raise UpstreamUnavailable(f"LLM answered {status}, a redirect to "
+                                          f"{headers.get('location')!r} ({s.url}); not followed")
+            return _content(data, s.url)
         raise AssertionError("unreachable")  # pragma: no cover
+
+    async def _post(self, body: dict[str, Any]) -> tuple[int, httpx.Headers, bytes]:
+        """Status, headers and body of one request, the body read up to the byte cap.
+
+        Raises:
+            UpstreamUnavailable: the body is (or says it is) over ``max_response_bytes``.
+            httpx.HTTPError: transport failures and timeouts, for the retry loop.
+        """
+        cap = self.settings.max_response_bytes
+        async with self._http.stream("POST", self.settings.url, json=body) as response:
+            declared = response.headers.get("content-length", "")
+            if declared.isdigit() and int(declared) > cap:
+                raise UpstreamUnavailable(f"LLM answer of {declared} bytes is over the "
+                                          f"{cap} byte cap ({self.settings.url})")
+            chunks, size = [], 0
+            async for chunk in response.aiter_bytes():
+                size += len(chunk)
+                if size > cap:
+                    raise UpstreamUnavailable(f"LLM answer is over the {cap} byte cap "
+                                              f"({self.settings.url})")
+                chunks.append(chunk)
+            return response.status_code, response.headers, b"".join(chunks)
 
     def _backoff(self, attempt: int, retry_after: str | None) -> float:
         s = self.settings
@@ -254,13 +284,18 @@ class ChatClient:
         return self._rng.uniform(0.0, min(s.backoff_max_s, s.backoff_base_s * 2 ** attempt))
 
 
-def _content(response: httpx.Response, url: str) -> str:
+def _head(data: bytes) -> str:
+    """The start of a body, for error messages."""
+    return data[:200].decode("utf-8", "replace")
+
+
+def _content(body: bytes, url: str) -> str:
     try:
-        data = response.json()
+        data = json.loads(body)
         content = data["choices"][0]["message"]["content"]
     except (ValueError, KeyError, IndexError, TypeError) as exc:
         raise UpstreamUnavailable(
-            f"LLM answer is not a chat completion ({url}): {response.text[:200]!r}") from exc
+            f"LLM answer is not a chat completion ({url}): {_head(body)!r}") from exc
     if not isinstance(content, str):
         raise UpstreamUnavailable(f"LLM answer has no text content ({url})")
     return content

@@ -149,3 +149,50 @@ def test_an_open_circuit_refuses_without_a_request(llm: ScriptedLlm) -> None:
     llm.push(Step(status=500), Step(status=500), "back")
     assert asyncio.run(go()) == ["down", "down", "open", "back"]
     assert len(llm.seen) == 3
+
+
+class _Endless(httpx.AsyncByteStream):
+    """A chunked body without a length, 32 MB of it (a server ignoring ``max_tokens``)."""
+
+    def __init__(self) -> None:
+        self.sent = 0
+
+    async def __aiter__(self):  # type: ignore[no-untyped-def]
+        while self.sent < (32 << 20):
+            self.sent += 65536
+            yield b" " * 65536
+
+
+@pytest.mark.parametrize("declared", [True, False])
+def test_an_answer_over_the_byte_cap_is_refused_unread(declared: bool) -> None:
+    stream = _Endless()
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        headers = {"content-length": str(10**9)} if declared else {}
+        return httpx.Response(200, headers=headers, stream=stream)
+
+    async def go() -> str:
+        settings = dataclasses.replace(LlmSettings.vllm("m"), max_response_bytes=1 << 20)
+        async with ChatClient(settings, transport=httpx.MockTransport(handler)) as client:
+            return await client.complete(MESSAGES)
+
+    with pytest.raises(UpstreamUnavailable, match="byte cap"):
+        asyncio.run(go())
+    assert stream.sent <= (2 << 20)  # read up to the cap, not the whole body
+
+
+def test_a_redirect_is_not_followed_and_named() -> None:
+    seen: list[httpx.Request] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        seen.append(request)
+        return httpx.Response(302, headers={"location": "http://elsewhere.example/x"})
+
+    async def go() -> str:
+        settings = LlmSettings.vllm("m", api_key="secret")
+        async with ChatClient(settings, transport=httpx.MockTransport(handler)) as client:
+            return await client.complete(MESSAGES)
+
+    with pytest.raises(UpstreamUnavailable, match=r"302, a redirect to 'http://elsewhere"):
+        asyncio.run(go())
+    assert len(seen) == 1
