@@ -38,12 +38,17 @@ class AugmentSettings:
         structured: request the JSON-schema answer (``response_format``); turn
             off for servers or models that reject it.
         prompt_version: which ``prompts/<version>.txt`` to use.
+        max_chars: longest description taken from the model (characters); a
+            longer one is refused unchecked and re-prompted. A description is a
+            few hundred characters; the check runs on the event loop, where the
+            deadline cannot interrupt it, so its input stays short.
     """
 
     max_repairs: int = 2
     deadline_s: float = 60.0
     structured: bool = True
     prompt_version: str = DEFAULT_PROMPT
+    max_chars: int = 4000
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,10 @@ async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[s
             if done is not None:
                 return done
         except TimeoutError:
+            # cancelled inside complete(), which counts only its own failures: a model
+            # that never finishes (or trickles bytes under the read timeout) must open
+            # the circuit too, or every window waits out the whole deadline
+            client.breaker.record_failure()
             progress.reason = f"LLM exceeded the {settings.deadline_s:g} s deadline"
         except PggError as exc:  # UpstreamUnavailable, CircuitOpen, InvalidInput, NotFound
             progress.reason = f"{type(exc).__name__}: {exc.message}"
@@ -119,7 +128,8 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
     for attempt in range(settings.max_repairs + 1):
         content = await client.complete(messages, json_schema=schema)
         text = parse_answer(content)
-        verdict = (check(text, sheet, baseline=baseline) if text is not None
+        too_long = text is not None and len(text) > settings.max_chars
+        verdict = (check(text, sheet, baseline=baseline) if text is not None and not too_long
                    else Verdict(ok=False))
         if verdict.ok and text is not None:
             return Augmented(text=text, path="llm" if attempt == 0 else "llm_repaired",
@@ -127,10 +137,11 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
                              repaired=tuple(dict.fromkeys(progress.repaired)))
         progress.repaired += [*verdict.missing, *verdict.foreign] + (
             ["baseline dropped"] if verdict.dropped_baseline else []) + (
-            ["answer not the requested JSON"] if text is None else [])
+            ["answer not the requested JSON"] if text is None else []) + (
+            [f"answer over {settings.max_chars} characters"] if too_long else [])
         if attempt == settings.max_repairs:
             break
-        messages = [*messages, {"role": "assistant", "content": content},
+        messages = [*messages, {"role": "assistant", "content": content[:settings.max_chars]},
                     prompt.repair_message(verdict, baseline)]
         progress.repairs += 1
     progress.reason = f"LLM answer failed the check after {progress.repairs} repairs"

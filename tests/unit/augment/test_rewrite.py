@@ -119,3 +119,34 @@ def test_the_circuit_opens_after_repeated_failures(llm: ScriptedLlm) -> None:
     assert all(r.verdict.ok and r.text == TEMPLATE for r in results)
     assert len(llm.seen) == 3  # the last two never reached the server
     assert all(r.reason is not None and r.reason.startswith("CircuitOpen") for r in results[3:])
+
+
+def test_deadline_overruns_open_the_circuit(llm: ScriptedLlm) -> None:
+    """A model slower than the deadline but within its read timeout (or trickling bytes)
+    fails every window at the deadline; those failures count, so the circuit opens and
+    later windows fall back at once instead of each waiting out the deadline."""
+    async def go() -> list[Augmented]:
+        out = []
+        async with ChatClient(settings(llm.base_url, read_timeout_s=5.0, breaker_failures=2,
+                                       breaker_reset_s=60.0)) as client:
+            for _ in range(4):
+                out.append(await augment(BASELINE, FACTS, COUNTS, client,
+                                         AugmentSettings(deadline_s=0.2)))
+        return out
+
+    llm.push(*[Step(content=answer(GOOD), delay_s=0.5)] * 4)
+    results = asyncio.run(go())
+    assert all(r.path == "template" and r.verdict.ok for r in results)
+    assert len(llm.seen) == 2
+    assert [r.reason is not None and r.reason.startswith("CircuitOpen") for r in results] == [
+        False, False, True, True]
+
+
+def test_an_overlong_description_is_refused_unchecked(llm: ScriptedLlm) -> None:
+    long = GOOD + " A person walks." * 400
+    llm.push(answer(long), answer(GOOD))
+    out = rewrite(llm, AugmentSettings(max_chars=2000))
+    assert (out.text, out.path, out.repairs) == (GOOD, "llm_repaired", 1)
+    assert out.repaired == ("answer over 2000 characters",)
+    echoed = llm.seen[1].body["messages"][-2]
+    assert echoed["role"] == "assistant" and len(echoed["content"]) <= 2000
