@@ -15,7 +15,10 @@ Three rules, each a cheap lexical test (no model):
   "The Kunsthaus" is checked word by word; a lone sentence-initial word is not,
   since "Pedestrians" and "Nearby" start sentences too -- a known blind spot),
   and every word in a script without letter case ("新宿駅", "الكورنيش"): names
-  on a map of Japan or Egypt have no capitals to tell them by.
+  on a map of Japan or Egypt have no capitals to tell them by. A speed in m/s,
+  mph or knots is converted and checked as a speed in km/h, and a speed stated
+  right after a pseudonym must be that person's (not another fact's speed, nor
+  a number the baseline carries).
 * **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
   content words (crudely stemmed) survive in the text.
 """
@@ -63,6 +66,15 @@ _WORD = re.compile(r"[^\W\d_][\w'\u2019-]*")
 _NUMBER = re.compile(r"(?<![\w.,])(\d+(?:[.,]\d+)?)(?![\w]|[.,]\d)")
 _SPEED_UNIT = re.compile(
     r"\s*(?:km/h|kmh|kph|km per hour|kilomet(?:er|re)s? (?:per|an) hour)", re.IGNORECASE)
+_OTHER_SPEED_UNITS: tuple[tuple[re.Pattern[str], float], ...] = (
+    (re.compile(r"\s*(?:m/s|mps|met(?:er|re)s? (?:per|a) second)(?!\w)", re.IGNORECASE), 3.6),
+    (re.compile(r"\s*(?:mph|miles? (?:per|an) hour)(?!\w)", re.IGNORECASE), 1.609344),
+    (re.compile(r"\s*(?:knots?|kn|kts?)(?!\w)", re.IGNORECASE), 1.852),
+)
+"""Speed units other than km/h, with the factor to km/h: a speed stated in them is
+read as a speed (and checked in km/h), not as a bare number the facts happen to hold
+("5 km/h (5 m/s)" says 18 km/h)."""
+_CLAUSE_END = re.compile(r"[.!?;](?:\s|$)")
 _LENGTH_UNIT = re.compile(r"\s*(?:m|metres?|meters?)(?!\w|/)", re.IGNORECASE)
 _PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
 _SENTENCE_START = re.compile(r"(?:^|[.!?:;]\s+|\n\s*|[\"“(]\s*)$")
@@ -205,7 +217,18 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
             continue
         if not any(abs(value - s) <= SPEED_TOLERANCE_KMH for s in speeds):
             out.append(f"speed: {m.group(1)} km/h")
+    for unit, to_kmh in _OTHER_SPEED_UNITS:
+        for m in re.finditer(rf"{number}(?={unit.pattern})", scrubbed, re.IGNORECASE):
+            speed_spans.add(m.start(1))
+            value = _number_value(m.group(1))
+            if value is None or value in base_numbers:
+                continue
+            if not any(abs(value * to_kmh - s) <= SPEED_TOLERANCE_KMH for s in speeds):
+                said = m.group(1) + unit.match(scrubbed, m.end()).group(0)  # type: ignore[union-attr]
+                out.append(f"speed: {said.strip()} ({value * to_kmh:.0f} km/h)")
     for m in re.finditer(rf"{number}(?={_LENGTH_UNIT.pattern})", scrubbed, re.IGNORECASE):
+        if m.start(1) in speed_spans:
+            continue
         speed_spans.add(m.start(1))
         value = _number_value(m.group(1))
         if value is not None and value not in base_numbers and value not in distances:
@@ -220,7 +243,57 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
                 and float(NUMBER_WORDS[word]) not in allowed):
             out.append(f"number: {m.group(0)}")
     out += [f"name: {n}" for n in _foreign_names(scrubbed, sheet, baseline)]
+    out += _misattributed_speeds(text, sheet, baseline)
     return out
+
+
+def _misattributed_speeds(text: str, sheet: FactSheet, baseline: str) -> list[str]:
+    """Speeds stated right after a person's pseudonym (up to the next pseudonym or the
+    clause's end) of which none is that person's: "Person_01 walks at 12 km/h" where
+    Person_01 walks at 5 and Person_02 at 12. Each number is some fact's speed, so the
+    other rules pass it. A pairing the baseline itself makes is the robot's and kept."""
+    speed_of = {p.pseudonym.lower(): p.speed_kmh for p in sheet.persons
+                if p.speed_kmh is not None}
+    if not speed_of:
+        return []
+    base_numbers = {v for t in _NUMBER.findall(baseline) if (v := _number_value(t)) is not None}
+
+    def known(raw: float, kmh: float) -> bool:  # else the foreign rule names it already
+        return raw in base_numbers or any(
+            abs(kmh - s) <= SPEED_TOLERANCE_KMH for s in speed_of.values())
+
+    mentions = list(_PSEUDONYM.finditer(text))
+    base_lower = baseline.lower()
+    out: list[str] = []
+    for i, m in enumerate(mentions):
+        speed = speed_of.get(m.group(0).lower().replace(" ", "_"))
+        if speed is None:
+            continue
+        end = mentions[i + 1].start() if i + 1 < len(mentions) else len(text)
+        if (stop := _CLAUSE_END.search(text, m.end(), end)) is not None:
+            end = stop.start()
+        clause = text[m.end():end]
+        stated = [(f"{t} km/h", v, v) for t, v in _speeds(clause)] + _other_speeds(clause)
+        if any(abs(kmh - speed) <= SPEED_TOLERANCE_KMH for _, _, kmh in stated):
+            continue
+        stated = [x for x in stated if known(x[1], x[2])]
+        if not stated:
+            continue
+        if m.group(0).lower() in base_lower:
+            continue
+        out.append(f"speed: {m.group(0)} {stated[0][0]}")
+    return out
+
+
+def _other_speeds(text: str) -> list[tuple[str, float, float]]:
+    """Every speed in a unit of :data:`_OTHER_SPEED_UNITS`: (as written, number, km/h)."""
+    found = []
+    for unit, to_kmh in _OTHER_SPEED_UNITS:
+        for m in re.finditer(rf"(?<![\w.,])(\d+(?:[.,]\d+)?)({unit.pattern})", text):
+            value = _number_value(m.group(1))
+            if value is not None:
+                found.append((m.group(1) + " " + m.group(2).strip(), value, value * to_kmh))
+    return found
 
 
 def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
