@@ -37,7 +37,7 @@ from pgg.osm.isolated import MapLoadLimits
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.models import MODEL_NAMES, ModelSet
 from pgg.perception.stage import PerceptionConfig
-from pgg.schemas import GroundedResult, Window
+from pgg.schemas import AugmentationReport, GroundedResult, Window
 from pgg.stage_clients import (
     RemoteAugmentation,
     RemoteGrounding,
@@ -83,6 +83,8 @@ class Submitted:
     duplicate: bool
     skipped: Mapping[str, int] = field(default_factory=dict)
     """Detections skipped, per reason, by this call's grounding (empty for a duplicate)."""
+    augmentation: AugmentationReport | None = None
+    """How this call's description was produced (None for a duplicate)."""
 
     @property
     def result(self) -> GroundedResult:
@@ -158,6 +160,7 @@ class Pipeline:
         # them: the remote stage forwards them undecoded (the local one decodes).
         fleet_map = await self.fleet_map()
         skipped: dict[str, int] = {}
+        report: list[AugmentationReport] = []  # the applied attempt's, for the metrics
 
         async def compute(records: Mapping[str, bytes]) -> tuple[bytes, dict[str, bytes]]:
             t2 = time.perf_counter()
@@ -167,6 +170,7 @@ class Pipeline:
             skipped.clear()  # a retried attempt's (after a version conflict) replaces it
             skipped.update(result.skipped)
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
+            report[:] = [augmented.report]
             t4 = time.perf_counter()
             timings = {"perception": (t1 - t0) * 1e3, "grounding": (t3 - t2) * 1e3,
                        "augmentation": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3}
@@ -180,7 +184,8 @@ class Pipeline:
         body, duplicate = await apply_records(
             self.store, key, seen, compute, touched_tracks(seen, self.config),
             more=lambda records: tracker_tracks(seen, decode_trackers(records), self.config))
-        return Submitted(body, duplicate, {} if duplicate else skipped)
+        return Submitted(body, duplicate, {} if duplicate else skipped,
+                         None if duplicate or not report else report[0])
 
     async def process(self, window: Window) -> GroundedResult:
         """:meth:`submit` returning the parsed :class:`GroundedResult`."""

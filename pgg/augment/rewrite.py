@@ -23,6 +23,28 @@ from pgg.errors import PggError
 from pgg.schemas import Fact
 
 AugmentPath = Literal["llm", "llm_repaired", "template"]
+Fallback = Literal["none", "disabled", "deadline", "circuit_open", "unavailable", "rejected",
+                   "check_failed", "error"]
+"""Why the template answered, as a metric label: ``none`` on an LLM path."""
+_DEADLINE = "LLM exceeded the "
+_CHECK_FAILED = "LLM answer failed the check"
+_DISABLED = "LLM disabled"
+
+
+def fallback_kind(path: str, reason: str | None) -> Fallback:
+    """The :data:`Fallback` of a report's ``path`` and ``reason`` (a bounded label set for
+    metrics; the reason itself holds URLs and server text)."""
+    if path != "template":
+        return "none"
+    if reason is None or reason == _DISABLED:
+        return "disabled"
+    if reason.startswith(_DEADLINE):
+        return "deadline"
+    if reason.startswith(_CHECK_FAILED):
+        return "check_failed"
+    kind = reason.split(":", 1)[0]
+    return {"CircuitOpen": "circuit_open", "UpstreamUnavailable": "unavailable",
+            "InvalidInput": "rejected"}.get(kind, "error")  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -77,7 +99,7 @@ class Augmented:
 class _Progress:
     repairs: int = 0
     repaired: list[str] = field(default_factory=list)
-    reason: str = "LLM answer failed the check"
+    reason: str = _CHECK_FAILED
 
 
 async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[str, int] | None,
@@ -107,11 +129,11 @@ async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[s
             # that never finishes (or trickles bytes under the read timeout) must open
             # the circuit too, or every window waits out the whole deadline
             client.breaker.record_failure()
-            progress.reason = f"LLM exceeded the {settings.deadline_s:g} s deadline"
+            progress.reason = f"{_DEADLINE}{settings.deadline_s:g} s deadline"
         except PggError as exc:  # UpstreamUnavailable, CircuitOpen, InvalidInput, NotFound
             progress.reason = f"{type(exc).__name__}: {exc.message}"
     else:
-        progress.reason = "LLM disabled"
+        progress.reason = _DISABLED
     text = complete_description(baseline, facts, counts)
     return Augmented(text=text, path="template", repairs=progress.repairs,
                      verdict=check(text, sheet, baseline=baseline),
@@ -144,5 +166,5 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
         messages = [*messages, {"role": "assistant", "content": content[:settings.max_chars]},
                     prompt.repair_message(verdict, baseline)]
         progress.repairs += 1
-    progress.reason = f"LLM answer failed the check after {progress.repairs} repairs"
+    progress.reason = f"{_CHECK_FAILED} after {progress.repairs} repairs"
     return None

@@ -1,4 +1,4 @@
-"""Prometheus metrics of a service: request latency per route, errors by type.
+"""Prometheus metrics of a service: request latency per route, errors by type, descriptions.
 
 Each app owns a :class:`prometheus_client.CollectorRegistry`, so several apps
 in one process (tests, embedded mode) never collide.
@@ -14,6 +14,9 @@ from prometheus_client.exposition import generate_latest
 from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from pgg.augment.rewrite import fallback_kind
+from pgg.schemas import AugmentationReport
+
 LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.03, 0.05, 0.075, 0.1, 0.25, 0.5, 1.0,
                      2.5, 5.0)
 
@@ -24,6 +27,20 @@ body had arrived (nginx's convention; no response is sent, and it is no server e
 
 #: Buckets of ``pgg_grounding_batch_windows`` (windows grounded together).
 BATCH_BUCKETS = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0)
+
+
+def augmentation_counter(registry: CollectorRegistry) -> Counter:
+    """``pgg_augmentations_total``: descriptions by path, why the template answered
+    (``fallback``: deadline, unavailable, circuit_open, ...) and baseline source."""
+    return Counter("pgg_augmentations_total",
+                   "Descriptions by rewrite path, template fallback reason and baseline",
+                   ["path", "fallback", "baseline"], registry=registry)
+
+
+def count_augmentation(counter: Counter, report: AugmentationReport) -> None:
+    """One description in ``counter`` (:func:`augmentation_counter`)."""
+    counter.labels(report.path, fallback_kind(report.path, report.reason),
+                   report.baseline).inc()
 
 
 def batch_histogram(registry: CollectorRegistry) -> Histogram:

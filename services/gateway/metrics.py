@@ -12,14 +12,20 @@ from pgg.errors import PggError
 from pgg.pipeline import Submitted
 from pgg.state import RecordingKey, Snapshot, StateStore
 from pgg.state.store import CommitOutcome
-from services.common.metrics import ServiceMetrics, batch_histogram
+from services.common.metrics import (
+    ServiceMetrics,
+    augmentation_counter,
+    batch_histogram,
+    count_augmentation,
+)
 
 STORE_BUCKETS_S = (0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.5)
 
 
 class GatewayMetrics(ServiceMetrics):
     """:class:`ServiceMetrics` plus ``pgg_windows_total``, ``pgg_detections_skipped_total``,
-    ``pgg_state_store_seconds`` and (in-process grounding) ``pgg_grounding_batch_windows``.
+    ``pgg_state_store_seconds``, ``pgg_augmentations_total`` (by path and fallback: LLM
+    failures show here) and (in-process grounding) ``pgg_grounding_batch_windows``.
     REST and gRPC windows count alike (:meth:`count_window`, :meth:`count_rejected`)."""
 
     def __init__(self) -> None:
@@ -33,10 +39,13 @@ class GatewayMetrics(ServiceMetrics):
                                        "State store call latency by operation (s)",
                                        ["op"], buckets=STORE_BUCKETS_S, registry=self.registry)
         self.batch_windows = batch_histogram(self.registry)
+        self.augmentations = augmentation_counter(self.registry)
 
     def count_window(self, done: Submitted) -> None:
         """A window answered: applied or a duplicate, and what its grounding skipped."""
         self.windows.labels("duplicate" if done.duplicate else "applied").inc()
+        if done.augmentation is not None:
+            count_augmentation(self.augmentations, done.augmentation)
         for reason, n in done.skipped.items():
             if n:
                 self.skipped.labels(reason).inc(n)

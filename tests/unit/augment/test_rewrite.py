@@ -150,3 +150,20 @@ def test_an_overlong_description_is_refused_unchecked(llm: ScriptedLlm) -> None:
     assert out.repaired == ("answer over 2000 characters",)
     echoed = llm.seen[1].body["messages"][-2]
     assert echoed["role"] == "assistant" and len(echoed["content"]) <= 2000
+
+
+@pytest.mark.parametrize(("script", "policy", "kind"), [
+    ([answer(GOOD)], None, "none"),
+    ([answer(NO_BUILDING)] * 3, None, "check_failed"),
+    ([Step(status=500)] * 2, None, "unavailable"),
+    ([Step(status=400)], None, "rejected"),
+    ([Step(content=answer(GOOD), delay_s=1.0)], AugmentSettings(deadline_s=0.1), "deadline"),
+])
+def test_each_fallback_has_a_metric_label(llm: ScriptedLlm, script: list[Step | str],
+                                          policy: AugmentSettings | None, kind: str) -> None:
+    from pgg.augment.rewrite import fallback_kind
+    llm.push(*script)
+    out = rewrite(llm, policy, read_timeout_s=5.0)
+    assert fallback_kind(out.path, out.reason) == kind
+    assert fallback_kind("template", rewrite(None).reason) == "disabled"
+    assert fallback_kind("template", "CircuitOpen: LLM circuit open") == "circuit_open"

@@ -314,6 +314,21 @@ def test_health_ready_and_metrics(api: AppClient, walk: list[Window]) -> None:
     assert 'route="/v1/windows"' in text and "pgg_http_request_duration_seconds_bucket" in text
     assert 'pgg_errors_total{service="gateway",type="invalid-input"} 1.0' in text
     assert 'pgg_state_store_seconds_count{op="commit"} 1.0' in text
+    assert ('pgg_augmentations_total{baseline="robot",fallback="disabled",path="template"} 1.0'
+            in text)  # the duplicate is not counted again
+
+
+def test_llm_failures_show_in_the_metrics(make_client: Make, walk: list[Window]) -> None:
+    """An LLM that cannot be reached costs no window, and /metrics says why the template
+    answered (before, nothing in /metrics told an LLM outage from a healthy LLM)."""
+    api = make_client(create_app(GatewaySettings(llm_url="http://127.0.0.1:9")))
+    done = api.post("/v1/windows", json=_body(walk[0]))
+    assert done.status_code == 200, done.text
+    report = done.json()["augmentation"]
+    assert report["path"] == "template" and report["reason"].startswith("UpstreamUnavailable")
+    text = api.get("/metrics").text
+    assert ('pgg_augmentations_total{baseline="robot",fallback="unavailable",path="template"} '
+            '1.0') in text
 
 
 def test_readyz_fails_when_a_remote_stage_is_down(make_client: Make) -> None:

@@ -72,6 +72,16 @@ def test_augmentation_writes_the_template(make_client: Make, walk: list[Window])
     assert resp.json() == {"description": "The robot moves. In view: 2 cars.",
                            "report": {"path": "template", "repairs": 0, "repaired": [],
                                       "reason": None, "baseline": "robot"}}
+    assert ('pgg_augmentations_total{baseline="robot",fallback="disabled",path="template"} 1.0'
+            in api.get("/metrics").text)
+
+
+def test_augmentation_service_counts_llm_failures(make_client: Make, walk: list[Window]) -> None:
+    api = make_client(augmentation_app(AugmentationSettings(llm_url="http://127.0.0.1:9")))
+    body = {"window": json.loads(walk[0].model_dump_json()), "facts": [], "counts": {"car": 2}}
+    assert api.post("/v1/augment", json=body).json()["report"]["path"] == "template"
+    assert ('pgg_augmentations_total{baseline="robot",fallback="unavailable",path="template"} '
+            '1.0') in api.get("/metrics").text
 
 
 def test_grounding_is_stateless_and_names_bad_fields(make_client: Make,
