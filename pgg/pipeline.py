@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pgg.augment.llm import LlmSettings
+from pgg.augment.rewrite import AugmentSettings
 from pgg.augment.vlm import VlmSettings
 from pgg.errors import NotFound
 from pgg.grounding.config import config_by_name
@@ -310,6 +311,10 @@ class PipelineConfig:
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
     name_languages: tuple[str, ...] = ()  # GroundingConfig.name_languages
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
+    augment: AugmentSettings | None = None  # the checked rewrite's policy (None: defaults)
+    # a remote augmentation stage is waited for stage_timeout_s plus this: its own VLM and
+    # LLM deadlines (it answers with the template at the latter)
+    augmentation_budget_s: float = 75.0
     model_dir: str | Path | None = None  # None: the weight-free perception defaults
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -340,9 +345,9 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
         else LocalPerception(cfg.perception,
                              models=(ModelSet.load(cfg.model_dir, names=cfg.model_names)
                                      if cfg.model_dir else None)))
-    augmentation: AugmentationStage = (RemoteAugmentation(cfg.augmentation_url, timeout_s=t)
-                                       if cfg.augmentation_url
-                                       else LocalAugmentation(cfg.llm, vlm=cfg.vlm))
+    augmentation: AugmentationStage = (
+        RemoteAugmentation(cfg.augmentation_url, timeout_s=t + cfg.augmentation_budget_s)
+        if cfg.augmentation_url else LocalAugmentation(cfg.llm, cfg.augment, vlm=cfg.vlm))
     return Pipeline(store, grounding, perception=perception, augmentation=augmentation,
                     config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s,
                     maps=maps, map_check_s=cfg.map_check_s)

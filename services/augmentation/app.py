@@ -23,7 +23,7 @@ def create_app(settings: AugmentationSettings | None = None) -> FastAPI:
     """The augmentation service."""
     cfg = settings or AugmentationSettings()
     app = base_app("augmentation", "pgg augmentation stage", cfg)
-    stage = LocalAugmentation(cfg.llm_settings(), vlm=cfg.vlm_settings())
+    stage = LocalAugmentation(cfg.llm_settings(), cfg.augment_settings(), vlm=cfg.vlm_settings())
     augmentations = augmentation_counter(app.state.metrics.registry)
 
     @app.post("/v1/augment", response_model=AugmentResponse, tags=["augmentation"],

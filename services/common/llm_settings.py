@@ -10,6 +10,7 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from pgg.augment.llm import LlmSettings
+from pgg.augment.rewrite import AugmentSettings
 from pgg.augment.vlm import DEFAULT_VLM_MODEL, VlmSettings
 
 LlmServer = Literal["openai", "openwebui", "ollama", "vllm", "llamacpp"]
@@ -31,6 +32,8 @@ class LlmFields(BaseModel):
         llm_server: ``openwebui`` uses ``/api/chat/completions``; the others
             (``openai``, ``ollama``, ``vllm``, ``llamacpp``) ``/v1/chat/completions``.
         llm_read_timeout_s: per-request read timeout (``PGG_LLM_READ_TIMEOUT_S``).
+        llm_deadline_s: budget of a window's whole rewrite exchange, repairs included;
+            past it the template answers (``PGG_LLM_DEADLINE_S``).
         vlm_url: base URL of the describing VLM's server (``PGG_VLM_URL``).
         vlm_model: its model name (``PGG_VLM_MODEL``, default Cosmos-Reason2-8B).
         vlm_api_key: bearer key (``PGG_VLM_API_KEY``).
@@ -39,6 +42,11 @@ class LlmFields(BaseModel):
         vlm_max_frames: most frames per request, one per second of the window
             (``PGG_VLM_MAX_FRAMES``).
         vlm_read_timeout_s: per-request read timeout (``PGG_VLM_READ_TIMEOUT_S``).
+        vlm_deadline_s: budget of a window's VLM exchange, retries included
+            (``PGG_VLM_DEADLINE_S``).
+
+    A gateway in front of a remote augmentation service waits for it up to its
+    stage timeout plus :meth:`augmentation_budget_s`, so set these two alike on both.
     """
 
     llm_url: str = ""
@@ -46,12 +54,25 @@ class LlmFields(BaseModel):
     llm_api_key: str = ""
     llm_server: LlmServer = "openai"
     llm_read_timeout_s: float = Field(default=30.0, gt=0.0)
+    llm_deadline_s: float = Field(default=60.0, gt=0.0)
     vlm_url: str = ""
     vlm_model: str = DEFAULT_VLM_MODEL
     vlm_api_key: str = ""
     vlm_server: LlmServer = "vllm"
     vlm_max_frames: int = Field(default=4, ge=1, le=32)
     vlm_read_timeout_s: float = Field(default=10.0, gt=0.0)
+    vlm_deadline_s: float = Field(default=15.0, gt=0.0)
+
+    def augment_settings(self) -> AugmentSettings:
+        """The checked rewrite's policy (its deadline)."""
+        return AugmentSettings(deadline_s=self.llm_deadline_s)
+
+    def augmentation_budget_s(self) -> float:
+        """Longest an augmentation stage may spend on a window: the VLM's deadline, then
+        the LLM's (s). A remote augmentation stage is waited for this much longer than
+        the other stages, or every window a slow model holds fails with a 503 at the
+        stage timeout although the stage would answer with the template at its deadline."""
+        return self.llm_deadline_s + self.vlm_deadline_s
 
     def llm_settings(self) -> LlmSettings | None:
         """The chat client's settings, or None when no LLM is configured."""
@@ -68,4 +89,5 @@ class LlmFields(BaseModel):
         return VlmSettings(base_url=self.vlm_url, model=self.vlm_model,
                            api_key=self.vlm_api_key or None, chat_path=chat_path(self.vlm_server),
                            max_frames=self.vlm_max_frames,
-                           read_timeout_s=self.vlm_read_timeout_s)
+                           read_timeout_s=self.vlm_read_timeout_s,
+                           deadline_s=self.vlm_deadline_s)

@@ -79,7 +79,9 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields, W
         map_check_s: with Redis, how often the fleet's current map is read from the
             map registry (s; ``PGG_MAP_CHECK_S``): a map replaced at another gateway
             reaches this one's windows within about this long.
-        stage_timeout_s: timeout of each call to a remote stage (s).
+        stage_timeout_s: timeout of each call to a remote stage (s); the augmentation
+            stage gets :meth:`~services.common.llm_settings.LlmFields.augmentation_budget_s`
+            more.
         max_batch: most windows the in-process grounding grounds together
             (``PGG_MAX_BATCH``; 1: one at a time; see
             :class:`pgg.stages.LocalGrounding`).
@@ -156,6 +158,7 @@ class GatewaySettings(ServiceSettings, LlmFields, PersonFields, MapLoadFields, W
             finished_ttl_s=self.finished_ttl_s, stage_timeout_s=self.stage_timeout_s,
             map_check_s=self.map_check_s,
             max_batch=self.max_batch, llm=self.llm_settings(), vlm=self.vlm_settings(),
+            augment=self.augment_settings(), augmentation_budget_s=self.augmentation_budget_s(),
             person_history_max=self.history_limit,
             person_window_speed=self.person_window_speed, name_languages=self.language_list,
             map_limits=self.map_load_limits())

@@ -60,3 +60,15 @@ def test_llm_answer_is_used_and_checked(llm: ScriptedLlm, server: str,
     paths = {seen.path for seen in llm.seen}
     assert paths == {"/api/chat/completions" if server == "openwebui"
                      else "/v1/chat/completions"}
+
+
+def test_the_llm_deadline_is_a_setting(llm: ScriptedLlm, monkeypatch: pytest.MonkeyPatch) -> None:
+    """PGG_LLM_DEADLINE_S bounds the rewrite (it was fixed at 60 s, past any stage timeout)."""
+    from llm_server import Step
+    monkeypatch.setenv("PGG_LLM_URL", llm.base_url)
+    monkeypatch.setenv("PGG_LLM_DEADLINE_S", "0.3")
+    llm.push(Step(content=answer(GOOD), delay_s=2.0))
+    cfg = AugmentationSettings()
+    done = _report(LocalAugmentation(cfg.llm_settings(), cfg.augment_settings()))
+    assert done.report.path == "template"
+    assert done.report.reason == "LLM exceeded the 0.3 s deadline"

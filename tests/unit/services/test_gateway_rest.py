@@ -376,3 +376,48 @@ def test_image_bytes_over_the_limit_are_422_naming_the_limit(make_client: Make,
     body = _problem(api.post("/v1/windows", json=_with_left_image(
         walk[0], base64.b64encode(b"x" * 101).decode())), 422, "frames[1].images.left")
     assert "PGG_MAX_IMAGE_BYTES=100" in body["detail"] and body["limit"] == "PGG_MAX_IMAGE_BYTES"
+
+
+def test_a_remote_augmentation_stage_is_waited_for_up_to_its_deadlines(
+        make_client: Make, walk: list[Window]) -> None:
+    """The augmentation service answers with the template at its LLM deadline; the gateway
+    must wait that long, not only its stage timeout (a slow LLM made every window a 503
+    at 10 s while the stage would have answered at 60 s)."""
+    import socket
+    import threading
+    import time
+
+    answer = json.dumps({"description": "The robot moves.", "report": {
+        "path": "template", "reason": "LLM exceeded the 1 s deadline"}}).encode()
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+
+    def serve() -> None:  # one slow augmentation answer per connection
+        while True:
+            try:
+                conn, _ = listener.accept()
+            except OSError:
+                return
+            with conn:
+                data = b""
+                while b"\r\n\r\n" not in data:
+                    data += conn.recv(65536)
+                head, _, body = data.partition(b"\r\n\r\n")
+                length = int(next(line.split(b":")[1] for line in head.split(b"\r\n")
+                                  if line.lower().startswith(b"content-length")))
+                while len(body) < length:
+                    body += conn.recv(65536)
+                time.sleep(1.0)  # the LLM deadline passing in the stage
+                conn.sendall(b"HTTP/1.1 200 OK\r\ncontent-type: application/json\r\n"
+                             b"content-length: %d\r\nconnection: close\r\n\r\n" % len(answer)
+                             + answer)
+
+    threading.Thread(target=serve, daemon=True).start()
+    try:
+        settings = GatewaySettings(augmentation_url=f"http://127.0.0.1:{port}",
+                                   stage_timeout_s=0.5, llm_deadline_s=1.0, vlm_deadline_s=0.5)
+        done = make_client(create_app(settings)).post("/v1/windows", json=_body(walk[0]))
+        assert done.status_code == 200, done.text
+        assert done.json()["augmentation"]["reason"] == "LLM exceeded the 1 s deadline"
+    finally:
+        listener.close()
