@@ -40,7 +40,7 @@ import numpy as np
 
 from pgg.augment.llm import ChatClient, CircuitOpen, LlmSettings
 from pgg.augment.prompt import parse_answer, read_sections
-from pgg.augment.validate import COMMON_CAPITALISED
+from pgg.augment.validate import COMMON_CAPITALISED, NUMBER_WORDS
 from pgg.errors import InvalidInput, PggError
 from pgg.schemas import Window
 
@@ -230,6 +230,11 @@ _LEAD = re.compile(r"^(?:the|these|this|in the) (?:images?|frames?|pictures?|pho
                    r"sequence)(?: (?:shows?|depicts?|captures?))?,?\s+", re.IGNORECASE)
 _SENTENCE_END = re.compile("(?<=[.!?])[\"\u201d\u2019)]*\\s+(?=[\"\u201c(]?[A-Z])")
 _QUOTES = "\"'\u201c\u201d\u2018\u2019"
+_MEASUREMENT = re.compile(
+    r"(?<![\w.,])(?:\d+(?:[.,]\d+)?|" + "|".join(NUMBER_WORDS) + r")\s*-?\s*"
+    r"(?:km/h|kmh|kph|mph|m/s|km|kilomet(?:er|re)s?|m|met(?:er|re)s?|cm|ft|feet|foot|"
+    r"yards?|miles?|knots?)(?!\w)", re.IGNORECASE)
+"""A speed or a distance: what grounding measures and a camera's VLM can only guess."""
 _WORDS = re.compile(r"[^\W\d_][\w'\u2019-]*")
 MIN_WORDS = 4
 """Fewer words than this is no scene description ("A street.")."""
@@ -245,10 +250,12 @@ def clean_description(content: str, max_chars: int = 300) -> str | None:
 
     Refused (None): an empty answer, markup (tags, JSON, Markdown, URLs),
     a refusal ("I cannot...", "Sorry, ...", "There are no images"), fewer
-    than :data:`MIN_WORDS` words, and a proper
+    than :data:`MIN_WORDS` words, a proper
     name (a capitalised word after the first): the VLM cannot know which
     building or street it sees, and a name in the baseline would pass the
-    rewrite's check as if it were a fact.
+    rewrite's check as if it were a fact; and for the same reason a speed or
+    a distance ("walks at 20 km/h", "50 metres ahead"), which the check lets
+    through when the baseline carries its number.
     """
     text = _THINK.sub(" ", content)
     if (m := _ANSWER.search(text)) is not None:
@@ -265,6 +272,8 @@ def clean_description(content: str, max_chars: int = 300) -> str | None:
     if len(words) < MIN_WORDS:
         return None
     if any(w[0].isupper() and w.lower() not in COMMON_CAPITALISED for w in words[1:]):
+        return None
+    if _MEASUREMENT.search(text):
         return None
     text = text[0].upper() + text[1:]
     return text if text[-1] in ".!?" else text + "."

@@ -98,6 +98,10 @@ def test_the_request_is_one_text_part_then_the_images() -> None:
     ("I'm sorry, I cannot describe these images.", None),                 # a refusal
     ("A street.", None),                                                   # too short
     ("A person walks past the Kunsthaus near Städtle.", None),             # a name it cannot know
+    ("A person walks at 20 km/h along a paved path.", None),               # a speed it cannot know
+    ("A person is 50 metres ahead on a paved path.", None),                # nor a distance
+    ("A cyclist rides fifty meters ahead on a narrow street.", None),
+    ("A person walks along a path near 2 cars.", "A person walks along a path near 2 cars."),
 ])
 def test_clean_description(content: str, expected: str | None) -> None:
     assert clean_description(content) == expected
@@ -161,6 +165,9 @@ def _closed_port() -> int:
     ("garbage", ["<html>oops</html>"], {}, "unusable"),
     ("not a chat completion", [Step(body='{"choices": [')], {}, "not a chat completion"),
     ("rejects the request", [Step(status=400, body="too many images")], {}, "InvalidInput"),
+    ("not text", [Step(body='{"choices": [{"message": {"content": [{"type": "text"}]}}]}')],
+     {}, "no text content"),
+    ("enormous", [Step(content="A person walks along a path. " * 100_000)], {}, "byte cap"),
 ])
 def test_every_failure_is_no_text(llm: ScriptedLlm, name: str, script: list[Step | str],
                                   kw: dict[str, Any], reason: str) -> None:
