@@ -62,15 +62,16 @@ class AugmentSettings:
         prompt_version: which ``prompts/<version>.txt`` to use.
         max_chars: longest description taken from the model (characters); a
             longer one is refused unchecked and re-prompted. A description is a
-            few hundred characters; the check runs on the event loop, where the
-            deadline cannot interrupt it, so its input stays short.
+            few hundred characters, a robot's baseline at most 4,000 (the window
+            limit), so twice that leaves room for the facts; the check runs on the
+            event loop, where the deadline cannot interrupt it (tens of ms here).
     """
 
     max_repairs: int = 2
     deadline_s: float = 60.0
     structured: bool = True
     prompt_version: str = DEFAULT_PROMPT
-    max_chars: int = 4000
+    max_chars: int = 8000
 
 
 @dataclass(frozen=True)
