@@ -18,7 +18,9 @@ Three rules, each a cheap lexical test (no model):
   on a map of Japan or Egypt have no capitals to tell them by. A speed in m/s,
   mph or knots is converted and checked as a speed in km/h, and a speed stated
   right after a pseudonym must be that person's (not another fact's speed, nor
-  a number the baseline carries).
+  a number the baseline carries); a house number after a word of a fact's name
+  must make a fact's address ("Äulestrasse 5" is foreign where the fact is
+  "Äulestrasse 22", even if 5 is some speed).
 * **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
   content words (crudely stemmed) survive in the text.
 """
@@ -209,6 +211,9 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         float(sheet.unnamed_buildings)} | {
         float(len(sheet.persons))} | {float(round(s)) for s in speeds} | distances
     speed_spans: set[int] = set()  # numbers read with a unit, not again as plain numbers
+    for label, start in _foreign_addresses(scrubbed, sheet, baseline):
+        out.append(label)
+        speed_spans.add(start)
     number = rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})"
     for m in re.finditer(rf"{number}(?={_SPEED_UNIT.pattern})", scrubbed, re.IGNORECASE):
         speed_spans.add(m.start(1))
@@ -244,6 +249,27 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
             out.append(f"number: {m.group(0)}")
     out += [f"name: {n}" for n in _foreign_names(scrubbed, sheet, baseline)]
     out += _misattributed_speeds(text, sheet, baseline)
+    return out
+
+
+_NAMED_NUMBER = re.compile(r"([^\W\d_][\w'\u2019-]*)[ \t]+(\d+[^\W\d_]?)(?![\w]|[.,]\d)")
+
+
+def _foreign_addresses(scrubbed: str, sheet: FactSheet,
+                       baseline: str) -> list[tuple[str, int]]:
+    """A word of a fact's name followed by a house number, left after the facts' names
+    were blanked (``scrubbed``): "Äulestrasse 5" where the fact is "Äulestrasse 22".
+    The number alone may be some other fact's (a speed of 5 km/h), so the plain number
+    rule passes it; as part of an address it names a building that is not in the facts.
+    Returns (item, where its number starts) pairs."""
+    name_words = {_stem(w) for w in _WORD.findall(" ".join(_names_of(sheet)))}
+    out = []
+    for m in _NAMED_NUMBER.finditer(scrubbed):
+        word, number = m.group(1), m.group(2)
+        if (word[0].isupper() and word.lower() not in COMMON_CAPITALISED
+                and _stem(word) in name_words
+                and not _phrase(f"{word} {number}").search(baseline)):
+            out.append((f"address: {word} {number}", m.start(2)))
     return out
 
 

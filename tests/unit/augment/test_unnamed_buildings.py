@@ -93,7 +93,10 @@ def test_the_sheet_carries_labels_and_the_unnamed_count() -> None:
      ["number: 3"]),
     ("A person walks near 2 other buildings.", ["building: Städtle 32"], []),
     ("A person walks near Städtle 33 and 2 other buildings.", ["building: Städtle 32"],
-     ["number: 33"]),  # a wrong house number is a foreign number
+     ["address: Städtle 33"]),  # a wrong house number is a foreign address
+    # a wrong house number that is another fact's number (here the count 2) is foreign too
+    ("A person walks near Städtle 32, Städtle 2, and 2 other buildings.", [],
+     ["address: Städtle 2"]),
     ("A person walks near Städtle 2 and other buildings.", ["building: Städtle 32",
                                                             "unnamed buildings: 2"],
      []),  # (with the address Städtle 2 below) its number is no count of buildings
