@@ -20,7 +20,8 @@ Three rules, each a cheap lexical test (no model):
   right after a pseudonym must be that person's (not another fact's speed, nor
   a number the baseline carries); a house number after a word of a fact's name
   must make a fact's address ("Äulestrasse 5" is foreign where the fact is
-  "Äulestrasse 22", even if 5 is some speed).
+  "Äulestrasse 22", even if 5 is some speed); a surface material
+  (:data:`SURFACE_MATERIALS`) must be a path fact's or the baseline's.
 * **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
   content words (crudely stemmed) survive in the text.
 """
@@ -76,6 +77,14 @@ _OTHER_SPEED_UNITS: tuple[tuple[re.Pattern[str], float], ...] = (
 """Speed units other than km/h, with the factor to km/h: a speed stated in them is
 read as a speed (and checked in km/h), not as a bare number the facts happen to hold
 ("5 km/h (5 m/s)" says 18 km/h)."""
+SURFACE_MATERIALS: dict[str, tuple[str, ...]] = {
+    "asphalt": ("asphalt",), "concrete": ("concrete",), "gravel": ("gravel",),
+    "sand": ("sand",), "dirt": ("dirt",), "sett": ("sett", "cobblestone"),
+    "cobblestone": ("cobblestone", "sett"), "paving stones": ("paving stones", "paving stone"),
+}
+"""Surface materials a text may not state unless a path fact (or the baseline) has them,
+each with the fact surface words that back it ("cobblestone" for a ``sett`` path). Generic
+"paved"/"unpaved" are left out: a rewrite may generalise."""
 _CLAUSE_END = re.compile(r"[.!?;](?:\s|$)")
 _LENGTH_UNIT = re.compile(r"\s*(?:m|metres?|meters?)(?!\w|/)", re.IGNORECASE)
 _PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
@@ -247,9 +256,19 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         if (m.start() not in speed_spans and word in NUMBER_WORDS and word not in ("one", "zero")
                 and float(NUMBER_WORDS[word]) not in allowed):
             out.append(f"number: {m.group(0)}")
+    out += _foreign_surfaces(scrubbed, sheet, baseline)
     out += [f"name: {n}" for n in _foreign_names(scrubbed, sheet, baseline)]
     out += _misattributed_speeds(text, sheet, baseline)
     return out
+
+
+def _foreign_surfaces(scrubbed: str, sheet: FactSheet, baseline: str) -> list[str]:
+    """Surface materials (:data:`SURFACE_MATERIALS`) no path fact has: "a sand footway
+    paved with asphalt" states a second, wrong surface and still carries the right one."""
+    backing = " ".join([baseline, *(p.surface or "" for p in sheet.paths)])
+    return [f"surface: {word}" for word, backed_by in SURFACE_MATERIALS.items()
+            if _phrase(word, plural=True).search(scrubbed)
+            and not any(_phrase(b, plural=True).search(backing) for b in backed_by)]
 
 
 _NAMED_NUMBER = re.compile(r"([^\W\d_][\w'\u2019-]*)[ \t]+(\d+[^\W\d_]?)(?![\w]|[.,]\d)")

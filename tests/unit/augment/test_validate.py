@@ -182,3 +182,18 @@ def test_the_template_of_an_injected_baseline_passes() -> None:
     from pgg.augment.template import complete_description
     text = complete_description(INJECTED, TWO, TWO_COUNTS)
     assert check(text, TWO, TWO_COUNTS, INJECTED).ok
+
+
+@pytest.mark.parametrize(("text", "foreign"), [
+    (GOOD.replace("sand footway", "sand footway paved with asphalt"), ["surface: asphalt"]),
+    (GOOD.replace("sand footway", "sand footway and gravel patches"), ["surface: gravel"]),
+    (GOOD.replace("sand footway", "sand footway, paved in places"), []),  # generic: allowed
+])
+def test_a_surface_no_path_has_is_foreign(text: str, foreign: list[str]) -> None:
+    assert check(text, FACTS, COUNTS, BASELINE).foreign == foreign
+
+
+def test_a_surface_the_baseline_states_is_kept() -> None:
+    baseline = BASELINE.replace("sandy path", "sandy path beside an asphalt road")
+    text = GOOD.replace("past a large", "beside an asphalt road past a large")
+    assert check(text, FACTS, COUNTS, baseline).ok
