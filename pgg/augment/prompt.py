@@ -30,6 +30,7 @@ version         what changed
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from functools import cache
 from importlib import resources
@@ -70,14 +71,19 @@ class Prompt:
 
     def messages(self, baseline: str | None, sheet: FactSheet) -> list[dict[str, str]]:
         """The first request: system rules, then the baseline and the facts as JSON."""
-        user = (self.user.replace("{baseline}", (baseline or "").strip() or "(none)")
-                .replace("{facts_json}", sheet.to_json(places=self.places, unnamed=self.unnamed)))
+        values = {"baseline": (baseline or "").strip() or "(none)",
+                  "facts_json": sheet.to_json(places=self.places, unnamed=self.unnamed)}
+        # one pass: a robot's description that says "{facts_json}" stays its own text
+        user = _PLACEHOLDER.sub(lambda m: values[m.group(1)], self.user)
         return [{"role": "system", "content": self.system}, {"role": "user", "content": user}]
 
     def repair_message(self, verdict: Verdict, baseline: str | None) -> dict[str, str]:
         """The follow-up naming what the last answer got wrong."""
         return {"role": "user",
                 "content": self.repair.replace("{problems}", problems(verdict, baseline))}
+
+
+_PLACEHOLDER = re.compile(r"\{(baseline|facts_json)\}")
 
 
 def problems(verdict: Verdict, baseline: str | None) -> str:

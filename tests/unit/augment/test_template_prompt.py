@@ -60,6 +60,15 @@ def test_the_prompt_carries_baseline_and_facts_as_json() -> None:
     }
 
 
+def test_a_placeholder_in_the_baseline_stays_the_robots_text() -> None:
+    """The robot's description is text, not template: "{facts_json}" in it was replaced
+    by the facts (after the baseline went in), so the prompt carried them twice."""
+    baseline = "A robot says {facts_json} and {baseline}."
+    _, user = load_prompt().messages(baseline, fact_sheet(FACTS, COUNTS))
+    assert baseline in user["content"]
+    assert user["content"].count('"pseudonym"') == 1
+
+
 def test_the_repair_prompt_names_each_problem() -> None:
     verdict = Verdict(ok=False, missing=["building: Rathaus Vaduz"], foreign=["name: Kunsthaus"],
                       dropped_baseline=True)
