@@ -7,7 +7,7 @@ deterministic :func:`complete_description`. Where the robot sent no description,
 """
 
 from pgg.augment.facts import FactSheet, fact_sheet
-from pgg.augment.llm import ChatClient, CircuitBreaker, CircuitOpen, LlmSettings
+from pgg.augment.llm import ChatClient, CircuitBreaker, CircuitOpen, Completion, LlmSettings
 from pgg.augment.prompt import load_prompt
 from pgg.augment.rewrite import Augmented, AugmentSettings, augment
 from pgg.augment.template import complete_description, template_description
@@ -15,7 +15,8 @@ from pgg.augment.validate import Verdict, check
 from pgg.augment.vlm import Described, VlmClient, VlmSettings, clean_description, select_frames
 
 __all__ = [
-    "AugmentSettings", "Augmented", "ChatClient", "CircuitBreaker", "CircuitOpen", "Described",
+    "AugmentSettings", "Augmented", "ChatClient", "CircuitBreaker", "CircuitOpen", "Completion",
+    "Described",
     "FactSheet", "LlmSettings", "Verdict", "VlmClient", "VlmSettings", "augment", "check",
     "clean_description", "complete_description", "fact_sheet", "load_prompt", "select_frames",
     "template_description",

@@ -146,6 +146,15 @@ class CircuitBreaker:
             self.opened_at = self.clock()
 
 
+@dataclass(frozen=True)
+class Completion:
+    """One answer: its text, and whether the server cut it at ``max_tokens``
+    (``finish_reason: "length"``; a cut sentence may still carry every fact)."""
+
+    text: str
+    truncated: bool = False
+
+
 class CircuitOpen(UpstreamUnavailable):
     """The LLM failed too often recently; calls are refused without trying."""
 
@@ -202,7 +211,13 @@ class ChatClient:
 
     async def complete(self, messages: Sequence[Message], *,
                        json_schema: Mapping[str, Any] | None = None) -> str:
-        """The assistant's answer text (``choices[0].message.content``).
+        """The assistant's answer text (``choices[0].message.content``); raises as
+        :meth:`completion`."""
+        return (await self.completion(messages, json_schema=json_schema)).text
+
+    async def completion(self, messages: Sequence[Message], *,
+                         json_schema: Mapping[str, Any] | None = None) -> Completion:
+        """The assistant's answer (``choices[0].message``) and whether it was cut short.
 
         Raises:
             CircuitOpen: refused without a request.
@@ -214,14 +229,14 @@ class ChatClient:
             raise CircuitOpen(f"LLM circuit open after {self.breaker.consecutive} failures "
                               f"({self.settings.url})")
         try:
-            text = await self._with_retries(self.payload(messages, json_schema))
+            answer = await self._with_retries(self.payload(messages, json_schema))
         except UpstreamUnavailable:
             self.breaker.record_failure()
             raise
         self.breaker.record_success()
-        return text
+        return answer
 
-    async def _with_retries(self, body: dict[str, Any]) -> str:
+    async def _with_retries(self, body: dict[str, Any]) -> Completion:
         s = self.settings
         for attempt in range(s.retries + 1):
             last = attempt == s.retries
@@ -289,13 +304,14 @@ def _head(data: bytes) -> str:
     return data[:200].decode("utf-8", "replace")
 
 
-def _content(body: bytes, url: str) -> str:
+def _content(body: bytes, url: str) -> Completion:
     try:
         data = json.loads(body)
-        content = data["choices"][0]["message"]["content"]
+        choice = data["choices"][0]
+        content = choice["message"]["content"]
     except (ValueError, KeyError, IndexError, TypeError) as exc:
         raise UpstreamUnavailable(
             f"LLM answer is not a chat completion ({url}): {_head(body)!r}") from exc
     if not isinstance(content, str):
         raise UpstreamUnavailable(f"LLM answer has no text content ({url})")
-    return content
+    return Completion(content, truncated=choice.get("finish_reason") == "length")

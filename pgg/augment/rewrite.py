@@ -149,11 +149,13 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
     messages = prompt.messages(baseline, sheet)
     schema = ANSWER_SCHEMA if settings.structured else None
     for attempt in range(settings.max_repairs + 1):
-        content = await client.complete(messages, json_schema=schema)
+        answer = await client.completion(messages, json_schema=schema)
+        content = answer.text
         text = parse_answer(content)
         too_long = text is not None and len(text) > settings.max_chars
-        verdict = (check(text, sheet, baseline=baseline) if text is not None and not too_long
-                   else Verdict(ok=False))
+        cut = answer.truncated and text is not None  # cut JSON does not parse anyway
+        verdict = (check(text, sheet, baseline=baseline)
+                   if text is not None and not too_long and not cut else Verdict(ok=False))
         if verdict.ok and text is not None:
             return Augmented(text=text, path="llm" if attempt == 0 else "llm_repaired",
                              repairs=attempt, verdict=verdict,
@@ -161,7 +163,8 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
         progress.repaired += [*verdict.missing, *verdict.foreign] + (
             ["baseline dropped"] if verdict.dropped_baseline else []) + (
             ["answer not the requested JSON"] if text is None else []) + (
-            [f"answer over {settings.max_chars} characters"] if too_long else [])
+            [f"answer over {settings.max_chars} characters"] if too_long else []) + (
+            ["answer cut at max_tokens"] if cut else [])
         if attempt == settings.max_repairs:
             break
         messages = [*messages, {"role": "assistant", "content": content[:settings.max_chars]},

@@ -167,3 +167,15 @@ def test_each_fallback_has_a_metric_label(llm: ScriptedLlm, script: list[Step | 
     assert fallback_kind(out.path, out.reason) == kind
     assert fallback_kind("template", rewrite(None).reason) == "disabled"
     assert fallback_kind("template", "CircuitOpen: LLM circuit open") == "circuit_open"
+
+
+def test_an_answer_cut_at_max_tokens_is_not_taken(llm: ScriptedLlm) -> None:
+    """A prose answer cut mid-word ("parked ne") may carry every fact and pass the check;
+    the server said it stopped at the token cap, so it is re-asked, not returned."""
+    import json
+    cut = GOOD[:-5]
+    llm.push(Step(body=json.dumps({"choices": [{"finish_reason": "length", "message": {
+        "role": "assistant", "content": cut}}]})), answer(GOOD))
+    out = rewrite(llm)
+    assert (out.text, out.path, out.repaired) == (GOOD, "llm_repaired",
+                                                  ("answer cut at max_tokens",))
