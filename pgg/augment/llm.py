@@ -122,7 +122,9 @@ class LlmSettings:
 class CircuitBreaker:
     """Closed -> open after ``failures`` consecutive failures -> one trial after ``reset_s``.
 
-    A success closes it; a failed trial opens it for another ``reset_s``.
+    A success closes it; a failed trial opens it for another ``reset_s``. While the
+    trial runs (``trial``), other calls are refused as if it were open: else every
+    window that comes while a slow model's trial waits out its deadline waits too.
     """
 
     failures: int
@@ -130,11 +132,17 @@ class CircuitBreaker:
     clock: Callable[[], float] = time.monotonic
     consecutive: int = 0
     opened_at: float | None = field(default=None)
+    trial: bool = False
 
     @property
     def is_open(self) -> bool:
         """Open and not yet due for a trial call."""
         return self.opened_at is not None and self.clock() - self.opened_at < self.reset_s
+
+    @property
+    def half_open(self) -> bool:
+        """Open once and due for its trial call."""
+        return self.opened_at is not None and not self.is_open
 
     def record_success(self) -> None:
         self.consecutive = 0
@@ -225,14 +233,19 @@ class ChatClient:
                 retries, or an answer that is not a chat completion.
             InvalidInput: the server rejected the request (4xx other than 408/429).
         """
-        if self.breaker.is_open:
+        trial = self.breaker.half_open
+        if self.breaker.is_open or (trial and self.breaker.trial):
             raise CircuitOpen(f"LLM circuit open after {self.breaker.consecutive} failures "
                               f"({self.settings.url})")
+        self.breaker.trial = trial
         try:
             answer = await self._with_retries(self.payload(messages, json_schema))
         except UpstreamUnavailable:
             self.breaker.record_failure()
             raise
+        finally:  # also when cancelled at a deadline (the caller counts that failure)
+            if trial:
+                self.breaker.trial = False
         self.breaker.record_success()
         return answer
 

@@ -179,3 +179,24 @@ def test_an_answer_cut_at_max_tokens_is_not_taken(llm: ScriptedLlm) -> None:
     out = rewrite(llm)
     assert (out.text, out.path, out.repaired) == (GOOD, "llm_repaired",
                                                   ("answer cut at max_tokens",))
+
+
+def test_one_trial_call_while_the_circuit_is_half_open(llm: ScriptedLlm) -> None:
+    """After the reset, one window tries the model; the windows that come while that
+    trial runs fall back at once (they all waited out the deadline on a slow model)."""
+    async def go() -> list[Augmented]:
+        async with ChatClient(settings(llm.base_url, retries=0, read_timeout_s=5.0,
+                                       breaker_failures=1, breaker_reset_s=0.2)) as client:
+            policy = AugmentSettings(deadline_s=0.3)
+            first = await augment(BASELINE, FACTS, COUNTS, client, policy)  # opens it
+            await asyncio.sleep(0.25)
+            rest = await asyncio.gather(*[augment(BASELINE, FACTS, COUNTS, client, policy)
+                                          for _ in range(3)])
+            return [first, *rest]
+
+    llm.push(*[Step(content=answer(GOOD), delay_s=1.0)] * 4)
+    results = asyncio.run(go())
+    assert all(r.path == "template" and r.verdict.ok for r in results)
+    assert len(llm.seen) == 2  # the first window and the one trial
+    assert sorted(bool(r.reason and r.reason.startswith("CircuitOpen")) for r in results) == [
+        False, False, True, True]
