@@ -66,7 +66,15 @@ COMMON_CAPITALISED = frozenset(_wordlist(
     "meanwhile also nearby across around past from with by of for building person km"))
 
 _WORD = re.compile(r"[^\W\d_][\w'\u2019-]*")
-_NUMBER = re.compile(r"(?<![\w.,])(\d+(?:[.,]\d+)?)(?![\w]|[.,]\d)")
+_DIGITS = r"\d{1,3}(?:,\d{3})+(?:\.\d+)?|\d+(?:[.,]\d+)?"
+"""A number in digits: thousands grouped by commas ("5,000", "1,250.5"; English, as the
+prompt asks) before a decimal comma or point ("1,5", "1.5")."""
+_NUMBER = re.compile(rf"(?<![\w.,])({_DIGITS})(?![\w]|[.,]\d)")
+_TENS = {"twenty": 20, "thirty": 30, "forty": 40, "fifty": 50, "sixty": 60, "seventy": 70,
+         "eighty": 80, "ninety": 90}
+_COMPOUND = re.compile(r"(?<![\w-])(" + "|".join(_TENS) + r")[-\s]+(one|two|three|four|five|"
+                       r"six|seven|eight|nine)(?![\w-])", re.IGNORECASE)
+_HUNDREDS = re.compile(r"(?<![\w-])(\d+)\s+hundred(?![\w-])", re.IGNORECASE)
 _SPEED_UNIT = re.compile(
     r"\s*(?:km/h|kmh|kph|km per hour|kilomet(?:er|re)s? (?:per|an) hour)", re.IGNORECASE)
 _OTHER_SPEED_UNITS: tuple[tuple[re.Pattern[str], float], ...] = (
@@ -140,16 +148,30 @@ def _number_value(token: str) -> float | None:
     if token.lower() in NUMBER_WORDS:
         return float(NUMBER_WORDS[token.lower()])
     try:
+        if re.fullmatch(r"\d{1,3}(?:,\d{3})+(?:\.\d+)?", token):
+            return float(token.replace(",", ""))  # "5,000" is five thousand, not 5.0
         return float(token.replace(",", "."))
     except ValueError:
         return None
+
+
+def _numbers_in_digits(text: str) -> str:
+    """``text`` with compound number words in digits: "twenty-five" -> "25", "three
+    hundred" -> "300". Read word by word, "twenty-five km/h" was five km/h and
+    "twenty-three cars" three cars."""
+    text = _COMPOUND.sub(lambda m: str(_TENS[m.group(1).lower()]
+                                       + NUMBER_WORDS[m.group(2).lower()]), text)
+    text = re.sub(r"(?<![\w-])(" + "|".join(w for w in NUMBER_WORDS if w != "hundred")
+                  + r")(?=\s+hundred(?![\w-]))",
+                  lambda m: str(NUMBER_WORDS[m.group(1).lower()]), text, flags=re.IGNORECASE)
+    return _HUNDREDS.sub(lambda m: str(int(m.group(1)) * 100), text)
 
 
 def _speeds(text: str) -> list[tuple[str, float]]:
     """Every ``<number> km/h`` in ``text``: (as written, value)."""
     found = []
     num = "|".join(NUMBER_WORDS)
-    for m in re.finditer(rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{num})(?={_SPEED_UNIT.pattern})", text,
+    for m in re.finditer(rf"(?<![\w.,])({_DIGITS}|{num})(?={_SPEED_UNIT.pattern})", text,
                          re.IGNORECASE):
         value = _number_value(m.group(1))
         if value is not None:
@@ -223,7 +245,7 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
     for label, start in _foreign_addresses(scrubbed, sheet, baseline):
         out.append(label)
         speed_spans.add(start)
-    number = rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})"
+    number = rf"(?<![\w.,])({_DIGITS}|{'|'.join(NUMBER_WORDS)})"
     for m in re.finditer(rf"{number}(?={_SPEED_UNIT.pattern})", scrubbed, re.IGNORECASE):
         speed_spans.add(m.start(1))
         value = _number_value(m.group(1))
@@ -334,7 +356,7 @@ def _other_speeds(text: str) -> list[tuple[str, float, float]]:
     """Every speed in a unit of :data:`_OTHER_SPEED_UNITS`: (as written, number, km/h)."""
     found = []
     for unit, to_kmh in _OTHER_SPEED_UNITS:
-        for m in re.finditer(rf"(?<![\w.,])(\d+(?:[.,]\d+)?)({unit.pattern})", text):
+        for m in re.finditer(rf"(?<![\w.,])({_DIGITS})({unit.pattern})", text):
             value = _number_value(m.group(1))
             if value is not None:
                 found.append((m.group(1) + " " + m.group(2).strip(), value, value * to_kmh))
@@ -417,6 +439,8 @@ def check(text: str, facts: Sequence[Fact] | FactSheet, counts: Mapping[str, int
         The verdict with the missing and foreign items, in text order per rule.
     """
     sheet = facts if isinstance(facts, FactSheet) else fact_sheet(facts, counts)
+    if not any(_numbers_in_digits(n) != n for n in _names_of(sheet)):  # "Forty Two Club"
+        text, baseline = _numbers_in_digits(text), _numbers_in_digits(baseline or "")
     base = baseline or ""
     missing = _missing(text, sheet)
     foreign = _dedupe(_foreign(text, sheet, base))

@@ -197,3 +197,26 @@ def test_a_surface_the_baseline_states_is_kept() -> None:
     baseline = BASELINE.replace("sandy path", "sandy path beside an asphalt road")
     text = GOOD.replace("past a large", "beside an asphalt road past a large")
     assert check(text, FACTS, COUNTS, baseline).ok
+
+
+@pytest.mark.parametrize(("text", "missing", "foreign"), [
+    # read word by word, "twenty-five" was "five": 5 km/h, and "twenty-three" 3 cars
+    (GOOD.replace("5 km/h", "twenty-five km/h"), ["speed: Person_01 5 km/h"],
+     ["speed: 25 km/h"]),
+    (GOOD.replace("three cars", "twenty-three cars"), ["count: 3 car"], ["number: 23"]),
+    (GOOD.replace("three cars", "three hundred cars"), ["count: 3 car"], ["number: 300"]),
+    # "5,000" is five thousand, not 5.0
+    (GOOD.replace("5 km/h", "5,000 km/h"), ["speed: Person_01 5 km/h"],
+     ["speed: 5,000 km/h"]),
+    (GOOD.replace("three cars", "three cars and 5,000,000 people"), [],
+     ["number: 5,000,000"]),
+])
+def test_compound_and_grouped_numbers_are_read_whole(text: str, missing: list[str],
+                                                      foreign: list[str]) -> None:
+    v = check(text, FACTS, COUNTS, BASELINE)
+    assert (v.missing, v.foreign) == (missing, foreign)
+
+
+def test_a_name_with_number_words_is_still_found() -> None:
+    facts = [Fact(kind="building", track_id="b", osm_id="way/1", name="Forty-Two Club")]
+    assert check("The robot passes the Forty-Two Club.", facts).ok
