@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from pgg.augment.llm import LlmSettings
+from pgg.augment.rewrite import AugmentSettings
 from pgg.augment.vlm import VlmSettings
 from pgg.errors import NotFound
 from pgg.grounding.config import config_by_name
@@ -37,7 +38,7 @@ from pgg.osm.isolated import MapLoadLimits
 from pgg.osm.load import BUNDLED_MAP
 from pgg.perception.models import MODEL_NAMES, ModelSet
 from pgg.perception.stage import PerceptionConfig
-from pgg.schemas import GroundedResult, Window
+from pgg.schemas import AugmentationReport, GroundedResult, Window
 from pgg.stage_clients import (
     RemoteAugmentation,
     RemoteGrounding,
@@ -83,6 +84,8 @@ class Submitted:
     duplicate: bool
     skipped: Mapping[str, int] = field(default_factory=dict)
     """Detections skipped, per reason, by this call's grounding (empty for a duplicate)."""
+    augmentation: AugmentationReport | None = None
+    """How this call's description was produced (None for a duplicate)."""
 
     @property
     def result(self) -> GroundedResult:
@@ -158,6 +161,7 @@ class Pipeline:
         # them: the remote stage forwards them undecoded (the local one decodes).
         fleet_map = await self.fleet_map()
         skipped: dict[str, int] = {}
+        report: list[AugmentationReport] = []  # the applied attempt's, for the metrics
 
         async def compute(records: Mapping[str, bytes]) -> tuple[bytes, dict[str, bytes]]:
             t2 = time.perf_counter()
@@ -167,6 +171,7 @@ class Pipeline:
             skipped.clear()  # a retried attempt's (after a version conflict) replaces it
             skipped.update(result.skipped)
             augmented = await self.augmentation.augment(seen, result.facts, result.counts)
+            report[:] = [augmented.report]
             t4 = time.perf_counter()
             timings = {"perception": (t1 - t0) * 1e3, "grounding": (t3 - t2) * 1e3,
                        "augmentation": (t4 - t3) * 1e3, "total": (t4 - t0) * 1e3}
@@ -180,7 +185,8 @@ class Pipeline:
         body, duplicate = await apply_records(
             self.store, key, seen, compute, touched_tracks(seen, self.config),
             more=lambda records: tracker_tracks(seen, decode_trackers(records), self.config))
-        return Submitted(body, duplicate, {} if duplicate else skipped)
+        return Submitted(body, duplicate, {} if duplicate else skipped,
+                         None if duplicate or not report else report[0])
 
     async def process(self, window: Window) -> GroundedResult:
         """:meth:`submit` returning the parsed :class:`GroundedResult`."""
@@ -305,6 +311,10 @@ class PipelineConfig:
     person_window_speed: Literal["smoothed", "filter"] = "smoothed"
     name_languages: tuple[str, ...] = ()  # GroundingConfig.name_languages
     llm: LlmSettings | None = None  # None: the template rewrite (no LLM)
+    augment: AugmentSettings | None = None  # the checked rewrite's policy (None: defaults)
+    # a remote augmentation stage is waited for stage_timeout_s plus this: its own VLM and
+    # LLM deadlines (it answers with the template at the latter)
+    augmentation_budget_s: float = 75.0
     model_dir: str | Path | None = None  # None: the weight-free perception defaults
     vlm: VlmSettings | None = None  # None: no VLM baseline for windows without a description
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -335,9 +345,9 @@ def build_pipeline(cfg: PipelineConfig) -> Pipeline:
         else LocalPerception(cfg.perception,
                              models=(ModelSet.load(cfg.model_dir, names=cfg.model_names)
                                      if cfg.model_dir else None)))
-    augmentation: AugmentationStage = (RemoteAugmentation(cfg.augmentation_url, timeout_s=t)
-                                       if cfg.augmentation_url
-                                       else LocalAugmentation(cfg.llm, vlm=cfg.vlm))
+    augmentation: AugmentationStage = (
+        RemoteAugmentation(cfg.augmentation_url, timeout_s=t + cfg.augmentation_budget_s)
+        if cfg.augmentation_url else LocalAugmentation(cfg.llm, cfg.augment, vlm=cfg.vlm))
     return Pipeline(store, grounding, perception=perception, augmentation=augmentation,
                     config=config, limits=cfg.limits, finished_ttl_s=cfg.finished_ttl_s,
                     maps=maps, map_check_s=cfg.map_check_s)

@@ -26,6 +26,7 @@ malformed or unauthorised (other 4xx) raises :class:`~pgg.errors.InvalidInput`.
 from __future__ import annotations
 
 import asyncio
+import json
 import random
 import time
 from collections.abc import Awaitable, Callable, Mapping, Sequence
@@ -66,6 +67,10 @@ class LlmSettings:
         breaker_failures: consecutive failed calls (retries exhausted) that
             open the circuit; while open, calls fail at once.
         breaker_reset_s: how long the circuit stays open before one trial call.
+        max_response_bytes: longest answer body read; a longer one (declared or
+            sent) is refused unread. A completion of ``max_tokens`` tokens is a
+            few kB; a server that ignores the cap must not fill the memory, and
+            every byte of the text is checked on the event loop.
     """
 
     base_url: str
@@ -82,6 +87,7 @@ class LlmSettings:
     backoff_max_s: float = 8.0
     breaker_failures: int = 5
     breaker_reset_s: float = 30.0
+    max_response_bytes: int = 1 << 20
 
     @classmethod
     def open_webui(cls, model: str, api_key: str,
@@ -116,7 +122,9 @@ class LlmSettings:
 class CircuitBreaker:
     """Closed -> open after ``failures`` consecutive failures -> one trial after ``reset_s``.
 
-    A success closes it; a failed trial opens it for another ``reset_s``.
+    A success closes it; a failed trial opens it for another ``reset_s``. While the
+    trial runs (``trial``), other calls are refused as if it were open: else every
+    window that comes while a slow model's trial waits out its deadline waits too.
     """
 
     failures: int
@@ -124,11 +132,17 @@ class CircuitBreaker:
     clock: Callable[[], float] = time.monotonic
     consecutive: int = 0
     opened_at: float | None = field(default=None)
+    trial: bool = False
 
     @property
     def is_open(self) -> bool:
         """Open and not yet due for a trial call."""
         return self.opened_at is not None and self.clock() - self.opened_at < self.reset_s
+
+    @property
+    def half_open(self) -> bool:
+        """Open once and due for its trial call."""
+        return self.opened_at is not None and not self.is_open
 
     def record_success(self) -> None:
         self.consecutive = 0
@@ -138,6 +152,15 @@ class CircuitBreaker:
         self.consecutive += 1
         if self.consecutive >= self.failures or self.opened_at is not None:
             self.opened_at = self.clock()
+
+
+@dataclass(frozen=True)
+class Completion:
+    """One answer: its text, and whether the server cut it at ``max_tokens``
+    (``finish_reason: "length"``; a cut sentence may still carry every fact)."""
+
+    text: str
+    truncated: bool = False
 
 
 class CircuitOpen(UpstreamUnavailable):
@@ -196,7 +219,13 @@ class ChatClient:
 
     async def complete(self, messages: Sequence[Message], *,
                        json_schema: Mapping[str, Any] | None = None) -> str:
-        """The assistant's answer text (``choices[0].message.content``).
+        """The assistant's answer text (``choices[0].message.content``); raises as
+        :meth:`completion`."""
+        return (await self.completion(messages, json_schema=json_schema)).text
+
+    async def completion(self, messages: Sequence[Message], *,
+                         json_schema: Mapping[str, Any] | None = None) -> Completion:
+        """The assistant's answer (``choices[0].message``) and whether it was cut short.
 
         Raises:
             CircuitOpen: refused without a request.
@@ -204,23 +233,28 @@ class ChatClient:
                 retries, or an answer that is not a chat completion.
             InvalidInput: the server rejected the request (4xx other than 408/429).
         """
-        if self.breaker.is_open:
+        trial = self.breaker.half_open
+        if self.breaker.is_open or (trial and self.breaker.trial):
             raise CircuitOpen(f"LLM circuit open after {self.breaker.consecutive} failures "
                               f"({self.settings.url})")
+        self.breaker.trial = trial
         try:
-            text = await self._with_retries(self.payload(messages, json_schema))
+            answer = await self._with_retries(self.payload(messages, json_schema))
         except UpstreamUnavailable:
             self.breaker.record_failure()
             raise
+        finally:  # also when cancelled at a deadline (the caller counts that failure)
+            if trial:
+                self.breaker.trial = False
         self.breaker.record_success()
-        return text
+        return answer
 
-    async def _with_retries(self, body: dict[str, Any]) -> str:
+    async def _with_retries(self, body: dict[str, Any]) -> Completion:
         s = self.settings
         for attempt in range(s.retries + 1):
             last = attempt == s.retries
             try:
-                response = await self._http.post(s.url, json=body)
+                status, headers, data = await self._post(body)
             except httpx.TimeoutException as exc:
                 if last:
                     raise UpstreamUnavailable(f"LLM timed out ({s.url}): {exc!r}") from exc
@@ -231,18 +265,42 @@ class ChatClient:
                     raise UpstreamUnavailable(f"LLM unreachable ({s.url}): {exc!r}") from exc
                 await self._sleep(self._backoff(attempt, None))
                 continue
-            if response.status_code in RETRY_STATUSES:
+            if status in RETRY_STATUSES:
                 if last:
                     raise UpstreamUnavailable(
-                        f"LLM answered {response.status_code} after {s.retries + 1} tries "
-                        f"({s.url}): {response.text[:200]}")
-                await self._sleep(self._backoff(attempt, response.headers.get("retry-after")))
+                        f"LLM answered {status} after {s.retries + 1} tries "
+                        f"({s.url}): {_head(data)}")
+                await self._sleep(self._backoff(attempt, headers.get("retry-after")))
                 continue
-            if response.status_code >= 400:
-                raise InvalidInput("llm.request", f"{s.url} answered {response.status_code}: "
-                                   f"{response.text[:200]}")
-            return _content(response, s.url)
+            if status >= 400:
+                raise InvalidInput("llm.request", f"{s.url} answered {status}: {_head(data)}")
+            if status >= 300:  # redirects are not followed: the key must not go elsewhere
+                raise UpstreamUnavailable(f"LLM answered {status}, a redirect to "
+                                          f"{headers.get('location')!r} ({s.url}); not followed")
+            return _content(data, s.url)
         raise AssertionError("unreachable")  # pragma: no cover
+
+    async def _post(self, body: dict[str, Any]) -> tuple[int, httpx.Headers, bytes]:
+        """Status, headers and body of one request, the body read up to the byte cap.
+
+        Raises:
+            UpstreamUnavailable: the body is (or says it is) over ``max_response_bytes``.
+            httpx.HTTPError: transport failures and timeouts, for the retry loop.
+        """
+        cap = self.settings.max_response_bytes
+        async with self._http.stream("POST", self.settings.url, json=body) as response:
+            declared = response.headers.get("content-length", "")
+            if declared.isdigit() and int(declared) > cap:
+                raise UpstreamUnavailable(f"LLM answer of {declared} bytes is over the "
+                                          f"{cap} byte cap ({self.settings.url})")
+            chunks, size = [], 0
+            async for chunk in response.aiter_bytes():
+                size += len(chunk)
+                if size > cap:
+                    raise UpstreamUnavailable(f"LLM answer is over the {cap} byte cap "
+                                              f"({self.settings.url})")
+                chunks.append(chunk)
+            return response.status_code, response.headers, b"".join(chunks)
 
     def _backoff(self, attempt: int, retry_after: str | None) -> float:
         s = self.settings
@@ -254,13 +312,19 @@ class ChatClient:
         return self._rng.uniform(0.0, min(s.backoff_max_s, s.backoff_base_s * 2 ** attempt))
 
 
-def _content(response: httpx.Response, url: str) -> str:
+def _head(data: bytes) -> str:
+    """The start of a body, for error messages."""
+    return data[:200].decode("utf-8", "replace")
+
+
+def _content(body: bytes, url: str) -> Completion:
     try:
-        data = response.json()
-        content = data["choices"][0]["message"]["content"]
+        data = json.loads(body)
+        choice = data["choices"][0]
+        content = choice["message"]["content"]
     except (ValueError, KeyError, IndexError, TypeError) as exc:
         raise UpstreamUnavailable(
-            f"LLM answer is not a chat completion ({url}): {response.text[:200]!r}") from exc
+            f"LLM answer is not a chat completion ({url}): {_head(body)!r}") from exc
     if not isinstance(content, str):
         raise UpstreamUnavailable(f"LLM answer has no text content ({url})")
-    return content
+    return Completion(content, truncated=choice.get("finish_reason") == "length")

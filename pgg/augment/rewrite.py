@@ -23,6 +23,28 @@ from pgg.errors import PggError
 from pgg.schemas import Fact
 
 AugmentPath = Literal["llm", "llm_repaired", "template"]
+Fallback = Literal["none", "disabled", "deadline", "circuit_open", "unavailable", "rejected",
+                   "check_failed", "error"]
+"""Why the template answered, as a metric label: ``none`` on an LLM path."""
+_DEADLINE = "LLM exceeded the "
+_CHECK_FAILED = "LLM answer failed the check"
+_DISABLED = "LLM disabled"
+
+
+def fallback_kind(path: str, reason: str | None) -> Fallback:
+    """The :data:`Fallback` of a report's ``path`` and ``reason`` (a bounded label set for
+    metrics; the reason itself holds URLs and server text)."""
+    if path != "template":
+        return "none"
+    if reason is None or reason == _DISABLED:
+        return "disabled"
+    if reason.startswith(_DEADLINE):
+        return "deadline"
+    if reason.startswith(_CHECK_FAILED):
+        return "check_failed"
+    kind = reason.split(":", 1)[0]
+    return {"CircuitOpen": "circuit_open", "UpstreamUnavailable": "unavailable",
+            "InvalidInput": "rejected"}.get(kind, "error")  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -38,12 +60,18 @@ class AugmentSettings:
         structured: request the JSON-schema answer (``response_format``); turn
             off for servers or models that reject it.
         prompt_version: which ``prompts/<version>.txt`` to use.
+        max_chars: longest description taken from the model (characters); a
+            longer one is refused unchecked and re-prompted. A description is a
+            few hundred characters, a robot's baseline at most 4,000 (the window
+            limit), so twice that leaves room for the facts; the check runs on the
+            event loop, where the deadline cannot interrupt it (tens of ms here).
     """
 
     max_repairs: int = 2
     deadline_s: float = 60.0
     structured: bool = True
     prompt_version: str = DEFAULT_PROMPT
+    max_chars: int = 8000
 
 
 @dataclass(frozen=True)
@@ -72,7 +100,7 @@ class Augmented:
 class _Progress:
     repairs: int = 0
     repaired: list[str] = field(default_factory=list)
-    reason: str = "LLM answer failed the check"
+    reason: str = _CHECK_FAILED
 
 
 async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[str, int] | None,
@@ -98,11 +126,15 @@ async def augment(baseline: str | None, facts: Sequence[Fact], counts: Mapping[s
             if done is not None:
                 return done
         except TimeoutError:
-            progress.reason = f"LLM exceeded the {settings.deadline_s:g} s deadline"
+            # cancelled inside complete(), which counts only its own failures: a model
+            # that never finishes (or trickles bytes under the read timeout) must open
+            # the circuit too, or every window waits out the whole deadline
+            client.breaker.record_failure()
+            progress.reason = f"{_DEADLINE}{settings.deadline_s:g} s deadline"
         except PggError as exc:  # UpstreamUnavailable, CircuitOpen, InvalidInput, NotFound
             progress.reason = f"{type(exc).__name__}: {exc.message}"
     else:
-        progress.reason = "LLM disabled"
+        progress.reason = _DISABLED
     text = complete_description(baseline, facts, counts)
     return Augmented(text=text, path="template", repairs=progress.repairs,
                      verdict=check(text, sheet, baseline=baseline),
@@ -117,21 +149,26 @@ async def _ask(baseline: str | None, facts: Sequence[Fact], counts: dict[str, in
     messages = prompt.messages(baseline, sheet)
     schema = ANSWER_SCHEMA if settings.structured else None
     for attempt in range(settings.max_repairs + 1):
-        content = await client.complete(messages, json_schema=schema)
+        answer = await client.completion(messages, json_schema=schema)
+        content = answer.text
         text = parse_answer(content)
-        verdict = (check(text, sheet, baseline=baseline) if text is not None
-                   else Verdict(ok=False))
+        too_long = text is not None and len(text) > settings.max_chars
+        cut = answer.truncated and text is not None  # cut JSON does not parse anyway
+        verdict = (check(text, sheet, baseline=baseline)
+                   if text is not None and not too_long and not cut else Verdict(ok=False))
         if verdict.ok and text is not None:
             return Augmented(text=text, path="llm" if attempt == 0 else "llm_repaired",
                              repairs=attempt, verdict=verdict,
                              repaired=tuple(dict.fromkeys(progress.repaired)))
         progress.repaired += [*verdict.missing, *verdict.foreign] + (
             ["baseline dropped"] if verdict.dropped_baseline else []) + (
-            ["answer not the requested JSON"] if text is None else [])
+            ["answer not the requested JSON"] if text is None else []) + (
+            [f"answer over {settings.max_chars} characters"] if too_long else []) + (
+            ["answer cut at max_tokens"] if cut else [])
         if attempt == settings.max_repairs:
             break
-        messages = [*messages, {"role": "assistant", "content": content},
+        messages = [*messages, {"role": "assistant", "content": content[:settings.max_chars]},
                     prompt.repair_message(verdict, baseline)]
         progress.repairs += 1
-    progress.reason = f"LLM answer failed the check after {progress.repairs} repairs"
+    progress.reason = f"{_CHECK_FAILED} after {progress.repairs} repairs"
     return None

@@ -15,7 +15,13 @@ Three rules, each a cheap lexical test (no model):
   "The Kunsthaus" is checked word by word; a lone sentence-initial word is not,
   since "Pedestrians" and "Nearby" start sentences too -- a known blind spot),
   and every word in a script without letter case ("新宿駅", "الكورنيش"): names
-  on a map of Japan or Egypt have no capitals to tell them by.
+  on a map of Japan or Egypt have no capitals to tell them by. A speed in m/s,
+  mph or knots is converted and checked as a speed in km/h, and a speed stated
+  right after a pseudonym must be that person's (not another fact's speed, nor
+  a number the baseline carries); a house number after a word of a fact's name
+  must make a fact's address ("Äulestrasse 5" is foreign where the fact is
+  "Äulestrasse 22", even if 5 is some speed); a surface material
+  (:data:`SURFACE_MATERIALS`) must be a path fact's or the baseline's.
 * **dropped_baseline** -- at least :data:`BASELINE_KEEP` of the baseline's
   content words (crudely stemmed) survive in the text.
 """
@@ -60,12 +66,40 @@ COMMON_CAPITALISED = frozenset(_wordlist(
     "meanwhile also nearby across around past from with by of for building person km"))
 
 _WORD = re.compile(r"[^\W\d_][\w'\u2019-]*")
-_NUMBER = re.compile(r"(?<![\w.,])(\d+(?:[.,]\d+)?)(?![\w]|[.,]\d)")
+_DIGITS = r"\d{1,3}(?:,\d{3})+(?:\.\d+)?|\d+(?:[.,]\d+)?"
+"""A number in digits: thousands grouped by commas ("5,000", "1,250.5"; English, as the
+prompt asks) before a decimal comma or point ("1,5", "1.5")."""
+_NUMBER = re.compile(rf"(?<![\w.,])({_DIGITS})(?![\w]|[.,]\d)")
+_TENS = {"twenty": 20, "thirty": 30, "forty": 40, "fifty": 50, "sixty": 60, "seventy": 70,
+         "eighty": 80, "ninety": 90}
+_COMPOUND = re.compile(r"(?<![\w-])(" + "|".join(_TENS) + r")[-\s]+(one|two|three|four|five|"
+                       r"six|seven|eight|nine)(?![\w-])", re.IGNORECASE)
+_HUNDREDS = re.compile(r"(?<![\w-])(\d+)\s+hundred(?![\w-])", re.IGNORECASE)
 _SPEED_UNIT = re.compile(
     r"\s*(?:km/h|kmh|kph|km per hour|kilomet(?:er|re)s? (?:per|an) hour)", re.IGNORECASE)
+_OTHER_SPEED_UNITS: tuple[tuple[re.Pattern[str], float], ...] = (
+    (re.compile(r"\s*(?:m/s|mps|met(?:er|re)s? (?:per|a) second)(?!\w)", re.IGNORECASE), 3.6),
+    (re.compile(r"\s*(?:mph|miles? (?:per|an) hour)(?!\w)", re.IGNORECASE), 1.609344),
+    (re.compile(r"\s*(?:knots?|kn|kts?)(?!\w)", re.IGNORECASE), 1.852),
+)
+"""Speed units other than km/h, with the factor to km/h: a speed stated in them is
+read as a speed (and checked in km/h), not as a bare number the facts happen to hold
+("5 km/h (5 m/s)" says 18 km/h)."""
+SURFACE_MATERIALS: dict[str, tuple[str, ...]] = {
+    "asphalt": ("asphalt",), "concrete": ("concrete",), "gravel": ("gravel",),
+    "sand": ("sand",), "dirt": ("dirt",), "sett": ("sett", "cobblestone"),
+    "cobblestone": ("cobblestone", "sett"), "paving stones": ("paving stones", "paving stone"),
+}
+"""Surface materials a text may not state unless a path fact (or the baseline) has them,
+each with the fact surface words that back it ("cobblestone" for a ``sett`` path). Generic
+"paved"/"unpaved" are left out: a rewrite may generalise."""
+_CLAUSE_END = re.compile(r"[.!?;](?:\s|$)")
 _LENGTH_UNIT = re.compile(r"\s*(?:m|metres?|meters?)(?!\w|/)", re.IGNORECASE)
 _PSEUDONYM = re.compile(r"(?<!\w)Person[_ ]?\d+(?!\w)", re.IGNORECASE)
 _SENTENCE_START = re.compile(r"(?:^|[.!?:;]\s+|\n\s*|[\"“(]\s*)$")
+_LOOKBACK = 64
+"""Characters before a word that :func:`_sentence_initial` reads (a longer run of
+blanks before it reads as no sentence start)."""
 
 
 @dataclass(frozen=True)
@@ -114,16 +148,30 @@ def _number_value(token: str) -> float | None:
     if token.lower() in NUMBER_WORDS:
         return float(NUMBER_WORDS[token.lower()])
     try:
+        if re.fullmatch(r"\d{1,3}(?:,\d{3})+(?:\.\d+)?", token):
+            return float(token.replace(",", ""))  # "5,000" is five thousand, not 5.0
         return float(token.replace(",", "."))
     except ValueError:
         return None
+
+
+def _numbers_in_digits(text: str) -> str:
+    """``text`` with compound number words in digits: "twenty-five" -> "25", "three
+    hundred" -> "300". Read word by word, "twenty-five km/h" was five km/h and
+    "twenty-three cars" three cars."""
+    text = _COMPOUND.sub(lambda m: str(_TENS[m.group(1).lower()]
+                                       + NUMBER_WORDS[m.group(2).lower()]), text)
+    text = re.sub(r"(?<![\w-])(" + "|".join(w for w in NUMBER_WORDS if w != "hundred")
+                  + r")(?=\s+hundred(?![\w-]))",
+                  lambda m: str(NUMBER_WORDS[m.group(1).lower()]), text, flags=re.IGNORECASE)
+    return _HUNDREDS.sub(lambda m: str(int(m.group(1)) * 100), text)
 
 
 def _speeds(text: str) -> list[tuple[str, float]]:
     """Every ``<number> km/h`` in ``text``: (as written, value)."""
     found = []
     num = "|".join(NUMBER_WORDS)
-    for m in re.finditer(rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{num})(?={_SPEED_UNIT.pattern})", text,
+    for m in re.finditer(rf"(?<![\w.,])({_DIGITS}|{num})(?={_SPEED_UNIT.pattern})", text,
                          re.IGNORECASE):
         value = _number_value(m.group(1))
         if value is not None:
@@ -194,7 +242,10 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         float(sheet.unnamed_buildings)} | {
         float(len(sheet.persons))} | {float(round(s)) for s in speeds} | distances
     speed_spans: set[int] = set()  # numbers read with a unit, not again as plain numbers
-    number = rf"(?<![\w.,])(\d+(?:[.,]\d+)?|{'|'.join(NUMBER_WORDS)})"
+    for label, start in _foreign_addresses(scrubbed, sheet, baseline):
+        out.append(label)
+        speed_spans.add(start)
+    number = rf"(?<![\w.,])({_DIGITS}|{'|'.join(NUMBER_WORDS)})"
     for m in re.finditer(rf"{number}(?={_SPEED_UNIT.pattern})", scrubbed, re.IGNORECASE):
         speed_spans.add(m.start(1))
         value = _number_value(m.group(1))
@@ -202,7 +253,18 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
             continue
         if not any(abs(value - s) <= SPEED_TOLERANCE_KMH for s in speeds):
             out.append(f"speed: {m.group(1)} km/h")
+    for unit, to_kmh in _OTHER_SPEED_UNITS:
+        for m in re.finditer(rf"{number}(?={unit.pattern})", scrubbed, re.IGNORECASE):
+            speed_spans.add(m.start(1))
+            value = _number_value(m.group(1))
+            if value is None or value in base_numbers:
+                continue
+            if not any(abs(value * to_kmh - s) <= SPEED_TOLERANCE_KMH for s in speeds):
+                said = m.group(1) + unit.match(scrubbed, m.end()).group(0)  # type: ignore[union-attr]
+                out.append(f"speed: {said.strip()} ({value * to_kmh:.0f} km/h)")
     for m in re.finditer(rf"{number}(?={_LENGTH_UNIT.pattern})", scrubbed, re.IGNORECASE):
+        if m.start(1) in speed_spans:
+            continue
         speed_spans.add(m.start(1))
         value = _number_value(m.group(1))
         if value is not None and value not in base_numbers and value not in distances:
@@ -216,8 +278,89 @@ def _foreign(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         if (m.start() not in speed_spans and word in NUMBER_WORDS and word not in ("one", "zero")
                 and float(NUMBER_WORDS[word]) not in allowed):
             out.append(f"number: {m.group(0)}")
+    out += _foreign_surfaces(scrubbed, sheet, baseline)
     out += [f"name: {n}" for n in _foreign_names(scrubbed, sheet, baseline)]
+    out += _misattributed_speeds(text, sheet, baseline)
     return out
+
+
+def _foreign_surfaces(scrubbed: str, sheet: FactSheet, baseline: str) -> list[str]:
+    """Surface materials (:data:`SURFACE_MATERIALS`) no path fact has: "a sand footway
+    paved with asphalt" states a second, wrong surface and still carries the right one."""
+    backing = " ".join([baseline, *(p.surface or "" for p in sheet.paths)])
+    return [f"surface: {word}" for word, backed_by in SURFACE_MATERIALS.items()
+            if _phrase(word, plural=True).search(scrubbed)
+            and not any(_phrase(b, plural=True).search(backing) for b in backed_by)]
+
+
+_NAMED_NUMBER = re.compile(r"([^\W\d_][\w'\u2019-]*)[ \t]+(\d+[^\W\d_]?)(?![\w]|[.,]\d)")
+
+
+def _foreign_addresses(scrubbed: str, sheet: FactSheet,
+                       baseline: str) -> list[tuple[str, int]]:
+    """A word of a fact's name followed by a house number, left after the facts' names
+    were blanked (``scrubbed``): "Äulestrasse 5" where the fact is "Äulestrasse 22".
+    The number alone may be some other fact's (a speed of 5 km/h), so the plain number
+    rule passes it; as part of an address it names a building that is not in the facts.
+    Returns (item, where its number starts) pairs."""
+    name_words = {_stem(w) for w in _WORD.findall(" ".join(_names_of(sheet)))}
+    out = []
+    for m in _NAMED_NUMBER.finditer(scrubbed):
+        word, number = m.group(1), m.group(2)
+        if (word[0].isupper() and word.lower() not in COMMON_CAPITALISED
+                and _stem(word) in name_words
+                and not _phrase(f"{word} {number}").search(baseline)):
+            out.append((f"address: {word} {number}", m.start(2)))
+    return out
+
+
+def _misattributed_speeds(text: str, sheet: FactSheet, baseline: str) -> list[str]:
+    """Speeds stated right after a person's pseudonym (up to the next pseudonym or the
+    clause's end) of which none is that person's: "Person_01 walks at 12 km/h" where
+    Person_01 walks at 5 and Person_02 at 12. Each number is some fact's speed, so the
+    other rules pass it. A pairing the baseline itself makes is the robot's and kept."""
+    speed_of = {p.pseudonym.lower(): p.speed_kmh for p in sheet.persons
+                if p.speed_kmh is not None}
+    if not speed_of:
+        return []
+    base_numbers = {v for t in _NUMBER.findall(baseline) if (v := _number_value(t)) is not None}
+
+    def known(raw: float, kmh: float) -> bool:  # else the foreign rule names it already
+        return raw in base_numbers or any(
+            abs(kmh - s) <= SPEED_TOLERANCE_KMH for s in speed_of.values())
+
+    mentions = list(_PSEUDONYM.finditer(text))
+    base_lower = baseline.lower()
+    out: list[str] = []
+    for i, m in enumerate(mentions):
+        speed = speed_of.get(m.group(0).lower().replace(" ", "_"))
+        if speed is None:
+            continue
+        end = mentions[i + 1].start() if i + 1 < len(mentions) else len(text)
+        if (stop := _CLAUSE_END.search(text, m.end(), end)) is not None:
+            end = stop.start()
+        clause = text[m.end():end]
+        stated = [(f"{t} km/h", v, v) for t, v in _speeds(clause)] + _other_speeds(clause)
+        if any(abs(kmh - speed) <= SPEED_TOLERANCE_KMH for _, _, kmh in stated):
+            continue
+        stated = [x for x in stated if known(x[1], x[2])]
+        if not stated:
+            continue
+        if m.group(0).lower() in base_lower:
+            continue
+        out.append(f"speed: {m.group(0)} {stated[0][0]}")
+    return out
+
+
+def _other_speeds(text: str) -> list[tuple[str, float, float]]:
+    """Every speed in a unit of :data:`_OTHER_SPEED_UNITS`: (as written, number, km/h)."""
+    found = []
+    for unit, to_kmh in _OTHER_SPEED_UNITS:
+        for m in re.finditer(rf"(?<![\w.,])({_DIGITS})({unit.pattern})", text):
+            value = _number_value(m.group(1))
+            if value is not None:
+                found.append((m.group(1) + " " + m.group(2).strip(), value, value * to_kmh))
+    return found
 
 
 def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
@@ -236,7 +379,7 @@ def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         while (i + len(run) < len(words) and _name_like(words[i + len(run)].group(0))
                and text[run[-1].end():words[i + len(run)].start()].strip() == ""):
             run.append(words[i + len(run)])
-        initial = bool(_SENTENCE_START.search(text[:run[0].start()]))
+        initial = _sentence_initial(text, run[0].start())
         i += len(run)
         if initial and len(run) == 1 and not _caseless(run[0].group(0)):
             continue
@@ -245,6 +388,16 @@ def _foreign_names(text: str, sheet: FactSheet, baseline: str) -> list[str]:
         if bad and " ".join(bad) not in found:
             found.append(" ".join(bad))
     return found
+
+
+def _sentence_initial(text: str, start: int) -> bool:
+    """Whether the word at ``start`` begins a sentence (or a quote, a bracket, a line).
+
+    Reads a bounded look-back (:data:`_LOOKBACK` characters) rather than the whole
+    prefix: a search over ``text[:start]`` per capitalised word made the check
+    quadratic, seconds of CPU on a 100 kB answer that no deadline can interrupt.
+    """
+    return start == 0 or bool(_SENTENCE_START.search(text, max(0, start - _LOOKBACK), start))
 
 
 def _caseless(word: str) -> bool:
@@ -286,6 +439,8 @@ def check(text: str, facts: Sequence[Fact] | FactSheet, counts: Mapping[str, int
         The verdict with the missing and foreign items, in text order per rule.
     """
     sheet = facts if isinstance(facts, FactSheet) else fact_sheet(facts, counts)
+    if not any(_numbers_in_digits(n) != n for n in _names_of(sheet)):  # "Forty Two Club"
+        text, baseline = _numbers_in_digits(text), _numbers_in_digits(baseline or "")
     base = baseline or ""
     missing = _missing(text, sheet)
     foreign = _dedupe(_foreign(text, sheet, base))

@@ -119,3 +119,84 @@ def test_the_circuit_opens_after_repeated_failures(llm: ScriptedLlm) -> None:
     assert all(r.verdict.ok and r.text == TEMPLATE for r in results)
     assert len(llm.seen) == 3  # the last two never reached the server
     assert all(r.reason is not None and r.reason.startswith("CircuitOpen") for r in results[3:])
+
+
+def test_deadline_overruns_open_the_circuit(llm: ScriptedLlm) -> None:
+    """A model slower than the deadline but within its read timeout (or trickling bytes)
+    fails every window at the deadline; those failures count, so the circuit opens and
+    later windows fall back at once instead of each waiting out the deadline."""
+    async def go() -> list[Augmented]:
+        out = []
+        async with ChatClient(settings(llm.base_url, read_timeout_s=5.0, breaker_failures=2,
+                                       breaker_reset_s=60.0)) as client:
+            for _ in range(4):
+                out.append(await augment(BASELINE, FACTS, COUNTS, client,
+                                         AugmentSettings(deadline_s=0.2)))
+        return out
+
+    llm.push(*[Step(content=answer(GOOD), delay_s=0.5)] * 4)
+    results = asyncio.run(go())
+    assert all(r.path == "template" and r.verdict.ok for r in results)
+    assert len(llm.seen) == 2
+    assert [r.reason is not None and r.reason.startswith("CircuitOpen") for r in results] == [
+        False, False, True, True]
+
+
+def test_an_overlong_description_is_refused_unchecked(llm: ScriptedLlm) -> None:
+    long = GOOD + " A person walks." * 400
+    llm.push(answer(long), answer(GOOD))
+    out = rewrite(llm, AugmentSettings(max_chars=2000))
+    assert (out.text, out.path, out.repairs) == (GOOD, "llm_repaired", 1)
+    assert out.repaired == ("answer over 2000 characters",)
+    echoed = llm.seen[1].body["messages"][-2]
+    assert echoed["role"] == "assistant" and len(echoed["content"]) <= 2000
+
+
+@pytest.mark.parametrize(("script", "policy", "kind"), [
+    ([answer(GOOD)], None, "none"),
+    ([answer(NO_BUILDING)] * 3, None, "check_failed"),
+    ([Step(status=500)] * 2, None, "unavailable"),
+    ([Step(status=400)], None, "rejected"),
+    ([Step(content=answer(GOOD), delay_s=1.0)], AugmentSettings(deadline_s=0.1), "deadline"),
+])
+def test_each_fallback_has_a_metric_label(llm: ScriptedLlm, script: list[Step | str],
+                                          policy: AugmentSettings | None, kind: str) -> None:
+    from pgg.augment.rewrite import fallback_kind
+    llm.push(*script)
+    out = rewrite(llm, policy, read_timeout_s=5.0)
+    assert fallback_kind(out.path, out.reason) == kind
+    assert fallback_kind("template", rewrite(None).reason) == "disabled"
+    assert fallback_kind("template", "CircuitOpen: LLM circuit open") == "circuit_open"
+
+
+def test_an_answer_cut_at_max_tokens_is_not_taken(llm: ScriptedLlm) -> None:
+    """A prose answer cut mid-word ("parked ne") may carry every fact and pass the check;
+    the server said it stopped at the token cap, so it is re-asked, not returned."""
+    import json
+    cut = GOOD[:-5]
+    llm.push(Step(body=json.dumps({"choices": [{"finish_reason": "length", "message": {
+        "role": "assistant", "content": cut}}]})), answer(GOOD))
+    out = rewrite(llm)
+    assert (out.text, out.path, out.repaired) == (GOOD, "llm_repaired",
+                                                  ("answer cut at max_tokens",))
+
+
+def test_one_trial_call_while_the_circuit_is_half_open(llm: ScriptedLlm) -> None:
+    """After the reset, one window tries the model; the windows that come while that
+    trial runs fall back at once (they all waited out the deadline on a slow model)."""
+    async def go() -> list[Augmented]:
+        async with ChatClient(settings(llm.base_url, retries=0, read_timeout_s=5.0,
+                                       breaker_failures=1, breaker_reset_s=0.2)) as client:
+            policy = AugmentSettings(deadline_s=0.3)
+            first = await augment(BASELINE, FACTS, COUNTS, client, policy)  # opens it
+            await asyncio.sleep(0.25)
+            rest = await asyncio.gather(*[augment(BASELINE, FACTS, COUNTS, client, policy)
+                                          for _ in range(3)])
+            return [first, *rest]
+
+    llm.push(*[Step(content=answer(GOOD), delay_s=1.0)] * 4)
+    results = asyncio.run(go())
+    assert all(r.path == "template" and r.verdict.ok for r in results)
+    assert len(llm.seen) == 2  # the first window and the one trial
+    assert sorted(bool(r.reason and r.reason.startswith("CircuitOpen")) for r in results) == [
+        False, False, True, True]
