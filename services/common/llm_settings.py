@@ -6,8 +6,9 @@ Environment: ``PGG_LLM_*`` (the rewrite) and ``PGG_VLM_*`` (the describing VLM).
 from __future__ import annotations
 
 from typing import Literal
+from urllib.parse import urlsplit
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, ValidationInfo, field_validator
 
 from pgg.augment.llm import LlmSettings
 from pgg.augment.rewrite import AugmentSettings
@@ -62,6 +63,27 @@ class LlmFields(BaseModel):
     vlm_max_frames: int = Field(default=4, ge=1, le=32)
     vlm_read_timeout_s: float = Field(default=10.0, gt=0.0)
     vlm_deadline_s: float = Field(default=15.0, gt=0.0)
+
+    @field_validator("llm_url", "vlm_url")
+    @classmethod
+    def _http_url(cls, value: str, info: ValidationInfo) -> str:
+        """Empty, or an ``http(s)://host[:port][/path]`` URL: a server that cannot be
+        called fails at start-up, naming the setting, not at the first window."""
+        if not value:
+            return value
+        setting = f"PGG_{str(info.field_name).upper()}"
+        try:
+            url = urlsplit(value)
+            url.port  # noqa: B018  (a bad port raises here)
+        except ValueError as exc:
+            raise ValueError(f"{setting}={value!r} is not a URL: {exc}") from None
+        if url.scheme not in ("http", "https") or not url.hostname:
+            raise ValueError(f"{setting}={value!r} is no http:// or https:// URL with a host "
+                             "(e.g. http://ollama:11434)")
+        if url.query or url.fragment:
+            raise ValueError(f"{setting}={value!r}: the base URL takes no query or fragment "
+                             "(the chat path is appended to it)")
+        return value
 
     def augment_settings(self) -> AugmentSettings:
         """The checked rewrite's policy (its deadline)."""

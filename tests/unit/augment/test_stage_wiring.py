@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 
 import pytest
 from augment_scene import BASELINE, COUNTS, FACTS, GOOD, INVENTED, answer
@@ -72,3 +73,23 @@ def test_the_llm_deadline_is_a_setting(llm: ScriptedLlm, monkeypatch: pytest.Mon
     done = _report(LocalAugmentation(cfg.llm_settings(), cfg.augment_settings()))
     assert done.report.path == "template"
     assert done.report.reason == "LLM exceeded the 0.3 s deadline"
+
+
+@pytest.mark.parametrize("url", ["ftp://llm.lan", "ollama:11434", "http://", "http://llm:99999",
+                                 "http://llm/?api-version=1", "llm.lan"])
+@pytest.mark.parametrize("setting", ["PGG_LLM_URL", "PGG_VLM_URL"])
+def test_an_uncallable_model_url_fails_at_start_up_naming_the_setting(
+        url: str, setting: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    # before, it was taken and every window's rewrite failed with the template's reason
+    monkeypatch.setenv(setting, url)
+    for settings in (GatewaySettings, AugmentationSettings):
+        with pytest.raises(ValueError, match=re.escape(f"{setting}='{url}'")):
+            settings()
+
+
+@pytest.mark.parametrize("url", ["http://ollama:11434", "https://llm.lan/v", "http://[::1]:8000"])
+def test_a_model_url_with_a_host_is_taken(url: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("PGG_LLM_URL", url)
+    monkeypatch.setenv("PGG_VLM_URL", url)
+    settings = GatewaySettings()
+    assert settings.llm_settings() is not None and settings.vlm_settings() is not None
