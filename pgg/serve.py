@@ -20,6 +20,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pydantic import ValidationError
+
 from pgg.errors import InvalidInput, UpstreamUnavailable
 
 if TYPE_CHECKING:
@@ -62,6 +64,16 @@ def serve_app(settings: GatewaySettings) -> FastAPI:
     return create_app(settings, grpc=settings.grpc_port > 0)
 
 
+def settings_error(exc: ValidationError) -> InvalidInput:
+    """A service's settings that do not validate, as the error naming the first bad one
+    (``PGG_<FIELD>``, also set by ``--host``, ``--port``, ``--grpc-port``, ``--map``)."""
+    err = exc.errors(include_url=False)[0]
+    name = f"PGG_{str(err['loc'][0]).upper()}" if err["loc"] else "settings"
+    reason = str(err["msg"]).removeprefix("Value error, ")
+    return InvalidInput(name, reason + (f" ({len(exc.errors())} settings are invalid)"
+                                        if len(exc.errors()) > 1 else ""))
+
+
 def run_serve(args: argparse.Namespace) -> int:
     """Run until interrupted; returns the exit code."""
     import uvicorn
@@ -71,7 +83,10 @@ def run_serve(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in (("host", args.host), ("port", args.port),
                                    ("grpc_port", args.grpc_port), ("map", args.map))
                  if v is not None}
-    settings = GatewaySettings(**overrides)
+    try:
+        settings = GatewaySettings(**overrides)
+    except ValidationError as exc:  # one line naming the setting, not a traceback
+        raise settings_error(exc) from None
     app = serve_app(settings)
     store = "redis" if settings.redis_url else "in-memory"
     print(f"pgg serve: REST on http://{settings.host}:{settings.port} ({store} store, "

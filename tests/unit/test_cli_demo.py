@@ -167,3 +167,19 @@ def test_replay_resends_a_shed_window_before_the_next(monkeypatch: pytest.Monkey
     always = Client([_Resp(503, "2")] * 10)
     assert serve._post_window(always, {}).status_code == 503
     assert slept == [2.0, 2.0] and always.sent == 3
+
+
+@pytest.mark.parametrize(("env", "named"), [
+    ({"PGG_LLM_URL": "ftp://llm.lan"}, "PGG_LLM_URL: PGG_LLM_URL='ftp://llm.lan' is no http"),
+    ({"PGG_MAX_FRAMES": "5000"}, "PGG_MAX_FRAMES: PGG_MAX_FRAMES=5000 is above"),
+    ({"PGG_MAX_BATCH": "0"}, "PGG_MAX_BATCH: Input should be greater than or equal to 1"),
+])
+def test_pgg_serve_with_a_bad_setting_exits_naming_it(
+        env: dict[str, str], named: str, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # one line and exit status 2, as for any other bad input; it was a pydantic traceback
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    assert main(["serve", "--port", "0", "--grpc-port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"pgg: error: {named}") and "Traceback" not in err
