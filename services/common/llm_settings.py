@@ -35,6 +35,9 @@ class LlmFields(BaseModel):
         llm_read_timeout_s: per-request read timeout (``PGG_LLM_READ_TIMEOUT_S``).
         llm_deadline_s: budget of a window's whole rewrite exchange, repairs included;
             past it the template answers (``PGG_LLM_DEADLINE_S``).
+        llm_structured: ask for the JSON-schema answer with ``response_format``
+            (``PGG_LLM_STRUCTURED``, true); false for a server or model that refuses
+            it (the prompt asks for the same JSON in the text).
         vlm_url: base URL of the describing VLM's server (``PGG_VLM_URL``).
         vlm_model: its model name (``PGG_VLM_MODEL``, default Cosmos-Reason2-8B).
         vlm_api_key: bearer key (``PGG_VLM_API_KEY``).
@@ -56,6 +59,7 @@ class LlmFields(BaseModel):
     llm_server: LlmServer = "openai"
     llm_read_timeout_s: float = Field(default=30.0, gt=0.0)
     llm_deadline_s: float = Field(default=60.0, gt=0.0)
+    llm_structured: bool = True
     vlm_url: str = ""
     vlm_model: str = DEFAULT_VLM_MODEL
     vlm_api_key: str = ""
@@ -86,8 +90,8 @@ class LlmFields(BaseModel):
         return value
 
     def augment_settings(self) -> AugmentSettings:
-        """The checked rewrite's policy (its deadline)."""
-        return AugmentSettings(deadline_s=self.llm_deadline_s)
+        """The checked rewrite's policy (its deadline, structured answers or not)."""
+        return AugmentSettings(deadline_s=self.llm_deadline_s, structured=self.llm_structured)
 
     def augmentation_budget_s(self) -> float:
         """Longest an augmentation stage may spend on a window: the VLM's deadline, then

@@ -93,3 +93,18 @@ def test_a_model_url_with_a_host_is_taken(url: str, monkeypatch: pytest.MonkeyPa
     monkeypatch.setenv("PGG_VLM_URL", url)
     settings = GatewaySettings()
     assert settings.llm_settings() is not None and settings.vlm_settings() is not None
+
+
+@pytest.mark.parametrize(("value", "sent"), [(None, True), ("false", False), ("true", True)])
+def test_structured_answers_are_a_setting(llm: ScriptedLlm, value: str | None, sent: bool,
+                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    """PGG_LLM_STRUCTURED=false leaves ``response_format`` out, for a server that refuses
+    it (every window's rewrite was the template there); the prompt asks for the JSON."""
+    monkeypatch.setenv("PGG_LLM_URL", llm.base_url)
+    if value is not None:
+        monkeypatch.setenv("PGG_LLM_STRUCTURED", value)
+    llm.push(answer(GOOD))
+    cfg = AugmentationSettings()
+    done = _report(LocalAugmentation(cfg.llm_settings(), cfg.augment_settings()))
+    assert (done.description, done.report.path) == (GOOD, "llm")
+    assert [("response_format" in seen.body) for seen in llm.seen] == [sent]
