@@ -342,6 +342,9 @@ class AugmentationReport(_Model):
     repaired: list[str] = Field(default_factory=list)
     reason: str | None = None
     baseline: Literal["robot", "vlm", "none"] = "none"
+    baseline_reason: str | None = None
+    """Why ``baseline`` is ``none`` although a VLM was asked (its failure, or no frame
+    it could be shown); None otherwise."""
 
 
 class GroundedResult(_Model):

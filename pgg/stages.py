@@ -325,23 +325,27 @@ class LocalAugmentation:
 
     async def augment(self, window: Window, facts: list[Fact], counts: dict[str, int],
                       ) -> AugmentResponse:
-        baseline, source = await self._baseline(window)
+        baseline, source, why = await self._baseline(window)
         if self._client is None and source != "vlm":
             return AugmentResponse(description=template_description(facts, counts),
-                                   report=AugmentationReport(baseline=source))
+                                   report=AugmentationReport(baseline=source,
+                                                             baseline_reason=why))
         done = await augment(baseline, facts, counts, self._client, self._settings)
         return AugmentResponse(description=done.text, report=AugmentationReport(
             path=done.path, repairs=done.repairs, repaired=list(done.repaired),
-            reason=done.reason, baseline=source))
+            reason=done.reason, baseline=source, baseline_reason=why))
 
     async def _baseline(self, window: Window,
-                        ) -> tuple[str | None, Literal["robot", "vlm", "none"]]:
+                        ) -> tuple[str | None, Literal["robot", "vlm", "none"], str | None]:
+        """The baseline, where it came from and, where the VLM gave none, why."""
         if window.description and window.description.strip():
-            return window.description, "robot"
+            return window.description, "robot", None
         if self._vlm is None:
-            return None, "none"
+            return None, "none", None
         described = await self._vlm.describe(window)
-        return (described.text, "vlm") if described.text is not None else (None, "none")
+        if described.text is None:
+            return None, "none", f"VLM: {described.reason or 'no description'}"
+        return described.text, "vlm", None
 
     async def health(self) -> None:
         return None

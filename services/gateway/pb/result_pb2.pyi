@@ -69,18 +69,20 @@ class Fact(_message.Message):
     def __init__(self, kind: _Optional[_Union[FactKind, str]] = ..., track_id: _Optional[str] = ..., osm_id: _Optional[str] = ..., name: _Optional[str] = ..., probability: _Optional[float] = ..., usage: _Optional[str] = ..., surface: _Optional[str] = ..., speed_kmh: _Optional[float] = ..., speed_sigma_kmh: _Optional[float] = ..., n_observations: _Optional[int] = ..., evidence: _Optional[_Iterable[_Union[CandidateEvidence, _Mapping]]] = ..., distance_m: _Optional[float] = ..., bearing_deg: _Optional[float] = ..., address: _Optional[str] = ...) -> None: ...
 
 class AugmentationReport(_message.Message):
-    __slots__ = ("path", "repairs", "repaired", "reason", "baseline")
+    __slots__ = ("path", "repairs", "repaired", "reason", "baseline", "baseline_reason")
     PATH_FIELD_NUMBER: _ClassVar[int]
     REPAIRS_FIELD_NUMBER: _ClassVar[int]
     REPAIRED_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
     BASELINE_FIELD_NUMBER: _ClassVar[int]
+    BASELINE_REASON_FIELD_NUMBER: _ClassVar[int]
     path: str
     repairs: int
     repaired: _containers.RepeatedScalarFieldContainer[str]
     reason: str
     baseline: str
-    def __init__(self, path: _Optional[str] = ..., repairs: _Optional[int] = ..., repaired: _Optional[_Iterable[str]] = ..., reason: _Optional[str] = ..., baseline: _Optional[str] = ...) -> None: ...
+    baseline_reason: str
+    def __init__(self, path: _Optional[str] = ..., repairs: _Optional[int] = ..., repaired: _Optional[_Iterable[str]] = ..., reason: _Optional[str] = ..., baseline: _Optional[str] = ..., baseline_reason: _Optional[str] = ...) -> None: ...
 
 class GroundedResult(_message.Message):
     __slots__ = ("window_id", "description", "facts", "counts", "skipped", "timings_ms", "augmentation")

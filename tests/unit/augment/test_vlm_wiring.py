@@ -70,6 +70,8 @@ def test_a_failed_vlm_leaves_no_baseline_and_a_complete_template(
     assert done.description == template_description(FACTS, COUNTS), name
     assert check(done.description, FACTS, COUNTS).ok
     assert (done.report.baseline, done.report.path) == ("none", "template")
+    # the VLM's failure is said, apart from a window that asked for no baseline
+    assert (done.report.baseline_reason or "").startswith("VLM: "), name
 
 
 def test_a_failed_vlm_then_the_llm_rewrites_without_a_baseline(llm: ScriptedLlm) -> None:
@@ -77,6 +79,7 @@ def test_a_failed_vlm_then_the_llm_rewrites_without_a_baseline(llm: ScriptedLlm)
     done = run(LocalAugmentation(LlmSettings.vllm("m", llm.base_url), vlm=vlm(llm.base_url)))
     assert (done.description, done.report.baseline, done.report.path) == (
         REWRITTEN, "none", "llm")
+    assert (done.report.baseline_reason or "").startswith("VLM: ")
     assert "(none)" in llm.seen[1].body["messages"][1]["content"]
 
 
@@ -87,13 +90,14 @@ def test_a_window_with_a_description_never_calls_the_vlm(llm: ScriptedLlm,
     stage = LocalAugmentation(LlmSettings.vllm("m", llm.base_url) if llm_on else None,
                               vlm=vlm(llm.base_url))
     done = run(stage, window([0.0, 1.0, 2.0], description=BASELINE))
-    assert done.report.baseline == "robot"
+    assert (done.report.baseline, done.report.baseline_reason) == ("robot", None)
     assert len(llm.seen) == int(llm_on) and all(s.image_urls() == [] for s in llm.seen)
 
 
 def test_a_window_without_images_never_calls_the_vlm(llm: ScriptedLlm) -> None:
     done = run(LocalAugmentation(vlm=vlm(llm.base_url)), window([0.0, 1.0], [None, None]))
     assert (done.report.baseline, llm.seen) == ("none", [])
+    assert done.report.baseline_reason == "VLM: no frame has a JPEG or PNG left image"
 
 
 def test_the_vlm_settings_come_from_pgg_vlm(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -129,5 +133,6 @@ def test_the_augmentation_service_describes_bare_windows(llm: ScriptedLlm,
     assert resp.status_code == 200, resp.text
     assert resp.json() == {"description": f"{VLM_SAYS} The robot moves. In view: 2 cars.",
                            "report": {"path": "template", "repairs": 0, "repaired": [],
-                                      "reason": "LLM disabled", "baseline": "vlm"}}
+                                      "reason": "LLM disabled", "baseline": "vlm",
+                                      "baseline_reason": None}}
     assert len(llm.seen[0].image_urls()) == 3

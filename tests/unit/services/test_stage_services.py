@@ -71,7 +71,8 @@ def test_augmentation_writes_the_template(make_client: Make, walk: list[Window])
     resp = api.post("/v1/augment", json=body)
     assert resp.json() == {"description": "The robot moves. In view: 2 cars.",
                            "report": {"path": "template", "repairs": 0, "repaired": [],
-                                      "reason": None, "baseline": "robot"}}
+                                      "reason": None, "baseline": "robot",
+                           "baseline_reason": None}}
     assert ('pgg_augmentations_total{baseline="robot",fallback="disabled",path="template"} 1.0'
             in api.get("/metrics").text)
 
