@@ -8,6 +8,7 @@ as one line on stderr with exit code 2.
 from __future__ import annotations
 
 import argparse
+import re
 import signal
 import sys
 from collections.abc import Sequence
@@ -39,10 +40,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: A comma-separated list of numbers whose first is negative (``-122.4,37.7,...``):
+#: argparse takes it for an option, so ``--bbox -122.4,...`` was "expected one argument".
+_NEGATIVE_LIST = re.compile(r"^-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,[^,]*)+$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--opt -1,2,...`` as ``--opt=-1,2,...``, so a value list that starts with a
+    negative number (a western or southern bbox) reaches its option."""
+    out: list[str] = []
+    for token in argv:
+        if (out and out[-1].startswith("--") and "=" not in out[-1]
+                and _NEGATIVE_LIST.match(token)):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``pgg`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if hasattr(signal, "SIGPIPE") and args.command not in SERVING:
         # `pgg map info X | head` ends quietly; a server keeps Python's SIG_IGN, or a
         # client that leaves before its answer would kill it (EPIPE, not a signal)
@@ -52,6 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PggError as exc:
         print(f"pgg: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line and the shell's 128 + SIGINT, no traceback
+        print(f"pgg {args.command}: interrupted", file=sys.stderr)
+        return 130
     return code
 
 
