@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
-from pgg.errors import PggError
+from pgg.errors import InvalidInput, PggError
 from pgg.osm.bbox import parse_bbox
 from pgg.osm.clip import clip_file
 from pgg.osm.load import load_map
@@ -41,9 +42,22 @@ def _info(args: argparse.Namespace) -> int:
 
 
 def _clip(args: argparse.Namespace) -> int:
+    summary: dict[str, Any] = {}
+
+    def check(extract: Path, counts: dict[str, int]) -> None:
+        # refused before it replaces the output: an empty extract is no map
+        if not counts["ways"] and not counts["relations"]:
+            raise InvalidInput("bbox", f"no way or area of {Path(args.file).name} touches "
+                               f"{args.bbox}; is the box (min_lon,min_lat,max_lon,max_lat) "
+                               "on this map?")
+        try:
+            summary.update(load_map(extract).summary())
+        except InvalidInput as exc:
+            raise InvalidInput("bbox", f"the extract of {args.bbox} is no map: "
+                               f"{exc.message}") from exc
+
     try:
-        counts = clip_file(args.file, parse_bbox(args.bbox), args.output)
-        summary = load_map(args.output).summary()
+        counts = clip_file(args.file, parse_bbox(args.bbox), args.output, check=check)
     except PggError as exc:
         print(f"error: {exc.message}", file=sys.stderr)
         return 2

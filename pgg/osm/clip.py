@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import os
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -52,8 +53,17 @@ def _way_touches(coords: list[tuple[float, float]], bbox: BBox, box: shapely.Pol
     return False
 
 
+def _partial_path(out: Path) -> Path:
+    """A hidden sibling of ``out`` with its format's suffix (osmium reads the format
+    from the name), where the extract is written before it replaces ``out``."""
+    suffix = next(s for s in sorted(OUT_SUFFIXES, key=len, reverse=True)
+                  if out.name.lower().endswith(s))
+    return out.with_name(f".{out.name}.part-{os.getpid()}{suffix}")
+
+
 def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
-              overwrite: bool = True) -> dict[str, int]:
+              overwrite: bool = True,
+              check: Callable[[Path, dict[str, int]], None] | None = None) -> dict[str, int]:
     """Write the ways and relations of ``src`` that touch ``bbox`` to ``out``.
 
     Ways count when a node lies in the box or an edge crosses it; area relations
@@ -69,13 +79,19 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
             ``max_lon``: across the antimeridian).
         out: ``.osm``, ``.osm.gz``, ``.osm.bz2`` or ``.osm.pbf`` path.
         overwrite: replace ``out`` if it exists.
+        check: called with the written extract (not yet at ``out``) and the counts;
+            an error it raises leaves ``out`` as it was.
+
+    The extract is written beside ``out`` and renamed onto it when complete, so an
+    error or an interrupt never leaves a partial ``out``.
 
     Returns:
         Counts of directly selected ``nodes``, ``ways`` and ``relations``.
 
     Raises:
         InvalidInput: ``bbox`` for a bad box; ``map`` for an unreadable source;
-            ``out`` for an unsupported output name.
+            ``out`` for an unsupported output name, ``out`` that is ``src``, an
+            existing ``out`` without ``overwrite``, or a folder that cannot be written.
     """
     box_t = validate_bbox(bbox)
     src_p, out_p = Path(src), Path(out)
@@ -84,6 +100,27 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
     if not out_p.name.lower().endswith(OUT_SUFFIXES):
         raise InvalidInput("out", f"unsupported output {out_p.name!r}; expected one of "
                            f"{', '.join(OUT_SUFFIXES)}")
+    if out_p.exists() and (out_p.is_dir() or src_p.samefile(out_p)):
+        raise InvalidInput("out", f"{out_p} is " + ("a directory" if out_p.is_dir()
+                           else "the source map; clipping onto it would destroy it"))
+    if out_p.exists() and not overwrite:
+        raise InvalidInput("out", f"{out_p} exists")
+    if not out_p.parent.is_dir():
+        raise InvalidInput("out", f"no such directory: {out_p.parent}")
+    partial = _partial_path(out_p)
+    try:
+        counts = _clip_into(src_p, box_t, partial)
+        if check is not None:
+            check(partial, counts)
+        os.replace(partial, out_p)
+    except OSError as exc:
+        raise InvalidInput("out", f"cannot write {out_p}: {exc.strerror or exc}") from exc
+    finally:
+        partial.unlink(missing_ok=True)
+    return counts
+
+
+def _clip_into(src_p: Path, box_t: BBox, out_p: Path) -> dict[str, int]:
     east = _east_max(box_t)
     box = shapely.box(box_t[0], box_t[1], east, box_t[3])
     counts = {"nodes": 0, "ways": 0, "relations": 0}
@@ -91,7 +128,7 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
     node_ids: set[int] = set()
     try:
         with osmium.BackReferenceWriter(str(out_p), ref_src=str(src_p),
-                                        overwrite=overwrite) as writer:
+                                        overwrite=True) as writer:
             for obj in osmium.FileProcessor(str(src_p)).with_locations():
                 if isinstance(obj, osmium.osm.Node):
                     loc = obj.location

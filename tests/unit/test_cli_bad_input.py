@@ -1,0 +1,89 @@
+"""The console script on bad input, as an integrator meets it: one line naming the
+argument or file and the reason, exit 2 (130 on Ctrl-C), no traceback, and no
+partial or clobbered output."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pgg.cli import join_negative_values, main
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "osm"
+VADUZ = DATA / "vaduz_centre.osm.gz"
+IN_VADUZ = "9.520,47.138,9.524,47.141"
+
+
+def _err(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    return err
+
+
+def test_ctrl_c_is_one_line_and_exit_130(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    def interrupted(*_: Any, **__: Any) -> Any:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr("pgg.sim.cli.simulate", interrupted)
+    assert main(["simulate", "--map", str(VADUZ), "-o", str(tmp_path / "rec")]) == 130
+    assert _err(capsys).strip() == "pgg simulate: interrupted"
+    assert not (tmp_path / "rec").exists()
+
+
+@pytest.mark.parametrize(("argv", "joined"), [
+    (["--bbox", "-122.4,37.7,-122.3,37.8"], ["--bbox=-122.4,37.7,-122.3,37.8"]),
+    (["--bbox", "-1e-3,2,3,4"], ["--bbox=-1e-3,2,3,4"]),
+    (["--seed", "-1"], ["--seed", "-1"]),  # argparse takes a lone negative number itself
+    (["--bbox=-1,2,3,4"], ["--bbox=-1,2,3,4"]),
+    (["-o", "-1,2"], ["-o", "-1,2"]),  # a short option is left to argparse
+])
+def test_negative_value_lists_reach_their_option(argv: list[str], joined: list[str]) -> None:
+    assert join_negative_values(argv) == joined
+
+
+def test_a_western_bbox_is_read_as_a_bbox(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    # it was "argument --bbox: expected one argument"; now the box is read and is off the map
+    out = tmp_path / "w.osm"
+    assert main(["map", "clip", str(VADUZ), "--bbox", "-122.4,37.7,-122.3,37.8",
+                 "-o", str(out)]) == 2
+    assert "bbox: no way or area of vaduz_centre.osm.gz touches -122.4,37.7" in _err(capsys)
+    assert not out.exists()
+
+
+def test_clip_onto_its_source_is_refused_and_the_source_kept(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = tmp_path / "v.osm.gz"
+    shutil.copy(VADUZ, src)
+    before = src.read_bytes()
+    assert main(["map", "clip", str(src), "--bbox", IN_VADUZ, "-o", str(src)]) == 2
+    assert "out: " in _err(capsys) and src.read_bytes() == before
+
+
+@pytest.mark.parametrize("bbox", ["10,48,10.1,48.1", "179,47,-179,48"])
+def test_clip_of_a_box_off_the_map_writes_nothing(tmp_path: Path, bbox: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    fresh, old = tmp_path / "fresh.osm", tmp_path / "old.osm"
+    old.write_text("previous extract")
+    for out in (fresh, old):
+        assert main(["map", "clip", str(VADUZ), "--bbox", bbox, "-o", str(out)]) == 2
+        assert _err(capsys).startswith("error: bbox: no way or area")
+    assert not fresh.exists() and old.read_text() == "previous extract"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.osm"]  # no partial left
+
+
+@pytest.mark.parametrize(("make", "reason"), [
+    (lambda d: (d / "x.osm").mkdir(), "is a directory"),
+    (lambda d: None, "no such directory"),
+])
+def test_clip_output_that_cannot_be_written(tmp_path: Path, make: Any, reason: str,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    make(tmp_path)
+    out = tmp_path / "x.osm" if reason == "is a directory" else tmp_path / "no" / "x.osm"
+    assert main(["map", "clip", str(VADUZ), "--bbox", IN_VADUZ, "-o", str(out)]) == 2
+    err = _err(capsys)
+    assert err.startswith("error: out: ") and reason in err
