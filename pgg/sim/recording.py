@@ -8,8 +8,10 @@ order and ``window_id``.
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -21,13 +23,29 @@ from pgg.sim.scenario import Recording
 def write_recording(rec: Recording, out_dir: str | Path) -> Path:
     """Write ``windows.jsonl`` and ``truth.jsonl`` into ``out_dir`` (created); returns it."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    with (out / "windows.jsonl").open("w", encoding="utf-8") as fh:
-        for window in rec.windows:
-            fh.write(window.model_dump_json() + "\n")
-    with (out / "truth.jsonl").open("w", encoding="utf-8") as fh:
-        for record in rec.truth:
-            fh.write(json.dumps(record, separators=(",", ":")) + "\n")
+    if out.exists() and not out.is_dir():
+        raise InvalidInput("out", f"{out} is a file, not a directory")
+    names = ("truth.jsonl", "windows.jsonl")
+    partials = [out / f".{name}.part-{os.getpid()}" for name in names]
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        # both files are written beside their names and renamed when complete: an
+        # interrupt or a full disk never leaves a short windows.jsonl that reads as a
+        # whole recording, nor new windows beside an old run's truth
+        lines = ((json.dumps(r, separators=(",", ":")) for r in rec.truth),
+                 (w.model_dump_json() for w in rec.windows))
+        for partial, rows in zip(partials, lines, strict=True):
+            with partial.open("w", encoding="utf-8") as fh:
+                for row in rows:
+                    fh.write(row + "\n")
+        for partial, name in zip(partials, names, strict=True):
+            os.replace(partial, out / name)
+    except OSError as exc:
+        raise InvalidInput("out", f"cannot write {out}: {exc.strerror or exc}") from exc
+    finally:
+        for partial in partials:
+            with contextlib.suppress(OSError):  # none to remove when out is not a folder
+                partial.unlink(missing_ok=True)
     return out
 
 

@@ -62,6 +62,11 @@ def _gauss_markov(rng: np.random.Generator, n: int, dims: int, sigma: float, tau
     return out
 
 
+#: Most windows one :func:`simulate` call makes (a day of 3-s windows): the recording
+#: is built in memory, and 1e9 minutes asked numpy for 8.7 TiB.
+MAX_WINDOWS = 28_800
+
+
 def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int,
              minutes: float, recording_id: str | None = None) -> Recording:
     """Simulate ``minutes`` of recording on ``osm_map``.
@@ -74,19 +79,25 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
         recording_id: default ``f"sim-{seed}"``.
 
     Raises:
-        InvalidInput: ``minutes`` <= 0 or not finite; ``map`` without buildings
+        InvalidInput: ``seed`` not an integer >= 0; ``minutes`` <= 0, not finite or
+            over :data:`MAX_WINDOWS` windows; ``map`` without buildings
             or without a connected walkable network of at least 20 m.
     """
     cfg = config or ScenarioConfig()
     if not isinstance(minutes, int | float) or not math.isfinite(minutes) or minutes <= 0:
         raise InvalidInput("minutes", f"must be a finite number > 0, got {minutes!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise InvalidInput("seed", f"must be an integer >= 0, got {seed!r}")
+    n_win = max(round(minutes * 60.0 / cfg.window_s), 1)
+    if n_win > MAX_WINDOWS:
+        raise InvalidInput("minutes", f"at most {MAX_WINDOWS * cfg.window_s / 60.0:g} "
+                           f"({MAX_WINDOWS} windows of {cfg.window_s:g} s), got {minutes!r}")
     if len(osm_map.buildings) == 0:
         raise InvalidInput("map", "has no buildings")
     rec_id = recording_id or f"sim-{seed}"
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
     r_route, r_people, r_cars, r_gnss, r_head, r_det, r_fp, r_path, r_clutter = streams
     graph = build_graph(osm_map, cfg.walkable_usages)
-    n_win = max(round(minutes * 60.0 / cfg.window_s), 1)
     fpw = cfg.frames_per_window
     dt = 1.0 / cfg.frame_rate_hz
     k = np.arange(n_win * fpw)

@@ -87,3 +87,49 @@ def test_clip_output_that_cannot_be_written(tmp_path: Path, make: Any, reason: s
     assert main(["map", "clip", str(VADUZ), "--bbox", IN_VADUZ, "-o", str(out)]) == 2
     err = _err(capsys)
     assert err.startswith("error: out: ") and reason in err
+
+
+@pytest.mark.parametrize(("extra", "reason"), [
+    (["--seed", "-1"], "pgg: error: seed: must be an integer >= 0, got -1"),
+    (["--minutes", "1e9"], "pgg: error: minutes: at most 1440 (28800 windows of 3 s)"),
+])
+def test_simulate_refuses_a_seed_or_length_it_cannot_make(
+        tmp_path: Path, extra: list[str], reason: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "rec"
+    assert main(["simulate", "--map", str(VADUZ), "-o", str(out), *extra]) == 2
+    assert _err(capsys).startswith(reason)
+    assert not out.exists()
+
+
+def test_simulate_into_a_file_names_it(tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    file = tmp_path / "taken"
+    file.write_text("mine")
+    for out in (file, file / "rec"):
+        assert main(["simulate", "--map", str(VADUZ), "--minutes", "0.05",
+                     "-o", str(out)]) == 2
+        err = _err(capsys)
+        assert err.startswith("pgg: error: out: ") and str(out) in err
+    assert file.read_text() == "mine"
+
+
+def test_simulate_interrupted_while_writing_leaves_no_recording(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from pgg.schemas import Window
+
+    calls = {"n": 0}
+    dump = Window.model_dump_json
+
+    def dump_then_interrupt(self: Window, **kw: Any) -> str:
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return dump(self, **kw)
+
+    monkeypatch.setattr(Window, "model_dump_json", dump_then_interrupt)
+    out = tmp_path / "rec"
+    assert main(["simulate", "--map", str(VADUZ), "--minutes", "0.2", "-o", str(out)]) == 130
+    assert _err(capsys).strip() == "pgg simulate: interrupted"
+    assert list(out.iterdir()) == []  # no windows.jsonl with one window of four
