@@ -110,13 +110,27 @@ def _window_lines(path: Path) -> Iterator[dict[str, Any]]:
     if not file.is_file():
         raise InvalidInput("path", f"no windows.jsonl at {path}")
     opener: Any = gzip.open if file.name.endswith(".gz") else open
-    with opener(file, "rt", encoding="utf-8") as fh:
-        for n, line in enumerate(fh, 1):
-            if line.strip():
+    n = 0
+    try:
+        with opener(file, "rb") as fh:  # bytes: a decode error is the line's own
+            for n, raw in enumerate(fh, 1):
                 try:
-                    yield json.loads(line)
+                    line = raw.decode("utf-8")
+                except UnicodeDecodeError as exc:
+                    raise InvalidInput("path", f"{file}:{n}: not UTF-8 text") from exc
+                if not line.strip():
+                    continue
+                try:
+                    window = json.loads(line)
                 except json.JSONDecodeError as exc:
                     raise InvalidInput("path", f"{file}:{n}: not JSON ({exc.msg})") from exc
+                if not isinstance(window, dict):
+                    raise InvalidInput("path", f"{file}:{n}: not a JSON object (a window), "
+                                       f"got {type(window).__name__}")
+                yield window
+    except (OSError, EOFError) as exc:  # gzip.BadGzipFile, a cut gzip stream, a read error
+        raise InvalidInput("path", f"{file}:{n + 1}: unreadable, cut or corrupt "
+                           f"({type(exc).__name__}: {exc})") from exc
 
 
 def _walk(n: int) -> list[dict[str, Any]]:
@@ -155,9 +169,28 @@ def _bar(done: int, total: int, width: int = 30) -> str:
 def _problem(resp: Any) -> str:
     try:
         body = resp.json()
-        return f"{resp.status_code} {body.get('title')}: {body.get('detail')}"
     except ValueError:
-        return f"{resp.status_code}: {resp.text[:200]}"
+        body = None
+    if isinstance(body, dict) and "title" in body:  # a pgg problem document
+        return f"{resp.status_code} {body.get('title')}: {body.get('detail')}"
+    return f"{resp.status_code}: {resp.text[:200]}"
+
+
+def _answer(resp: Any, url: str, what: str, key: str) -> dict[str, Any]:
+    """The JSON object of a 200 answer, which must hold ``key``.
+
+    Raises:
+        UpstreamUnavailable: it is not one (``--url`` is not a pgg gateway).
+    """
+    try:
+        body = resp.json()
+    except ValueError:
+        body = None
+    if not isinstance(body, dict) or key not in body:
+        kind = resp.headers.get("content-type") or "no content type"
+        raise UpstreamUnavailable(f"gateway at {url}: {what}: 200 answer ({kind}) is no pgg "
+                                  f"result (no {key!r}); is --url a pgg gateway?")
+    return body
 
 
 def _line(window: dict[str, Any], result: dict[str, Any]) -> str:
@@ -196,7 +229,7 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
                           file=sys.stderr)
                     continue
                 recordings[(window["robot_id"], window["recording_id"])] = None
-                result = resp.json()
+                result = _answer(resp, url, f"window {wid}", "description")
                 off_map += bool((result.get("skipped") or {}).get("off_map"))
                 if on_result is not None:
                     on_result(window, result)
@@ -210,9 +243,9 @@ def replay(url: str, windows: Sequence[dict[str, Any]], *, as_json: bool = False
                     print(f"pgg replay: finalize {robot}/{rec}: {_problem(resp)}",
                           file=sys.stderr)
                 elif as_json:
-                    print(json.dumps(resp.json()))
+                    print(json.dumps(_answer(resp, url, f"finalize {robot}/{rec}", "speeds")))
                 else:
-                    for fact in resp.json()["speeds"]:
+                    for fact in _answer(resp, url, f"finalize {robot}/{rec}", "speeds")["speeds"]:
                         print(f"{fact['track_id']}: {fact['speed_kmh']:.1f} +- "
                               f"{fact['speed_sigma_kmh']:.1f} km/h (RTS-smoothed)")
     except httpx.HTTPError as exc:
@@ -228,6 +261,8 @@ def run_replay(args: argparse.Namespace) -> int:
     """Post every window, print descriptions, then finalize; exit 1 if any window failed."""
     if args.path is not None:
         windows = list(_window_lines(Path(args.path)))
+        if not windows:
+            raise InvalidInput("path", f"no windows in {args.path}")
     elif args.walk > 0:
         windows = _walk(args.walk)
     else:

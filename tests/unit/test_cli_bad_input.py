@@ -4,7 +4,10 @@ partial or clobbered output."""
 
 from __future__ import annotations
 
+import gzip
 import shutil
+import threading
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
@@ -133,3 +136,67 @@ def test_simulate_interrupted_while_writing_leaves_no_recording(
     assert main(["simulate", "--map", str(VADUZ), "--minutes", "0.2", "-o", str(out)]) == 130
     assert _err(capsys).strip() == "pgg simulate: interrupted"
     assert list(out.iterdir()) == []  # no windows.jsonl with one window of four
+
+
+WINDOW = '{"robot_id": "r", "recording_id": "x", "window_id": "x/0"}\n'
+
+
+@pytest.mark.parametrize(("content", "reason"), [
+    (WINDOW.encode() + b"[1, 2]\n", "windows.jsonl:2: not a JSON object (a window), got list"),
+    (WINDOW.encode() + b"\xff\xfe\n", "windows.jsonl:2: not UTF-8 text"),
+    (b"\n\n", "no windows in"),
+    # the nine whole lines before the cut are read; the tenth is named
+    (gzip.compress(WINDOW.encode() * 50, mtime=0)[:60],
+     "windows.jsonl.gz:10: unreadable, cut or corrupt (EOFError"),
+    (b"not gzip at all", "windows.jsonl.gz:1: unreadable, cut or corrupt (BadGzipFile"),
+])
+def test_replay_of_a_bad_windows_file_names_the_line(
+        tmp_path: Path, content: bytes, reason: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    name = "windows.jsonl.gz" if "gz" in reason else "windows.jsonl"
+    (tmp_path / name).write_bytes(content)
+    # the file is read before the gateway is called: port 1 is never reached
+    assert main(["replay", str(tmp_path), "--url", "http://127.0.0.1:1"]) == 2
+    err = _err(capsys)
+    assert err.startswith("pgg: error: path: ") and reason in err
+
+
+class _NotAGateway(BaseHTTPRequestHandler):
+    """Any POST answers 200 with this class's body: a web server that is not pgg."""
+
+    body, content_type = b"<html>hello</html>", "text/html"
+
+    def do_POST(self) -> None:
+        self.rfile.read(int(self.headers.get("content-length", 0)))
+        self.send_response(200)
+        self.send_header("content-type", self.content_type)
+        self.send_header("content-length", str(len(self.body)))
+        self.end_headers()
+        self.wfile.write(self.body)
+
+    def log_message(self, *_: Any) -> None:
+        pass
+
+
+class _OtherJson(_NotAGateway):
+    body, content_type = b'{"ok": true}', "application/json"
+
+
+@pytest.mark.parametrize(("handler", "kind"), [(_NotAGateway, "text/html"),
+                                               (_OtherJson, "application/json")])
+def test_replay_to_a_server_that_is_not_a_gateway(
+        tmp_path: Path, handler: type[BaseHTTPRequestHandler], kind: str,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "windows.jsonl").write_text(WINDOW)
+    server = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        url = f"http://127.0.0.1:{server.server_address[1]}"
+        assert main(["replay", str(tmp_path), "--url", url]) == 2
+    finally:
+        server.shutdown()
+        server.server_close()
+    err = _err(capsys)
+    assert f"window x/0: 200 answer ({kind}) is no pgg result" in err
+    assert "is --url a pgg gateway?" in err
