@@ -201,6 +201,12 @@ def _mean_last_axis(x: FloatArray) -> FloatArray:
     return np.asarray(x.mean(axis=-1), dtype=np.float64)
 
 
+#: Most resampled window indices (B*W) one :func:`bootstrap_ci` draws: 8 bytes each,
+#: times the statistic's inputs (5e7: 400 MB of indices; 2000 resamples of 25,000
+#: windows). ``--resamples 1e13`` asked numpy for 291 TiB.
+MAX_RESAMPLED = 50_000_000
+
+
 def bootstrap_ci(data: npt.ArrayLike | Sequence[npt.ArrayLike],
                  statistic: Callable[..., FloatArray] = _mean_last_axis, *,
                  n_resamples: int = 2000, confidence: float = 0.95,
@@ -229,14 +235,22 @@ def bootstrap_ci(data: npt.ArrayLike | Sequence[npt.ArrayLike],
 
     Raises:
         InvalidInput: on no windows, arrays of unequal length, non-finite
-            values, n_resamples < 1 or confidence outside (0, 1).
+            values, n_resamples < 1 or B*W over :data:`MAX_RESAMPLED`, a negative
+            seed or confidence outside (0, 1).
     """
     arrays = _as_columns(data)
     if isinstance(n_resamples, bool) or not isinstance(n_resamples, int | np.integer) \
             or n_resamples < 1:
         raise InvalidInput("n_resamples", f"must be an integer >= 1, got {n_resamples!r}")
     _check_confidence(confidence)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or seed < 0):
+        raise InvalidInput("seed", f"must be an integer >= 0, got {seed!r}")
     w = arrays[0].shape[0]
+    if n_resamples * w > MAX_RESAMPLED:
+        raise InvalidInput("n_resamples", f"at most {max(MAX_RESAMPLED // w, 1)} for {w} "
+                           f"windows (B*W <= {MAX_RESAMPLED:.0e} resampled indices), got "
+                           f"{n_resamples}")
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, w, size=(int(n_resamples), w))
     value = np.asarray(statistic(*(a[np.newaxis, :] for a in arrays)), dtype=np.float64)

@@ -174,8 +174,11 @@ def render(report: EvalReport, fmt: str = "markdown", digits: int = 2) -> str:
     """``report`` in format ``fmt`` (a key of :data:`FORMATS`).
 
     Raises:
-        InvalidInput: an unknown format, naming the valid ones.
+        InvalidInput: an unknown format, naming the valid ones; ``digits`` outside
+            [0, 15] (a float has about 15 significant decimals).
     """
     if fmt not in FORMATS:
         raise InvalidInput("format", f"unknown format {fmt!r}; valid: {', '.join(FORMATS)}")
+    if isinstance(digits, bool) or not isinstance(digits, int) or not 0 <= digits <= 15:
+        raise InvalidInput("digits", f"must be an integer in [0, 15], got {digits!r}")
     return FORMATS[fmt](report, digits)

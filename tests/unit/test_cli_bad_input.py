@@ -200,3 +200,18 @@ def test_replay_to_a_server_that_is_not_a_gateway(
     err = _err(capsys)
     assert f"window x/0: 200 answer ({kind}) is no pgg result" in err
     assert "is --url a pgg gateway?" in err
+
+
+EVAL = Path(__file__).resolve().parents[1] / "data" / "eval"
+
+
+@pytest.mark.parametrize(("extra", "reason"), [
+    (["--seed", "-1"], "pgg: error: seed: must be an integer >= 0, got -1"),
+    (["--resamples", "10000000000000"], "pgg: error: n_resamples: at most 12500000 for 4 "),
+    (["--digits", "-1"], "pgg: error: digits: must be an integer in [0, 15], got -1"),
+])
+def test_eval_refuses_a_seed_resample_count_or_digits_it_cannot_use(
+        extra: list[str], reason: str, capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["eval", "--matches", str(EVAL / "matches.jsonl"), "--resamples", "20", *extra]
+    assert main(argv) == 2
+    assert _err(capsys).startswith(reason)
