@@ -87,6 +87,10 @@ def run_serve(args: argparse.Namespace) -> int:
         settings = GatewaySettings(**overrides)
     except ValidationError as exc:  # one line naming the setting, not a traceback
         raise settings_error(exc) from None
+    if not settings.grounding_url and not Path(settings.map).is_file():
+        # the in-process grounding stage loads it at start-up, where uvicorn would log
+        # the error as a lifespan traceback and exit 3
+        raise InvalidInput("PGG_MAP", f"no such file: {settings.map}")
     app = serve_app(settings)
     store = "redis" if settings.redis_url else "in-memory"
     print(f"pgg serve: REST on http://{settings.host}:{settings.port} ({store} store, "

@@ -215,3 +215,20 @@ def test_eval_refuses_a_seed_resample_count_or_digits_it_cannot_use(
     argv = ["eval", "--matches", str(EVAL / "matches.jsonl"), "--resamples", "20", *extra]
     assert main(argv) == 2
     assert _err(capsys).startswith(reason)
+
+
+def test_serve_with_a_missing_map_exits_naming_it(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    # it was uvicorn's lifespan traceback and exit status 3
+    missing = tmp_path / "nope.osm"
+    assert main(["serve", "--port", "0", "--grpc-port", "0", "--map", str(missing)]) == 2
+    assert _err(capsys).strip() == f"pgg: error: PGG_MAP: no such file: {missing}"
+
+
+@pytest.mark.parametrize("n", ["0", "-2"])
+def test_demo_windows_must_be_positive(n: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # both replayed all 40 windows
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--windows", n])
+    assert exit_.value.code == 2
+    assert f"argument --windows: must be >= 1, got {n}" in _err(capsys)
