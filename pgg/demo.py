@@ -34,7 +34,8 @@ def add_demo_command(subparsers: Any) -> None:
                         help="gateway base URL (default: start the embedded gateway)")
     parser.add_argument("--recording", default=str(SAMPLE),
                         help="recording directory (windows.jsonl[.gz], truth.jsonl[.gz])")
-    parser.add_argument("--windows", type=int, default=0, help="replay only the first N")
+    parser.add_argument("--windows", type=_positive_int, default=None,
+                        help="replay only the first N (default: all)")
     parser.add_argument("--json", action="store_true", help="print result JSON lines only")
     parser.set_defaults(func=run_demo)
 
@@ -82,6 +83,17 @@ def embedded_gateway() -> Iterator[str]:
         thread.join(timeout=10.0)
 
 
+def _positive_int(text: str) -> int:
+    """An argparse type: an integer >= 1 (0 and negatives replayed every window)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def run_demo(args: argparse.Namespace) -> int:
     """Replay, print, finalize, compare with the truth; returns the exit code."""
     directory = Path(args.recording)
@@ -89,7 +101,7 @@ def run_demo(args: argparse.Namespace) -> int:
     truth = {t["window_id"]: t for t in _lines(directory, "truth")}
     if not windows:
         raise UpstreamUnavailable(f"no windows.jsonl(.gz) in {directory}")
-    if args.windows > 0:
+    if args.windows is not None:
         windows = windows[:args.windows]
     if args.url:
         return _replay(args.url, windows, truth, args.json)
