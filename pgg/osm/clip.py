@@ -96,7 +96,8 @@ def clip_file(src: str | Path, bbox: Sequence[float], out: str | Path, *,
     box_t = validate_bbox(bbox)
     src_p, out_p = Path(src), Path(out)
     if not src_p.is_file():
-        raise InvalidInput("map", f"no such file: {src_p}")
+        raise InvalidInput("map", f"{src_p} is a directory, not a map file" if src_p.is_dir()
+                           else f"no such file: {src_p}")
     if not out_p.name.lower().endswith(OUT_SUFFIXES):
         raise InvalidInput("out", f"unsupported output {out_p.name!r}; expected one of "
                            f"{', '.join(OUT_SUFFIXES)}")

@@ -339,7 +339,8 @@ def read_map_parts(path: str | Path, *, origin: Origin = None,
     box = validate_bbox(bbox) if bbox is not None else None
     name = p.name.lower()
     if not p.is_file():
-        raise InvalidInput("map", f"no such file: {p}")
+        raise InvalidInput("map", f"{p} is a directory, not a map file" if p.is_dir()
+                           else f"no such file: {p}")
     if name.endswith(GEOJSON_SUFFIXES):
         return _load_geojson(p, origin, box)
     if name.endswith(OSM_SUFFIXES):

@@ -232,3 +232,12 @@ def test_demo_windows_must_be_positive(n: str, capsys: pytest.CaptureFixture[str
         main(["demo", "--windows", n])
     assert exit_.value.code == 2
     assert f"argument --windows: must be >= 1, got {n}" in _err(capsys)
+
+
+@pytest.mark.parametrize("command", [["map", "info"], ["map", "clip", "--bbox", IN_VADUZ,
+                                                       "-o", "unused.osm"]])
+def test_a_directory_given_as_the_map_is_named_a_directory(
+        tmp_path: Path, command: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    # it was "no such file" for a folder that is there
+    assert main([*command, str(tmp_path)]) == 2
+    assert f"map: {tmp_path} is a directory, not a map file" in _err(capsys)
