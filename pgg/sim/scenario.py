@@ -35,6 +35,7 @@ from pgg.sim.detector import TrackState, detect
 from pgg.sim.render import Renderer
 from pgg.sim.route import build_graph, random_route, smooth_heading
 from pgg.sim.sightings import BUILDING, CAR, KIND_LABELS, PATH, PERSON, Sightings
+from pgg.state.store import RecordingKey
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -94,7 +95,10 @@ def simulate(osm_map: OsmMap, config: ScenarioConfig | None = None, *, seed: int
                            f"({MAX_WINDOWS} windows of {cfg.window_s:g} s), got {minutes!r}")
     if len(osm_map.buildings) == 0:
         raise InvalidInput("map", "has no buildings")
-    rec_id = recording_id or f"sim-{seed}"
+    rec_id = f"sim-{seed}" if recording_id is None else recording_id
+    # the gateway's rules for the ids, checked here: a recording it refuses window by
+    # window (422) or could not name in its REST paths is no use
+    RecordingKey(cfg.robot_id, rec_id)
     streams = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
     r_route, r_people, r_cars, r_gnss, r_head, r_det, r_fp, r_path, r_clutter = streams
     graph = build_graph(osm_map, cfg.walkable_usages)

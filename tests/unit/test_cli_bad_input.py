@@ -241,3 +241,18 @@ def test_a_directory_given_as_the_map_is_named_a_directory(
     # it was "no such file" for a folder that is there
     assert main([*command, str(tmp_path)]) == 2
     assert f"map: {tmp_path} is a directory, not a map file" in _err(capsys)
+
+
+@pytest.mark.parametrize(("rec_id", "reason"), [
+    ("../x", "recording_id: must not contain '/'"),
+    ("", "recording_id: must be a non-empty string"),  # it became sim-0 silently
+    ("..", "recording_id: must not be '..'"),
+])
+def test_simulate_refuses_a_recording_id_the_gateway_refuses(
+        tmp_path: Path, rec_id: str, reason: str, capsys: pytest.CaptureFixture[str]) -> None:
+    # such a recording was written, then every window of it was a 422 at the gateway
+    out = tmp_path / "rec"
+    assert main(["simulate", "--map", str(VADUZ), "--minutes", "0.05", "-o", str(out),
+                 "--recording-id", rec_id]) == 2
+    assert _err(capsys).startswith(f"pgg: error: {reason}")
+    assert not out.exists()
