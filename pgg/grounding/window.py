@@ -254,16 +254,22 @@ def _prepare_all(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]]
         try:
             works: Sequence[_Work | Exception] = _prepare_group(
                 osm_map, [items[i] for i in members], cfg)
-        except Exception:
-            works = []
-            for i in members:
-                try:
-                    works.append(_prepare(osm_map, *items[i], cfg))
-                except Exception as exc:  # this window's, whatever it is
-                    works.append(exc)
+        except Exception as exc:
+            if len(members) == 1:  # a lone window's error is its own: no second try
+                works = [exc]
+            else:
+                works = [_prepare_or_error(osm_map, items[i], cfg) for i in members]
         for i, work in zip(members, works, strict=True):
             out[i] = work
     return [w for w in out if w is not None]
+
+
+def _prepare_or_error(osm_map: OsmMap, item: tuple[Window, RecordingState],
+                      cfg: GroundingConfig) -> _Work | Exception:
+    try:
+        return _prepare(osm_map, *item, cfg)
+    except Exception as exc:  # this window's, whatever it is
+        return exc
 
 
 def _prepare_group(osm_map: OsmMap, items: Sequence[tuple[Window, RecordingState]],
